@@ -1,0 +1,1 @@
+"""Lifted and grounded skills, the four task-axis controllers, null-space projection."""

@@ -1,0 +1,294 @@
+"""Controller R: a strict-priority cascade of QPs on joint velocities (and a weighted mode).
+
+Each control step maps the controllers' task rows on the TCP twist, ``A_k xi =
+b_k`` (see ``gta_core/skills/base.py``), to joint space with the TCP Jacobian,
+``M_k = A_k J(q)`` (k, n), and solves for the joint velocity ``qd`` (rad/s).
+
+**Strict mode** (default). Level ``k`` solves
+
+    min_z  || M_k (qd_{k-1} + N_{k-1} z) - b_k ||^2 + lambda_k ||z||^2
+    s.t.   lb <= qd_{k-1} + N_{k-1} z <= ub
+
+where ``qd_{k-1}`` is the solution so far and ``N_{k-1}`` (n, r) an orthonormal
+basis of the joint directions that every higher level leaves free (the common
+null space of ``M_0 … M_{k-1}``, from SVDs with rank tolerance ``rank_tol``).
+Since ``M_i N_{k-1} = 0`` for ``i < k``, a lower level never changes what a
+higher level achieved, including when bounds are active; and since ``z = 0`` is
+feasible, every level below the first is feasible whenever the first is. This is
+the null-space form of "equality on the achieved ``M_i qd``", but it hands the
+solvers smaller, well-conditioned problems with no redundant equalities.
+
+``lambda_k`` is a small Tikhonov term plus a singularity-robust term that grows
+as the level's smallest singular value drops below ``singular_threshold``
+(damped least squares near singularities). A final level pulls the remaining
+free directions toward the posture ``q_home`` (``qd = posture_gain (q_home - q)``).
+
+**Weighted mode** (pink-like): one QP,
+
+    min_qd  sum_k w_k ||M_k qd - b_k||^2 + w_p ||qd - qd_posture||^2 + lambda ||qd||^2
+
+with ``w_k = weight_ratio ** k``, under the same bounds.
+
+**Bounds** (hard): ``lb = max(-v_max, limit_gain (q_min - q) / dt)`` and
+``ub = min(v_max, limit_gain (q_max - q) / dt)``, so one explicit Euler step
+``q + qd dt`` never leaves the position limits and ``|qd| <= v_max``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import qpsolvers
+
+from gta_core.errors import NoSolutionFound, RobotError
+
+Mode = Literal["strict", "weighted"]
+SOLVERS: tuple[str, ...] = ("daqp", "proxqp", "osqp", "quadprog")
+
+_SOLVER_OPTS: dict[str, dict[str, float | bool | int]] = {
+    "osqp": {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iter": 20000, "verbose": False},
+    "proxqp": {"eps_abs": 1e-8, "max_iter": 10000},
+    "daqp": {},
+    "quadprog": {},
+}
+
+
+def installed_solvers() -> list[str]:
+    """The QP solvers from :data:`SOLVERS` that qpsolvers can use here, in preference order."""
+    avail = set(qpsolvers.available_solvers)
+    return [s for s in SOLVERS if s in avail]
+
+
+@dataclass
+class QPLevel:
+    """One priority level in joint space: ask for ``M @ qd = r``.
+
+    Attributes:
+        M: (k, n) rows on the joint velocity (rad/s).
+        r: (k,) desired values (m/s or rad/s).
+        name: for messages.
+    """
+
+    M: np.ndarray
+    r: np.ndarray
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        self.M = np.atleast_2d(np.asarray(self.M, dtype=np.float64))
+        self.r = np.asarray(self.r, dtype=np.float64).reshape(-1)
+        if self.M.shape[0] != self.r.shape[0]:
+            raise RobotError(f"QP level {self.name!r}: M has {self.M.shape[0]} rows but r has {self.r.shape[0]}")
+        if not (np.all(np.isfinite(self.M)) and np.all(np.isfinite(self.r))):
+            raise NoSolutionFound(f"QP level {self.name!r}: task rows contain NaN or inf")
+
+
+@dataclass
+class QPConfig:
+    """Settings of controller R.
+
+    Attributes:
+        solver: one of :func:`installed_solvers` (``daqp`` default).
+        mode: ``strict`` cascade or ``weighted`` single QP.
+        damping: Tikhonov weight on each level's step (same units as the squared task rows).
+        singular_damping: extra damping reached when a level's smallest singular value is 0.
+        singular_threshold: singular value below which the extra damping ramps in.
+        rank_tol: singular values above this lock their direction for lower levels.
+        posture_gain: 1/s, posture level ``qd = gain (q_home - q)``.
+        weight_ratio: weighted mode, ``w_k = weight_ratio ** k``.
+        posture_weight: weighted mode, weight of the posture term.
+        limit_gain: fraction of the distance to a position limit that one step may cover.
+        velocity_scale: fraction of the URDF velocity limits used as hard bounds.
+    """
+
+    solver: str = "daqp"
+    mode: Mode = "strict"
+    damping: float = 1e-6
+    singular_damping: float = 1e-3
+    singular_threshold: float = 0.03
+    rank_tol: float = 1e-7
+    posture_gain: float = 1.0
+    weight_ratio: float = 1e-2
+    posture_weight: float = 1e-6
+    limit_gain: float = 0.5
+    velocity_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("strict", "weighted"):
+            raise RobotError(f"QP mode {self.mode!r} is not one of strict, weighted")
+        inst = installed_solvers()
+        if self.solver not in inst:
+            raise RobotError(f"QP solver {self.solver!r} is not installed; installed: {', '.join(inst) or 'none'}")
+        if not 0.0 < self.velocity_scale <= 1.0:
+            raise RobotError(f"velocity_scale must be in (0, 1], got {self.velocity_scale}")
+
+
+@dataclass
+class QPResult:
+    """One control step's solution.
+
+    Attributes:
+        qd: (n,) joint velocity, rad/s.
+        achieved: per level, (k,) ``M @ qd``.
+        residuals: per level, ``||M @ qd - r||``.
+        solve_time: seconds spent in the QP solver(s).
+    """
+
+    qd: np.ndarray
+    achieved: list[np.ndarray] = field(default_factory=list)
+    residuals: list[float] = field(default_factory=list)
+    solve_time: float = 0.0
+
+
+def joint_velocity_bounds(
+    q: np.ndarray, q_min: np.ndarray, q_max: np.ndarray, v_max: np.ndarray, dt: float, cfg: QPConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """(lb, ub), each (n,) rad/s: velocity limits intersected with position limits over ``dt``."""
+    if dt <= 0:
+        raise RobotError(f"control period dt must be > 0 s, got {dt}")
+    v = v_max * cfg.velocity_scale
+    lb = np.maximum(-v, cfg.limit_gain * (q_min - q) / dt)
+    ub = np.minimum(v, cfg.limit_gain * (q_max - q) / dt)
+    if np.any(lb > ub + 1e-12):
+        bad = np.flatnonzero(lb > ub)
+        raise NoSolutionFound(f"joint bounds are empty for joints {bad.tolist()} (q outside its limits?)")
+    # A q a hair outside its limits yields lb > 0 or ub < 0: that still pulls it back, keep it.
+    return lb, np.maximum(ub, lb)
+
+
+def _solve(P: np.ndarray, c: np.ndarray, solver: str, G=None, h=None, lb=None, ub=None) -> np.ndarray:
+    scale = float(np.max(np.abs(np.diag(P))))
+    if scale > 0:  # same minimiser; first-order solvers converge far better on a unit-scaled objective
+        P, c = P / scale, c / scale
+    if solver == "osqp":
+        import scipy.sparse as sp
+
+        P = sp.csc_matrix(P)
+        G = sp.csc_matrix(G) if G is not None else None
+    try:
+        x = qpsolvers.solve_qp(P, c, G=G, h=h, lb=lb, ub=ub, solver=solver, **_SOLVER_OPTS.get(solver, {}))
+    except Exception as e:  # solver-specific exceptions (ValueError from quadprog...)
+        raise NoSolutionFound(f"QP solver {solver} failed: {e}") from e
+    if x is None or not np.all(np.isfinite(x)):
+        raise NoSolutionFound(f"QP solver {solver} found no solution (infeasible bounds or numerical failure)")
+    return np.asarray(x, dtype=np.float64)
+
+
+def _level_damping(M: np.ndarray, cfg: QPConfig) -> float:
+    if M.size == 0:
+        return cfg.damping
+    s = np.linalg.svd(M, compute_uv=False)
+    smin = s[min(M.shape) - 1] if s.size else 0.0
+    ramp = max(0.0, 1.0 - (smin / cfg.singular_threshold) ** 2) if cfg.singular_threshold > 0 else 0.0
+    return cfg.damping + cfg.singular_damping * ramp
+
+
+def solve_strict(levels: Sequence[QPLevel], lb: np.ndarray, ub: np.ndarray, cfg: QPConfig) -> QPResult:
+    """The strict cascade (module docstring); ``levels`` ordered highest priority first."""
+    n = lb.shape[0]
+    qd = np.zeros(n)
+    N = np.eye(n)
+    t_solve = 0.0
+    for lvl in levels:
+        if N.shape[1] == 0:
+            break
+        if lvl.M.shape[1] != n:
+            raise RobotError(f"QP level {lvl.name!r}: M has {lvl.M.shape[1]} columns, expected {n}")
+        if lvl.M.shape[0] == 0:
+            continue
+        MN = lvl.M @ N
+        if not np.any(np.abs(MN) > cfg.rank_tol):
+            continue  # this level only acts on directions the higher levels already fixed
+        e = lvl.r - lvl.M @ qd
+        r = N.shape[1]
+        lam = _level_damping(MN, cfg)
+        P = MN.T @ MN + lam * np.eye(r)
+        c = -MN.T @ e
+        t0 = time.perf_counter()
+        if r == n:  # nothing locked yet: plain box bounds on z = qd - qd_prev
+            z = _solve(P, c, cfg.solver, lb=lb - qd, ub=ub - qd)
+        else:
+            G = np.vstack([N, -N])
+            h = np.maximum(np.concatenate([ub - qd, qd - lb]), 0.0)
+            z = _solve(P, c, cfg.solver, G=G, h=h)
+        t_solve += time.perf_counter() - t0
+        qd = qd + N @ z
+        _, s, Vt = np.linalg.svd(MN, full_matrices=True)
+        rank = int(np.sum(s > cfg.rank_tol))
+        N = N @ Vt[rank:].T
+    qd = np.clip(qd, lb, ub)
+    return _result(qd, levels, t_solve)
+
+
+def solve_weighted(levels: Sequence[QPLevel], lb: np.ndarray, ub: np.ndarray, cfg: QPConfig) -> QPResult:
+    """One weighted QP (module docstring). The last level is treated as the posture term."""
+    n = lb.shape[0]
+    P = cfg.damping * np.eye(n)
+    c = np.zeros(n)
+    for k, lvl in enumerate(levels):
+        if lvl.M.shape[0] == 0:
+            continue
+        w = cfg.posture_weight if lvl.name == "posture" else cfg.weight_ratio**k
+        P += w * lvl.M.T @ lvl.M
+        c -= w * lvl.M.T @ lvl.r
+    t0 = time.perf_counter()
+    qd = _solve(P, c, cfg.solver, lb=lb, ub=ub)
+    t_solve = time.perf_counter() - t0
+    return _result(np.clip(qd, lb, ub), levels, t_solve)
+
+
+def _result(qd: np.ndarray, levels: Sequence[QPLevel], t_solve: float) -> QPResult:
+    achieved = [lvl.M @ qd for lvl in levels]
+    residuals = [float(np.linalg.norm(a - lvl.r)) for a, lvl in zip(achieved, levels, strict=True)]
+    return QPResult(qd=qd, achieved=achieved, residuals=residuals, solve_time=t_solve)
+
+
+def solve_levels(levels: Sequence[QPLevel], lb: np.ndarray, ub: np.ndarray, cfg: QPConfig) -> QPResult:
+    """Dispatch on ``cfg.mode``."""
+    return solve_strict(levels, lb, ub, cfg) if cfg.mode == "strict" else solve_weighted(levels, lb, ub, cfg)
+
+
+def posture_level(q: np.ndarray, q_home: np.ndarray, cfg: QPConfig) -> QPLevel:
+    """The final level: ``qd = posture_gain (q_home - q)`` on every joint."""
+    return QPLevel(np.eye(q.shape[0]), cfg.posture_gain * (q_home - q), name="posture")
+
+
+def task_levels(rows_by_priority: Sequence[tuple[np.ndarray, np.ndarray]], J: np.ndarray) -> list[QPLevel]:
+    """Joint-space levels from twist rows ``(A (k, 6), b (k,))`` per priority and the TCP Jacobian J (6, n)."""
+    return [QPLevel(np.asarray(A) @ J, b, name=f"priority {k}") for k, (A, b) in enumerate(rows_by_priority)]
+
+
+def benchmark_step(
+    solver: str = "daqp", mode: Mode = "strict", levels: int = 3, repeats: int = 300, seed: int = 0
+) -> float:
+    """Median seconds per control step (all QPs plus the SVDs) on the GP4 at random configurations.
+
+    The step has ``levels`` task levels of 3 rows each (position-like, then axis-like...) plus the posture level.
+    """
+    from gta_core.robot.model import load_robot
+
+    robot = load_robot()
+    cfg = QPConfig(solver=solver, mode=mode)
+    rng = np.random.default_rng(seed)
+    times: list[float] = []
+    for _ in range(repeats):
+        q = robot.random_q(rng, margin=0.3)
+        J = robot.jacobian(q)
+        rows = [
+            (rng.standard_normal((2 if k else 3, 6)), 0.1 * rng.standard_normal(2 if k else 3)) for k in range(levels)
+        ]
+        lv = task_levels(rows, J) + [posture_level(q, robot.q_home, cfg)]
+        lb, ub = joint_velocity_bounds(q, robot.q_min, robot.q_max, robot.v_max, 0.01, cfg)
+        t0 = time.perf_counter()
+        solve_levels(lv, lb, ub, cfg)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    for s in installed_solvers():
+        for m in ("strict", "weighted"):
+            print(f"{s:9s} {m:8s} {benchmark_step(s, m) * 1e3:.3f} ms/step")

@@ -1,15 +1,165 @@
-"""`gta ground`: not implemented yet."""
+"""`gta ground`: transfer reference keypoints to a target frame and ground them in 3D.
+
+    gta ground --reference DIR --keypoints FILE --target DIR [--backbone NAME] [--estimator NAME] [--out FILE]
+    gta ground --task FILE [--target DIR ...] [--backbone NAME] [--out FILE]
+
+Writes (``--out``, else stdout only prints the table)::
+
+    {"keypoints": {name: {"pixel": [u, v], "point": [x, y, z], "score": s, "low_confidence": b, ...}},
+     "backbone": NAME, "backbone_reason": why, "estimator": ..., "reference": DIR, "target": DIR}
+
+Points are world metres. With ``--task``, the task's references are grounded on the targets and the
+grounded axes and controllers are written too. ``--reference`` and ``--keypoints`` may be repeated (in
+pairs) to match with several references.
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
+from typing import Any
 
+from gta_core.correspondence import ESTIMATORS
 from gta_core.errors import GTAError
+from gta_core.features.registry import NAMES
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("rest", nargs=argparse.REMAINDER)
+    p.add_argument("--reference", action="append", metavar="DIR", help="reference frame directory (repeatable)")
+    p.add_argument(
+        "--keypoints", action="append", metavar="FILE", help="keypoints file for the reference (one per --reference)"
+    )
+    p.add_argument("--target", action="append", metavar="DIR", help="target RGB-D frame directory")
+    p.add_argument("--backbone", default="auto", choices=NAMES, help="feature backbone (default: auto)")
+    p.add_argument("--estimator", default="soft-argmax", choices=ESTIMATORS, help="match estimator")
+    p.add_argument("--temperature", type=float, default=0.01, help="soft-argmax temperature (default 0.01)")
+    p.add_argument("--window", type=int, default=5, help="windowed estimators: +- grid cells (default 5)")
+    p.add_argument("--combine", default="mean", choices=("mean", "max"), help="several references: how to combine")
+    p.add_argument("--out", metavar="FILE", help="write the grounding JSON here")
+    p.add_argument("--task", metavar="FILE", help="ground a whole task (YAML): axes and controllers too")
+
+
+def _fail(msg: str) -> GTAError:
+    return GTAError(f"gta ground: {msg}")
 
 
 def run(args: argparse.Namespace) -> int:
-    raise GTAError("gta ground: not yet implemented")
+    if args.task:
+        return _run_task(args)
+    refs, kps_files, targets = args.reference or [], args.keypoints or [], args.target or []
+    if not refs:
+        raise _fail("--reference DIR is required (or --task FILE)")
+    if not kps_files:
+        raise _fail("--keypoints FILE is required (the reference's keypoints)")
+    if len(refs) != len(kps_files):
+        raise _fail(f"give one --keypoints per --reference: got {len(refs)} references and {len(kps_files)} files")
+    if len(targets) != 1:
+        raise _fail(f"give exactly one --target DIR (got {len(targets)})")
+    if args.window < 0:
+        raise _fail(f"--window must be >= 0 grid cells, got {args.window}")
+    if not args.temperature > 0:
+        raise _fail(f"--temperature must be positive, got {args.temperature}")
+
+    from gta_core.correspondence import transfer
+    from gta_core.scene import load_frame, load_keypoints
+
+    ref_frames = [load_frame(r) for r in refs]
+    kps = [load_keypoints(f, camera=fr.camera) for f, fr in zip(kps_files, ref_frames, strict=True)]
+    target = load_frame(targets[0])
+    if target.depth is None:
+        raise _fail(f"{targets[0]}: the target has no depth.png/depth.npy; grounding in 3D needs an RGB-D target")
+    result = transfer(
+        ref_frames,
+        kps,
+        target,
+        backbone=args.backbone,
+        estimator=args.estimator,
+        temperature=args.temperature,
+        window=args.window,
+        combine=args.combine,
+    )
+    _warn_fallback(args.backbone, result.backbone, result.backbone_reason)
+    doc: dict[str, Any] = {
+        "keypoints": {n: _kp_json(result.matches[n]) for n in result.keypoints},
+        "backbone": result.backbone,
+        "backbone_reason": result.backbone_reason,
+        "estimator": args.estimator,
+        "temperature": args.temperature,
+        "reference": refs[0] if len(refs) == 1 else refs,
+        "keypoints_file": kps_files[0] if len(kps_files) == 1 else kps_files,
+        "target": targets[0],
+    }
+    _print_table(doc["keypoints"], result.backbone, args.estimator)
+    if args.out:
+        from gta_core.io import write_json
+
+        write_json(Path(args.out), doc)
+        print(f"wrote {args.out}")
+    return 0
+
+
+def _kp_json(m: Any) -> dict[str, Any]:
+    return {
+        "pixel": [round(float(x), 3) for x in m.pixel],
+        "point": [round(float(x), 6) for x in m.point],
+        "score": round(float(m.score), 6),
+        "low_confidence": bool(m.low_confidence),
+        "spread": round(float(m.spread), 6),
+    }
+
+
+def _warn_fallback(asked: str, used: str, reason: str) -> None:
+    if asked == "auto" and used == "geometry":
+        sys.stderr.write(
+            f"WARNING: --backbone auto fell back to the weights-free 'geometry' backbone ({reason}); "
+            "results are not SD-DINO quality\n"
+        )
+
+
+def _print_table(kps: dict[str, dict[str, Any]], backbone: str, estimator: str) -> None:
+    print(f"backbone: {backbone}   estimator: {estimator}")
+    print(f"{'keypoint':<20} {'pixel [u, v]':>16} {'point [x, y, z] (m)':>28} {'score':>7}  flag")
+    for name, k in kps.items():
+        u, v = k["pixel"]
+        x, y, z = k["point"]
+        flag = "LOW" if k["low_confidence"] else ""
+        print(f"{name:<20} {u:>7.1f} {v:>7.1f}  {x:>8.4f} {y:>8.4f} {z:>8.4f}  {k['score']:>7.3f}  {flag}")
+
+
+def _run_task(args: argparse.Namespace) -> int:
+    try:
+        from gta_core.skills import tasks as task_mod
+    except ImportError:
+        raise _fail("--task is not available yet (gta_core.skills.tasks is missing)") from None
+    if not (hasattr(task_mod, "load_task") and hasattr(task_mod, "ground_task")):
+        raise _fail("--task is not available yet (gta_core.skills.tasks has no load_task/ground_task)")
+    if args.reference or args.keypoints:
+        raise _fail("--task brings its own references; drop --reference/--keypoints")
+    task = task_mod.load_task(Path(args.task))
+    targets = args.target or None
+    grounded = task_mod.ground_task(task, targets=targets, backbone=args.backbone)
+    doc = grounded.to_json()
+    used = str(doc.get("backbone", args.backbone)) if isinstance(doc, dict) else args.backbone
+    reason = str(doc.get("backbone_reason", "")) if isinstance(doc, dict) else ""
+    _warn_fallback(args.backbone, used, reason)
+    if isinstance(doc, dict):
+        doc.setdefault("task", args.task)
+        doc.setdefault("estimator", args.estimator)
+        kps = doc.get("keypoints")
+        if isinstance(kps, dict) and all(isinstance(v, dict) and "pixel" in v and "point" in v for v in kps.values()):
+            _print_table(
+                {k: {"score": 1.0, "low_confidence": False, **v} for k, v in kps.items()}, used, args.estimator
+            )
+        axes = doc.get("axes")
+        if isinstance(axes, dict):
+            for name, ax in axes.items():
+                vec = ax.get("vector") if isinstance(ax, dict) else ax
+                prov = ax.get("provenance", "") if isinstance(ax, dict) else ""
+                print(f"axis {name:<24} {vec}  {prov}")
+    if args.out:
+        from gta_core.io import write_json
+
+        write_json(Path(args.out), doc)
+        print(f"wrote {args.out}")
+    return 0

@@ -1,15 +1,61 @@
-"""`gta app`: not implemented yet."""
+"""`gta app`: serve the web app (viser) on the bundled sample task.
+
+Binds to loopback (127.0.0.1) unless ``--host`` asks for another address. Uploads,
+autosaves and saved keypoints live in the workspace folder (``--workspace``).
+Environment: ``GTA_APP_MAX_POINTS`` caps the points per cloud (default 30000, at most
+100000); ``GTA_APP_TEST_HOOKS=1`` publishes screen probes for the browser tests.
+"""
 
 from __future__ import annotations
 
 import argparse
+import os
+from pathlib import Path
 
 from gta_core.errors import GTAError
 
+BACKBONES = ("auto", "geometry", "dinov2", "sd", "sd-dino")
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("rest", nargs=argparse.REMAINDER)
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback only)")
+    p.add_argument("--port", type=int, default=8080, help="port (default 8080)")
+    p.add_argument("--backbone", default="auto", choices=BACKBONES, help="feature backbone (default auto)")
+    p.add_argument("--reference", type=Path, help="a reference frame directory to open")
+    p.add_argument("--target", type=Path, help="a target frame directory to open")
+    p.add_argument("--task", type=Path, help="a task YAML (default: sample_data/tasks/scraping.yaml)")
+    p.add_argument("--workspace", type=Path, default=Path(".gta_cache/app"), help="where uploads and saves go")
+    p.add_argument("--max-points", type=int, default=None, help="points per cloud sent to the browser (<= 100000)")
+
+
+def _check_dir(path: Path | None, what: str) -> None:
+    if path is not None and not (path / "color.png").is_file():
+        raise GTAError(f"{path}: not a frame directory ({what} needs color.png and camera.json inside)")
 
 
 def run(args: argparse.Namespace) -> int:
-    raise GTAError("gta app: not yet implemented")
+    from app.web.server import AppConfig, run_app
+
+    _check_dir(args.reference, "--reference")
+    _check_dir(args.target, "--target")
+    if args.task is not None and not args.task.is_file():
+        raise GTAError(f"{args.task}: task file not found")
+    if not (0 < args.port < 65536):
+        raise GTAError(f"--port {args.port}: must be between 1 and 65535")
+    env_points = os.environ.get("GTA_APP_MAX_POINTS")
+    max_points = args.max_points or (int(env_points) if env_points and env_points.isdigit() else 30_000)
+    if not (100 <= max_points <= 100_000):
+        raise GTAError(f"--max-points {max_points}: must be between 100 and 100000")
+    cfg = AppConfig(
+        host=args.host,
+        port=args.port,
+        backbone=args.backbone,
+        reference=args.reference,
+        target=args.target,
+        task=args.task,
+        workspace=args.workspace,
+        max_points=max_points,
+        test_hooks=os.environ.get("GTA_APP_TEST_HOOKS") == "1",
+    )
+    run_app(cfg)
+    return 0

@@ -1,0 +1,1 @@
+"""The GTA Studio web app (viser): scenes, annotation, heatmaps, grounding, preview."""

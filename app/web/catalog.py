@@ -1,0 +1,173 @@
+"""Frames the app can show, shared read-only between clients.
+
+Clients pick frames by an opaque *key* from a dropdown (``sample:spatula/reference_0``,
+``cli:reference``, ``upload:3``); they never send a server path. The catalog is built
+from ``sample_data/index.json`` (or a scan of ``sample_data`` when there is no index),
+the frame directories given on the command line, and uploads. Frames are loaded once
+and cached; clouds are downsampled to at most ``max_points`` points (uint8 colours).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gta_core.errors import FrameError
+from gta_core.scene import Frame, load_frame
+
+#: Hard cap on points sent to the browser for one cloud.
+MAX_POINTS_LIMIT = 100_000
+
+
+@dataclass
+class FrameEntry:
+    """One selectable frame.
+
+    Attributes:
+        key: opaque id shown to clients.
+        label: human-readable name for the dropdown.
+        path: frame directory on the server (never sent to clients).
+        role: ``reference``, ``target`` or ``any``.
+        cls: object class, when known (``spatula``...).
+    """
+
+    key: str
+    label: str
+    path: Path
+    role: str = "any"
+    cls: str = ""
+
+
+@dataclass
+class Cloud:
+    """A downsampled coloured cloud of a frame.
+
+    Attributes:
+        points: (N, 3) float32 world metres.
+        colors: (N, 3) uint8 RGB.
+        pixels: (N, 2) int [u, v] pixel of each point.
+    """
+
+    points: np.ndarray
+    colors: np.ndarray
+    pixels: np.ndarray
+
+
+@dataclass
+class LoadedFrame:
+    entry: FrameEntry
+    frame: Frame
+    cloud: Cloud | None
+    gt: dict[str, Any] = field(default_factory=dict)
+
+
+def _read_index(root: Path) -> list[FrameEntry]:
+    index = root / "index.json"
+    entries: list[FrameEntry] = []
+    if index.is_file():
+        try:
+            data = json.loads(index.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            data = None
+        rows = data.get("frames", data.get("entries", [])) if isinstance(data, dict) else data
+        if isinstance(rows, list):
+            for row in rows:
+                if not isinstance(row, dict) or not isinstance(row.get("path"), str):
+                    continue
+                rel = row["path"]
+                p = (root / rel).resolve()
+                if root.resolve() not in p.parents or not (p / "color.png").is_file():
+                    continue
+                entries.append(
+                    FrameEntry(f"sample:{rel}", rel, p, str(row.get("role", "any")), str(row.get("class", "")))
+                )
+    if not entries and root.is_dir():
+        for cam in sorted(root.glob("*/*/camera.json")):
+            d = cam.parent
+            rel = f"{d.parent.name}/{d.name}"
+            role = "reference" if d.name.startswith("reference") else "target" if d.name.startswith("target") else "any"
+            entries.append(FrameEntry(f"sample:{rel}", rel, d, role, d.parent.name))
+    return entries
+
+
+class Catalog:
+    """Selectable frames and their loaded, downsampled data (thread-safe, shared)."""
+
+    def __init__(self, sample_root: Path | None, max_points: int = 30_000) -> None:
+        self.max_points = int(min(max(max_points, 100), MAX_POINTS_LIMIT))
+        self.entries: dict[str, FrameEntry] = {}
+        self._loaded: dict[str, LoadedFrame] = {}
+        self._lock = threading.RLock()
+        self._uploads = 0
+        if sample_root is not None:
+            for e in _read_index(Path(sample_root)):
+                self.entries[e.key] = e
+
+    def add_dir(self, key: str, path: Path, role: str = "any", label: str | None = None) -> FrameEntry:
+        path = Path(path)
+        entry = FrameEntry(key, label or path.name, path, role)
+        with self._lock:
+            self.entries[key] = entry
+            self._loaded.pop(key, None)
+        return entry
+
+    def add_upload(self, path: Path, frame: Frame) -> FrameEntry:
+        with self._lock:
+            self._uploads += 1
+            key = f"upload:{self._uploads}"
+            entry = FrameEntry(key, f"upload {self._uploads}: {frame.name}", path, "any")
+            self.entries[key] = entry
+            self._loaded[key] = self._make(entry, frame)
+        return entry
+
+    def choices(self, role: str) -> list[str]:
+        """Keys usable for ``role`` (references first for ``reference``; any frame with depth for targets)."""
+        with self._lock:
+            keys = [k for k, e in self.entries.items() if e.role in (role, "any")]
+            return keys or list(self.entries)
+
+    def label(self, key: str) -> str:
+        e = self.entries.get(key)
+        return e.label if e else key
+
+    def key_for_label(self, label: str) -> str | None:
+        for k, e in self.entries.items():
+            if e.label == label:
+                return k
+        return None
+
+    def get(self, key: str) -> LoadedFrame:
+        """The loaded frame for ``key`` (raises FrameError for an unknown key or a bad frame)."""
+        with self._lock:
+            if key in self._loaded:
+                return self._loaded[key]
+            entry = self.entries.get(key)
+        if entry is None:
+            raise FrameError(f"unknown frame '{key}': pick one from the list")
+        frame = load_frame(entry.path)
+        loaded = self._make(entry, frame)
+        with self._lock:
+            self._loaded[key] = loaded
+        return loaded
+
+    def _make(self, entry: FrameEntry, frame: Frame) -> LoadedFrame:
+        cloud = None
+        if frame.has_depth:
+            pts, cols, px = frame.point_cloud(max_points=self.max_points)
+            if len(pts):
+                cloud = Cloud(pts.astype(np.float32), np.ascontiguousarray(cols, dtype=np.uint8), px.astype(np.int32))
+        gt: dict[str, Any] = {}
+        for name in ("gt.json", "keypoints.json"):
+            p = entry.path / name
+            if p.is_file():
+                try:
+                    gt = json.loads(p.read_text(encoding="utf-8"))
+                    break
+                except (OSError, ValueError):
+                    gt = {}
+        return LoadedFrame(entry, frame, cloud, gt if isinstance(gt, dict) else {})

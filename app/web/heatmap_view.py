@@ -1,0 +1,191 @@
+"""Similarity heatmaps: features per (backbone, reference, target), cached; colours and legend.
+
+:class:`FeatureStore` extracts feature pairs once per (backbone, reference, target)
+and shares them read-only between clients (extraction runs in a background thread
+owned by the caller). :func:`compute_heatmap` matches one reference keypoint on the
+target with :func:`gta_core.correspondence.match` (exact fast heatmap) and times it;
+:func:`colorize` maps cosine values to uint8 colours for the cloud and the image.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from gta_core.errors import BackboneError, GTAError
+from gta_core.scene import Frame
+
+#: Feature pairs kept in memory.
+CACHE_PAIRS = 8
+
+
+def _turbo_lut() -> np.ndarray:
+    try:
+        from matplotlib import colormaps
+
+        lut = colormaps["turbo"](np.linspace(0, 1, 256))[:, :3]
+    except Exception:  # noqa: BLE001 - matplotlib is a dependency; a gradient keeps the app alive anyway
+        x = np.linspace(0, 1, 256)
+        lut = np.stack([x, 1 - np.abs(2 * x - 1), 1 - x], axis=1)
+    return (lut * 255).round().astype(np.uint8)
+
+
+LUT = _turbo_lut()
+
+
+def colorize(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Map values (...) to uint8 RGB (..., 3) through the colormap, clipped to [lo, hi]."""
+    span = max(hi - lo, 1e-6)
+    idx = np.clip((np.asarray(values, dtype=np.float32) - lo) / span * 255.0, 0, 255).astype(np.uint8)
+    return LUT[idx]
+
+
+def legend_html(lo: float, hi: float, label: str = "cosine similarity") -> str:
+    """A horizontal colour bar with its range, as HTML for a GUI element."""
+    stops = ", ".join(f"rgb({r},{g},{b}) {i / 8 * 100:.0f}%" for i, (r, g, b) in enumerate(LUT[::32].tolist()))
+    return (
+        '<div style="font-size:0.8em;padding:2px 0">'
+        f'<div style="height:12px;border-radius:3px;background:linear-gradient(to right, {stops})"></div>'
+        f'<div style="display:flex;justify-content:space-between"><span>{lo:.2f}</span>'
+        f"<span>{label}</span><span>{hi:.2f}</span></div></div>"
+    )
+
+
+@dataclass
+class FeaturePair:
+    ref: Any  # FeatureMap
+    tgt: Any  # FeatureMap
+    backbone: str
+    reason: str
+    seconds: float
+
+
+class FeatureStore:
+    """Feature pairs keyed by (backbone, reference key, target key); LRU, thread-safe, shared."""
+
+    def __init__(self, max_pairs: int = CACHE_PAIRS) -> None:
+        self.max_pairs = max_pairs
+        self._pairs: OrderedDict[tuple[str, str, str], FeaturePair] = OrderedDict()
+        self._lock = threading.Lock()
+        self._building: dict[tuple[str, str, str], threading.Event] = {}
+
+    def cached(self, backbone: str, ref_key: str, tgt_key: str) -> FeaturePair | None:
+        with self._lock:
+            pair = self._pairs.get((backbone, ref_key, tgt_key))
+            if pair is not None:
+                self._pairs.move_to_end((backbone, ref_key, tgt_key))
+            return pair
+
+    def get(self, backbone: str, ref_key: str, ref: Frame, tgt_key: str, tgt: Frame) -> FeaturePair:
+        """Extract (or reuse) the pair; concurrent callers for one key wait for one extraction."""
+        key = (backbone, ref_key, tgt_key)
+        while True:
+            with self._lock:
+                if key in self._pairs:
+                    self._pairs.move_to_end(key)
+                    return self._pairs[key]
+                ev = self._building.get(key)
+                if ev is None:
+                    ev = threading.Event()
+                    self._building[key] = ev
+                    break
+            ev.wait(timeout=600)
+        try:
+            pair = _extract(backbone, ref, tgt)
+            with self._lock:
+                self._pairs[key] = pair
+                while len(self._pairs) > self.max_pairs:
+                    self._pairs.popitem(last=False)
+            return pair
+        finally:
+            with self._lock:
+                self._building.pop(key, None)
+            ev.set()
+
+
+def _extract(backbone: str, ref: Frame, tgt: Frame) -> FeaturePair:
+    try:
+        from gta_core.correspondence import resolve_backbone
+    except ImportError as e:
+        raise BackboneError(f"feature matching is not available yet ({e})") from None
+    t0 = time.perf_counter()
+    bb, name, reason = resolve_backbone(backbone)
+    rfm, tfm = bb.extract_pair(ref, tgt)
+    return FeaturePair(rfm, tfm, name, reason, time.perf_counter() - t0)
+
+
+@dataclass
+class HeatmapResult:
+    """One keypoint's heatmap on the target.
+
+    Attributes:
+        heatmap: (H, W) float32 cosine similarity (masked pixels at -1).
+        pixel: (2,) predicted target pixel; point: (3,) world metres or None.
+        score: peak cosine; low_confidence: the matcher's flag; spread: metres.
+        ms: server-side time of the match and heatmap, milliseconds.
+    """
+
+    name: str
+    heatmap: np.ndarray
+    pixel: np.ndarray
+    point: np.ndarray | None
+    score: float
+    low_confidence: bool
+    spread: float
+    ms: float
+
+
+def compute_heatmap(
+    pair: FeaturePair,
+    name: str,
+    uv: np.ndarray,
+    target: Frame,
+    estimator: str = "soft-argmax",
+    temperature: float = 0.01,
+) -> HeatmapResult:
+    """Match reference keypoint ``name`` at pixel ``uv`` on ``target`` (timed)."""
+    try:
+        from gta_core.correspondence import match
+    except ImportError as e:
+        raise GTAError(f"feature matching is not available yet ({e})") from None
+    if not (np.isfinite(temperature) and temperature > 0):
+        raise GTAError(f"temperature must be a positive number, got {temperature}")
+    t0 = time.perf_counter()
+    m = match(
+        pair.ref,
+        {name: np.asarray(uv, dtype=np.float64)},
+        pair.tgt,
+        target,
+        estimator=estimator,
+        temperature=float(temperature),
+        return_heatmaps=True,
+    )[name]
+    ms = (time.perf_counter() - t0) * 1000.0
+    assert m.heatmap is not None
+    return HeatmapResult(
+        name,
+        m.heatmap,
+        np.asarray(m.pixel, dtype=np.float64),
+        None if m.point is None else np.asarray(m.point, dtype=np.float64),
+        float(m.score),
+        bool(m.low_confidence),
+        float(m.spread),
+        ms,
+    )
+
+
+def heat_range(heat: np.ndarray, valid: np.ndarray | None) -> tuple[float, float]:
+    """Colour range: from the 5th percentile of the searched pixels to the peak."""
+    vals = heat[valid] if valid is not None and valid.any() else heat.reshape(-1)
+    vals = vals[np.isfinite(vals)]
+    if vals.size == 0:
+        return -1.0, 1.0
+    lo, hi = float(np.percentile(vals, 5)), float(vals.max())
+    if hi - lo < 1e-3:
+        lo = hi - 1e-3
+    return lo, hi

@@ -1,4 +1,15 @@
-"""`gta eval`: not implemented yet."""
+"""`gta eval`: rerun the paper's evaluation protocol on a synthetic dataset.
+
+Example::
+
+    gta synth --out /tmp/gta-eval --variants 3 --configs 3 --references 6 --seed 0
+    gta eval --data /tmp/gta-eval --backbones geometry --out docs/results
+
+Writes ``results.json`` (one row per pair and controller), ``eval_summary.md`` (median and IQR per
+class x controller type x backbone, overall, depth vs RGB-only references, the cross-object table)
+and ``eval.png`` (error distributions per class). Finished pairs and per-frame features are kept in
+``OUT/.eval_state/``, so an interrupted run resumes where it stopped.
+"""
 
 from __future__ import annotations
 
@@ -8,8 +19,60 @@ from gta_core.errors import GTAError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("rest", nargs=argparse.REMAINDER)
+    p.add_argument("--data", required=True, help="dataset folder written by `gta synth` (index.json at its root)")
+    p.add_argument(
+        "--backbones",
+        default="geometry",
+        help="comma-separated backbones: geometry, dinov2, sd, sd-dino (missing weights: skipped with a note)",
+    )
+    p.add_argument("--classes", default=None, help="comma-separated classes (default: every class in the index)")
+    p.add_argument("--estimator", default="soft-argmax", help="match estimator (default: soft-argmax, the paper's)")
+    p.add_argument("--temperature", type=float, default=0.01, help="soft-argmax temperature (default 0.01)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--cache-dir", default=None, help="feature cache folder (default OUT/.eval_state/features)")
+    p.add_argument("--no-cross", action="store_true", help="skip the whisk->spatula cross-object experiment")
+    p.add_argument("--fresh", action="store_true", help="ignore finished pairs from an earlier run")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _csv(s: str | None) -> list[str] | None:
+    if s is None:
+        return None
+    items = [x.strip() for x in s.split(",") if x.strip()]
+    return items or None
 
 
 def run(args: argparse.Namespace) -> int:
-    raise GTAError("gta eval: not yet implemented")
+    from gta_core.evaluation import EvalConfig, class_goals, run_eval
+
+    if args.workers < 1:
+        raise GTAError(f"--workers must be at least 1, got {args.workers}")
+    if not (args.temperature > 0):
+        raise GTAError(f"--temperature must be positive, got {args.temperature}")
+    backbones = _csv(args.backbones)
+    if not backbones:
+        raise GTAError("--backbones: give at least one backbone name, e.g. geometry")
+    res = run_eval(
+        args.data,
+        args.out,
+        backbones=backbones,
+        classes=_csv(args.classes),
+        config=EvalConfig(estimator=args.estimator, temperature=args.temperature),
+        workers=args.workers,
+        cache_dir=args.cache_dir,
+        cross_object=not args.no_cross,
+        fresh=args.fresh,
+        progress=not args.no_progress,
+    )
+    for b in res.backbones_run:
+        goals = class_goals(res.rows, b)
+        met = sum(1 for *_, ok in goals.values() if ok)
+        print(f"{b}: goal met for {met} of {len(goals)} classes ({res.seconds.get(b, 0):.0f} s)")
+        for c, (sp, sr, ok) in goals.items():
+            print(f"  {c:12s} position {sp.cell()} cm   rotation {sr.cell()} deg   {'ok' if ok else 'MISSED'}")
+    if not res.backbones_run:
+        raise GTAError("no backbone could run: " + "; ".join(res.notes))
+    for k, v in res.paths.items():
+        print(f"wrote {k}: {v}")
+    return 0

@@ -1,0 +1,330 @@
+"""The evaluation protocol: error metrics, pairing, axis recipes, resumability, `gta eval` end to end."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gta_core import evaluation as ev
+from gta_core.errors import GroundingError, GTAError, WeightsNotFoundError
+from gta_core.features.base import BaseBackbone, FeatureMap
+from gta_core.io import write_json
+from gta_core.scene import Camera, Frame, save_frame
+
+# --------------------------------------------------------------------------- metrics
+
+
+def test_position_error_is_euclidean_in_cm():
+    assert ev.position_error_cm([0, 0, 0], [0.03, 0.04, 0.0]) == pytest.approx(5.0)
+    assert ev.position_error_cm([0.4, 0.1, 0.02], [0.4, 0.1, 0.02]) == 0.0
+    assert ev.position_error_cm(np.array([1.0, 2.0, 3.0]), [1.0, 2.0, 3.01]) == pytest.approx(1.0)
+
+
+def test_rotation_error_hand_computed_angles():
+    assert ev.rotation_error_deg([1, 0, 0], [0, 1, 0]) == pytest.approx(90.0)
+    assert ev.rotation_error_deg([0, 0, 1], [0, 0, 1]) == 0.0
+    # Axes are directed: the reverse axis is 180 degrees off, not 0.
+    assert ev.rotation_error_deg([0, 0, 1], [0, 0, -1]) == pytest.approx(180.0)
+    # Length does not matter.
+    assert ev.rotation_error_deg([2, 0, 0], [1, 1, 0]) == pytest.approx(45.0)
+    assert ev.rotation_error_deg([0, 0, 5], [0, math.sin(math.radians(3)), math.cos(math.radians(3))]) == pytest.approx(
+        3.0
+    )
+    # Tiny angles stay accurate (atan2, not arccos of a rounded dot product).
+    assert ev.rotation_error_deg([1, 0, 0], [1, 1e-9, 0]) == pytest.approx(math.degrees(1e-9), rel=1e-6)
+
+
+def test_metrics_refuse_bad_vectors():
+    with pytest.raises(GroundingError):
+        ev.rotation_error_deg([0, 0, 0], [0, 0, 1])
+    with pytest.raises(GroundingError):
+        ev.position_error_cm([0, np.nan, 0], [0, 0, 0])
+    with pytest.raises(GroundingError):
+        ev.rotation_error_deg([1, 0], [0, 0, 1])
+
+
+# --------------------------------------------------------------------------- pairing
+
+
+def _index(n_variants: int = 3, n_configs: int = 3, n_refs: int = 6) -> list[ev.FrameEntry]:
+    out = []
+    for c in ev.CANONICAL:
+        for v in range(n_variants):
+            for j in range(n_configs):
+                out.append(ev.FrameEntry(f"{c}/target_v{v}_c{j}", c, "target", True, v, j))
+        for k in range(n_refs):
+            out.append(ev.FrameEntry(f"{c}/reference_{k}", c, "reference", k < n_refs // 2))
+    return out
+
+
+def test_pairs_are_54_per_class_and_432_in_all():
+    pairs = ev.make_pairs(_index(), cross_object=False)
+    assert len(pairs) == 432
+    for c in ev.CANONICAL:
+        mine = [p for p in pairs if p.cls == c]
+        assert len(mine) == 54
+        assert len({p.target.path for p in mine}) == 9
+        assert len({p.reference.path for p in mine}) == 6
+        assert sum(p.reference.has_depth for p in mine) == 27  # 3 of 6 references carry depth
+    assert all(p.reference.role == "reference" and p.target.role == "target" for p in pairs)
+    assert all(p.reference.cls == p.target.cls for p in pairs)
+    assert len({(p.reference.path, p.target.path) for p in pairs}) == 432
+
+
+def test_cross_object_pairs_whisk_references_on_spatula_targets():
+    pairs = ev.make_pairs(_index())
+    cross = [p for p in pairs if p.experiment == "cross"]
+    assert len(pairs) == 432 + 54 and len(cross) == 54
+    assert {p.reference.cls for p in cross} == {"whisk"} and {p.target.cls for p in cross} == {"spatula"}
+    assert not any(p.experiment == "cross" for p in ev.make_pairs(_index(), classes=["spatula"]))
+
+
+def test_pairing_filters_and_refuses():
+    pairs = ev.make_pairs(_index(), classes=["pan", "bowl"])
+    assert {p.cls for p in pairs} == {"pan", "bowl"} and len(pairs) == 108
+    with pytest.raises(GTAError, match="not in the dataset"):
+        ev.make_pairs(_index(), classes=["teapot"])
+    idx = [e for e in _index() if not (e.cls == "pan" and e.role == "reference")]
+    with pytest.raises(GTAError, match="references"):
+        ev.make_pairs(idx, classes=["pan"])
+    idx = [ev.FrameEntry(e.path, e.cls, e.role, e.role == "reference", e.variant, e.config) for e in _index()]
+    with pytest.raises(GTAError, match="no depth"):
+        ev.make_pairs(idx, classes=["bowl"])
+
+
+def test_every_class_has_canonical_controllers_of_both_types():
+    for c, specs in ev.CANONICAL.items():
+        types = {s.type for s in specs}
+        assert types == {"position", "rotation"}, c
+        assert all(s.keypoints for s in specs)
+
+
+# --------------------------------------------------------------------------- a tiny dataset
+
+W, H = 160, 120
+CAM_Z = 0.5
+R_DOWN = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # camera looking straight down
+
+
+def _camera() -> Camera:
+    T = np.eye(4)
+    T[:3, :3] = R_DOWN
+    T[:3, 3] = [0.4, 0.1, CAM_Z]
+    K = np.array([[200.0, 0, (W - 1) / 2], [0, 200.0, (H - 1) / 2], [0, 0, 1]])
+    return Camera(W, H, K, 0.001, T)
+
+
+COLORS = {"head": (230, 40, 40), "tip": (40, 40, 230), "center": (40, 200, 40), "rim": (220, 220, 40)}
+CLASS_KPS = {"screw": ("head", "tip"), "bowl": ("center", "rim")}
+
+
+def _write_frame(root: Path, rel: str, cls: str, shift: tuple[float, float], depth: bool, role: str) -> dict:
+    cam = _camera()
+    color = np.full((H, W, 3), 120, np.uint8)
+    base = {"head": (50, 60), "tip": (110, 60), "center": (80, 55), "rim": (80, 95)}
+    vv, uu = np.mgrid[0:H, 0:W]
+    kps, pix = {}, {}
+    for n in CLASS_KPS[cls]:
+        u, v = base[n][0] + shift[0], base[n][1] + shift[1]
+        color[(uu - u) ** 2 + (vv - v) ** 2 <= 25] = COLORS[n]
+        p = cam.pixel_to_world(np.array([[u, v]]), np.array([CAM_Z]))[0]
+        kps[n] = {"pixel": [u, v], "point": p.tolist(), "visible": True}
+        pix[n] = {"pixel": [u, v]}
+    axes = {"up": [0.0, 0.0, 1.0]}
+    if cls == "screw":
+        d = np.asarray(kps["tip"]["point"]) - np.asarray(kps["head"]["point"])
+        axes = {"screw_axis": (d / np.linalg.norm(d)).tolist()}
+    frame = Frame(color, cam, np.full((H, W), CAM_Z, np.float32) if depth else None, name=rel)
+    save_frame(frame, root / rel)
+    write_json(root / rel / "gt.json", {"class": cls, "keypoints": kps, "axes": axes})
+    if role == "reference":
+        write_json(root / rel / "keypoints.json", {"keypoints": pix})
+    return {"path": rel, "class": cls, "role": role, "has_depth": depth}
+
+
+def make_tiny_dataset(root: Path, classes=("screw", "bowl"), n_targets: int = 2, n_refs: int = 2) -> Path:
+    frames = []
+    for c in classes:
+        for t in range(n_targets):
+            frames.append(_write_frame(root, f"{c}/target_v{t}_c0", c, (1.0 + 3.0 * t, -2.0 * t), True, "target"))
+        for k in range(n_refs):
+            frames.append(_write_frame(root, f"{c}/reference_{k}", c, (-2.0 * k, 1.0 * k), k < n_refs / 2, "reference"))
+    write_json(root / "index.json", {"frames": frames})
+    return root
+
+
+class ColorBackbone(BaseBackbone):
+    """A weights-free test backbone: the frame's colour averaged on a 4x4-pixel grid, plus a constant."""
+
+    name = "color-test"
+
+    def extract(self, frame: Frame) -> FeatureMap:
+        c = frame.color.astype(np.float32) / 255.0
+        g = c.reshape(frame.height // 4, 4, frame.width // 4, 4, 3).mean(axis=(1, 3)).transpose(2, 0, 1)
+        g = np.concatenate([g, np.full((1, *g.shape[1:]), 0.2, np.float32)], axis=0)
+        return FeatureMap.covering(g, (frame.height, frame.width), self.name)
+
+
+class NoWeightsBackbone(BaseBackbone):
+    name = "no-weights-test"
+
+    def extract(self, frame: Frame) -> FeatureMap:
+        raise WeightsNotFoundError("no-weights-test: weights not found in /nowhere")
+
+
+@pytest.fixture
+def fake_backbones(monkeypatch):
+    from gta_core.features import registry
+
+    monkeypatch.setitem(registry.BACKBONES, "color-test", f"{__name__}:ColorBackbone")
+    monkeypatch.setitem(registry.BACKBONES, "no-weights-test", f"{__name__}:NoWeightsBackbone")
+
+
+@pytest.fixture
+def tiny(tmp_path) -> Path:
+    return make_tiny_dataset(tmp_path / "data")
+
+
+def test_axis_recipes_on_a_flat_target(tiny):
+    from gta_core.scene import load_frame
+
+    frame = load_frame(tiny / "bowl/target_v0_c0")
+    gt = json.loads((tiny / "bowl/target_v0_c0/gt.json").read_text())
+    pts = {n: np.asarray(v["point"]) for n, v in gt["keypoints"].items()}
+    n = ev.ground_axis(ev.AxisRecipe("normal", ("center",)), pts, frame, "up")
+    assert ev.rotation_error_deg(n.vector, [0, 0, 1]) < 1e-3  # oriented toward the camera above: +z
+    d = ev.ground_axis(ev.AxisRecipe("on_plane", ("center", "rim", "center")), pts, frame, "d")
+    want = pts["rim"] - pts["center"]
+    assert ev.rotation_error_deg(d.vector, want) < 1e-3
+    x = ev.ground_axis(ev.AxisRecipe("cross", ("center", "center", "rim")), pts, frame, "x")
+    assert ev.rotation_error_deg(x.vector, np.cross([0, 0, 1], want)) < 1e-3
+    with pytest.raises(GroundingError, match="needs keypoint 'tip'"):
+        ev.ground_axis(ev.AxisRecipe("keypoints", ("center", "tip")), pts, frame, "t")
+
+
+# --------------------------------------------------------------------------- the run
+
+
+def test_run_eval_resumes_and_is_deterministic(tiny, tmp_path, fake_backbones, monkeypatch):
+    out = tmp_path / "out"
+    r1 = ev.run_eval(tiny, out, backbones=["color-test"], progress=False, log=lambda s: None)
+    n_pairs = 2 * (2 * 2)
+    assert r1.pairs == n_pairs and r1.resumed == 0
+    assert len(r1.rows) == 4 * len(ev.CANONICAL["screw"]) + 4 * len(ev.CANONICAL["bowl"])
+    first = (out / "results.json").read_bytes()
+
+    calls = []
+    real = ev.evaluate_pair
+    monkeypatch.setattr(ev, "evaluate_pair", lambda *a, **k: calls.append(1) or real(*a, **k))
+    r2 = ev.run_eval(tiny, out, backbones=["color-test"], progress=False, log=lambda s: None)
+    assert calls == [] and r2.resumed == n_pairs
+    assert (out / "results.json").read_bytes() == first
+
+    # An interrupted run: drop half the finished pairs from the state; only those are redone.
+    state = out / ".eval_state" / "partial.json"
+    doc = json.loads(state.read_text())
+    keys = sorted(doc["pairs"])
+    for k in keys[: n_pairs // 2]:
+        del doc["pairs"][k]
+    state.write_text(json.dumps(doc))
+    r3 = ev.run_eval(tiny, out, backbones=["color-test"], progress=False, log=lambda s: None)
+    assert len(calls) == n_pairs // 2 and r3.resumed == n_pairs // 2
+    assert (out / "results.json").read_bytes() == first  # deterministic
+
+    # Another estimator is another configuration: nothing is reused.
+    r4 = ev.run_eval(
+        tiny, out, backbones=["color-test"], config=ev.EvalConfig(estimator="argmax"), progress=False, log=print
+    )
+    assert r4.resumed == 0
+
+
+def test_features_are_extracted_once_per_frame(tiny, tmp_path, fake_backbones, monkeypatch):
+    seen: list[str] = []
+    orig = ColorBackbone.extract
+    monkeypatch.setattr(ColorBackbone, "extract", lambda self, f: seen.append(str(f.path)) or orig(self, f))
+    ev.run_eval(tiny, tmp_path / "o", backbones=["color-test"], progress=False, log=lambda s: None)
+    assert len(seen) == 8 and len(set(seen)) == 8  # 2 classes x (2 targets + 2 references), each once
+    seen.clear()
+    ev.run_eval(tiny, tmp_path / "o", backbones=["color-test"], progress=False, log=lambda s: None, fresh=True)
+    assert seen == []  # cached on disk
+
+
+def test_gta_eval_end_to_end(tiny, tmp_path, fake_backbones, capsys):
+    from app.cli import main
+
+    out = tmp_path / "res"
+    rc = main(
+        ["eval", "--data", str(tiny), "--backbones", "color-test,no-weights-test", "--out", str(out), "--no-progress"]
+    )
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "skipped backbone 'no-weights-test'" in text
+    rows = json.loads((out / "results.json").read_text())
+    assert len(rows) == 4 * 3 + 4 * 2  # screw: 3 controllers, bowl: 2, 4 pairs each
+    for r in rows:
+        for k in ("class", "reference", "reference_has_depth", "target", "backbone", "controller", "score"):
+            assert k in r
+        key = "position_error_cm" if r["controller_type"] == "position" else "rotation_error_deg"
+        assert r[key] is not None and math.isfinite(r[key])
+        assert r["backbone"] == "color-test"
+    # The colour blobs are found: the tiny dataset is easy.
+    pos = [r["position_error_cm"] for r in rows if r["controller_type"] == "position"]
+    assert np.median(pos) < 1.0
+    summary = (out / "eval_summary.md").read_text()
+    assert "## Backbone `color-test`" in summary and "| screw |" in summary and "RGB-only references" in summary
+    assert "no-weights-test" in summary
+    assert (out / "eval.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_gta_eval_user_errors(tmp_path, capsys):
+    from app.cli import main
+
+    assert main(["eval", "--data", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
+    assert "index.json" in capsys.readouterr().err
+    make_tiny_dataset(tmp_path / "d", classes=("bowl",), n_targets=1, n_refs=2)
+    assert main(["eval", "--data", str(tmp_path / "d"), "--backbones", "nope", "--out", str(tmp_path / "o")]) == 2
+    assert "unknown backbone" in capsys.readouterr().err
+
+
+def test_summary_tables_and_goals():
+    rows = []
+    for i, e in enumerate([0.5, 0.7, 0.9, 1.5]):
+        rows.append(
+            {
+                "experiment": "main",
+                "class": "bowl",
+                "reference": f"r{i}",
+                "reference_has_depth": i < 2,
+                "target": "t",
+                "backbone": "geometry",
+                "controller": "PosAlign(center)",
+                "controller_type": "position",
+                "position_error_cm": e,
+            }
+        )
+        rows.append(
+            {
+                "experiment": "main",
+                "class": "bowl",
+                "reference": f"r{i}",
+                "reference_has_depth": i < 2,
+                "target": "t",
+                "backbone": "geometry",
+                "controller": "AxisAlign(up)",
+                "controller_type": "rotation",
+                "rotation_error_deg": None if i == 3 else 2.0 + i,
+                "failure": "degenerate" if i == 3 else None,
+            }
+        )
+    s = ev.stat(ev._sel(rows, controller_type="position"))
+    assert s.median == pytest.approx(0.8) and s.q25 == pytest.approx(0.65) and s.q75 == pytest.approx(1.05)
+    r = ev.stat(ev._sel(rows, controller_type="rotation"))
+    assert r.median == pytest.approx(3.0) and r.n == 3 and r.failed == 1
+    goals = ev.class_goals(rows, "geometry")
+    assert goals["bowl"][2] is True
+    md = ev.summary_markdown(rows)
+    assert "0.80 [0.65, 1.05]" in md and "met for 1 of 1 classes" in md and "1 failed" in md

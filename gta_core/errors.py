@@ -59,3 +59,7 @@ class StepFailedError(RobotError):
 
 class UploadError(GTAError):
     """An uploaded file is too large, of the wrong type, or unsafe."""
+
+
+class SynthError(GTAError):
+    """A synthetic-scene request is invalid (unknown class, bad count or image size)."""

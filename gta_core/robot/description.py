@@ -90,7 +90,7 @@ FINGER_JOINT_NAMES: tuple[str, ...] = ("hande_left_finger_joint", "hande_right_f
 
 
 def _f(x: float) -> str:
-    s = f"{x:.9g}"
+    s = f"{x:.15g}"
     return "0" if s in ("-0", "0") else s
 
 

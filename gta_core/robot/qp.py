@@ -50,7 +50,7 @@ Mode = Literal["strict", "weighted"]
 SOLVERS: tuple[str, ...] = ("daqp", "proxqp", "osqp", "quadprog")
 
 _SOLVER_OPTS: dict[str, dict[str, float | bool | int]] = {
-    "osqp": {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iter": 20000, "verbose": False},
+    "osqp": {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iter": 20000, "verbose": False, "raise_error": False},
     "proxqp": {"eps_abs": 1e-8, "max_iter": 10000},
     "daqp": {},
     "quadprog": {},
@@ -150,12 +150,12 @@ def joint_velocity_bounds(
     if dt <= 0:
         raise RobotError(f"control period dt must be > 0 s, got {dt}")
     v = v_max * cfg.velocity_scale
-    lb = np.maximum(-v, cfg.limit_gain * (q_min - q) / dt)
-    ub = np.minimum(v, cfg.limit_gain * (q_max - q) / dt)
-    if np.any(lb > ub + 1e-12):
-        bad = np.flatnonzero(lb > ub)
-        raise NoSolutionFound(f"joint bounds are empty for joints {bad.tolist()} (q outside its limits?)")
-    # A q a hair outside its limits yields lb > 0 or ub < 0: that still pulls it back, keep it.
+    if np.any(~np.isfinite(v)) or np.any(v < 0):
+        bad = np.flatnonzero(~(v >= 0))
+        raise NoSolutionFound(f"joint bounds are empty: velocity limits of joints {bad.tolist()} are {v[bad].tolist()}")
+    # A q outside its limits gives a position bound past the velocity box: clip it, so the joint returns at v_max.
+    lb = np.maximum(-v, np.minimum(cfg.limit_gain * (q_min - q) / dt, v))
+    ub = np.minimum(v, np.maximum(cfg.limit_gain * (q_max - q) / dt, -v))
     return lb, np.maximum(ub, lb)
 
 

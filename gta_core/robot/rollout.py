@@ -10,8 +10,9 @@ A step ends when every controller is ``done`` (converged, force reached,
 waypoints done), then runs its gripper action: a grasp closes the fingers
 (animated at the Hand-E's 0.15 m/s) and attaches the object rigidly at
 ``T_tcp_object`` (recorded at grasp time); a release opens them and detaches it.
-A step fails on a timeout or a stall (no motion and no force change for
-``stall_time`` s while not converged); a failure is a *result* (the step's
+A step fails on a timeout or a stall (over ``stall_time`` s the TCP moved less
+than ``stall_motion`` and no controller's error shrank by ``stall_progress``,
+while not converged); a failure is a *result* (the step's
 ``success`` is false, ``reason`` says why) and the rollout stops there.
 
 Point and axis names: ``"<object>.<keypoint>"`` / ``"<object>.<axis>"`` for object
@@ -87,8 +88,8 @@ class RolloutConfig:
     dt: float = 0.01
     qp: QPConfig = field(default_factory=QPConfig)
     stall_time: float = 1.5
-    stall_motion: float = 2e-4  # m of TCP motion (or rad of rotation) over the stall window that still counts as moving
-    stall_force: float = 0.05  # N of force change over the window that still counts as progress
+    stall_motion: float = 0.005  # m of TCP motion over the stall window that counts as moving
+    stall_progress: float = 0.01  # relative error decrease over the window that counts as progress
     force_tolerance: float = 0.15
     grasp_width: float = 0.01  # m per finger when the object width cannot be measured
 
@@ -351,8 +352,7 @@ def rollout(
         success = False
         last_rows: list[TaskRows] = []
         hist_p: list[np.ndarray] = []
-        hist_R: list[np.ndarray] = []
-        hist_f: list[float] = []
+        hist_e: list[list[float]] = []
         done_since: float | None = None
         tool_prev: np.ndarray | None = None
         while True:
@@ -374,16 +374,10 @@ def rollout(
                 err_type = "StepFailedError"
                 break
             hist_p.append(T[:3, 3].copy())
-            hist_R.append(T[:3, :3].copy())
-            hist_f.append(fmeas)
-            if len(hist_p) > window:
-                dp = float(np.linalg.norm(hist_p[-1] - hist_p[-1 - window]))
-                Rrel = hist_R[-1 - window].T @ hist_R[-1]
-                dr = float(np.arccos(np.clip((np.trace(Rrel) - 1) / 2, -1.0, 1.0)))
-                df = abs(hist_f[-1] - hist_f[-1 - window])
-                if dp < cfg.stall_motion and dr < cfg.stall_motion and df < cfg.stall_force:
-                    reason, err_type = _stall_reason(robot, q, step.controllers, rows, cfg.stall_time)
-                    break
+            hist_e.append([float(r.error) for r in rows])
+            if len(hist_p) > window and _stalled(hist_p, hist_e, rows, window, cfg):
+                reason, err_type = _stall_reason(robot, q, step.controllers, rows, cfg.stall_time)
+                break
             J = robot.jacobian(q)
             levels = task_levels(_group_rows(step.controllers, rows), J) + [posture_level(q, robot.q_home, cfg.qp)]
             lb, ub = joint_velocity_bounds(q, robot.q_min, robot.q_max, robot.v_max, dt, cfg.qp)
@@ -510,6 +504,20 @@ def _error_summary(controllers: Sequence[Controller], rows: Sequence[TaskRows]) 
     return ", ".join(
         f"{c.type}[p{c.priority}] error {r.error:.4g} {r.unit}" for c, r in zip(controllers, rows, strict=True)
     )
+
+
+_ABS_PROGRESS = {"m": 1e-4, "rad": 1e-3, "N": 0.05}
+
+
+def _stalled(hist_p, hist_e, rows, window: int, cfg: RolloutConfig) -> bool:
+    """No progress over the window: the TCP barely moved and no controller's error shrank noticeably."""
+    if float(np.linalg.norm(hist_p[-1] - hist_p[-1 - window])) >= cfg.stall_motion:
+        return False
+    for k, r in enumerate(rows):
+        before, now = hist_e[-1 - window][k], hist_e[-1][k]
+        if before - now > max(cfg.stall_progress * before, _ABS_PROGRESS.get(r.unit, 1e-4)):
+            return False
+    return True
 
 
 def _stall_reason(robot: RobotModel, q, controllers, rows, stall_time: float) -> tuple[str, str]:

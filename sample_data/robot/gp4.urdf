@@ -25,42 +25,42 @@
   <link name="link_1_s">
     <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="4"/><inertia ixx="0.004" ixy="0" ixz="0" iyy="0.004" iyz="0" izz="0.004"/></inertial>
     <visual><origin xyz="0 0 -0.07" rpy="0 0 0"/><geometry><box size="0.13 0.12 0.11"/></geometry><material name="blue"/></visual>
-    <visual><origin xyz="0 0 0" rpy="1.57079633 0 0"/><geometry><cylinder radius="0.06" length="0.15"/></geometry><material name="blue"/></visual>
+    <visual><origin xyz="0 0 0" rpy="1.5707963267949 0 0"/><geometry><cylinder radius="0.06" length="0.15"/></geometry><material name="blue"/></visual>
   </link>
-  <joint name="joint_1_s" type="revolute"><parent link="base_link"/><child link="link_1_s"/><origin xyz="0 0 0.33" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-2.96705973" upper="2.96705973" velocity="8.11578102" effort="100"/></joint>
+  <joint name="joint_1_s" type="revolute"><parent link="base_link"/><child link="link_1_s"/><origin xyz="0 0 0.33" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-2.96705972839036" upper="2.96705972839036" velocity="8.11578102177363" effort="100"/></joint>
   <link name="link_2_l">
     <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="3"/><inertia ixx="0.003" ixy="0" ixz="0" iyy="0.003" iyz="0" izz="0.003"/></inertial>
     <visual><origin xyz="0 0 0.13" rpy="0 0 0"/><geometry><box size="0.06 0.09 0.26"/></geometry><material name="blue"/></visual>
-    <visual><origin xyz="0 0 0.26" rpy="1.57079633 0 0"/><geometry><cylinder radius="0.05" length="0.13"/></geometry><material name="blue"/></visual>
+    <visual><origin xyz="0 0 0.26" rpy="1.5707963267949 0 0"/><geometry><cylinder radius="0.05" length="0.13"/></geometry><material name="blue"/></visual>
   </link>
-  <joint name="joint_2_l" type="revolute"><parent link="link_1_s"/><child link="link_2_l"/><origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/><limit lower="-1.91986218" upper="2.26892803" velocity="8.11578102" effort="100"/></joint>
+  <joint name="joint_2_l" type="revolute"><parent link="link_1_s"/><child link="link_2_l"/><origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/><limit lower="-1.91986217719376" upper="2.26892802759263" velocity="8.11578102177363" effort="100"/></joint>
   <link name="link_3_u">
     <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="2.5"/><inertia ixx="0.0025" ixy="0" ixz="0" iyy="0.0025" iyz="0" izz="0.0025"/></inertial>
-    <visual><origin xyz="0.05 0 0.015" rpy="0 1.57079633 0"/><geometry><cylinder radius="0.05" length="0.16"/></geometry><material name="blue"/></visual>
+    <visual><origin xyz="0.05 0 0.015" rpy="0 1.5707963267949 0"/><geometry><cylinder radius="0.05" length="0.16"/></geometry><material name="blue"/></visual>
   </link>
-  <joint name="joint_3_u" type="revolute"><parent link="link_2_l"/><child link="link_3_u"/><origin xyz="0 0 0.26" rpy="0 0 0"/><axis xyz="0 -1 0"/><limit lower="-1.13446401" upper="3.4906585" velocity="9.16297857" effort="100"/></joint>
+  <joint name="joint_3_u" type="revolute"><parent link="link_2_l"/><child link="link_3_u"/><origin xyz="0 0 0.26" rpy="0 0 0"/><axis xyz="0 -1 0"/><limit lower="-1.13446401379631" upper="3.49065850398866" velocity="9.16297857297023" effort="100"/></joint>
   <link name="link_4_r">
     <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="1.5"/><inertia ixx="0.0015" ixy="0" ixz="0" iyy="0.0015" iyz="0" izz="0.0015"/></inertial>
-    <visual><origin xyz="-0.1 0 0" rpy="0 1.57079633 0"/><geometry><cylinder radius="0.04" length="0.16"/></geometry><material name="light"/></visual>
+    <visual><origin xyz="-0.1 0 0" rpy="0 1.5707963267949 0"/><geometry><cylinder radius="0.04" length="0.16"/></geometry><material name="light"/></visual>
   </link>
-  <joint name="joint_4_r" type="revolute"><parent link="link_3_u"/><child link="link_4_r"/><origin xyz="0.29 0 0.015" rpy="0 0 0"/><axis xyz="-1 0 0"/><limit lower="-3.4906585" upper="3.4906585" velocity="9.86111027" effort="100"/></joint>
+  <joint name="joint_4_r" type="revolute"><parent link="link_3_u"/><child link="link_4_r"/><origin xyz="0.29 0 0.015" rpy="0 0 0"/><axis xyz="-1 0 0"/><limit lower="-3.49065850398866" upper="3.49065850398866" velocity="9.86111027376796" effort="100"/></joint>
   <link name="link_5_b">
     <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.8"/><inertia ixx="0.0008" ixy="0" ixz="0" iyy="0.0008" iyz="0" izz="0.0008"/></inertial>
-    <visual><origin xyz="0 0 0" rpy="1.57079633 0 0"/><geometry><cylinder radius="0.035" length="0.08"/></geometry><material name="blue"/></visual>
-    <visual><origin xyz="0.03 0 0" rpy="0 1.57079633 0"/><geometry><cylinder radius="0.03" length="0.06"/></geometry><material name="blue"/></visual>
+    <visual><origin xyz="0 0 0" rpy="1.5707963267949 0 0"/><geometry><cylinder radius="0.035" length="0.08"/></geometry><material name="blue"/></visual>
+    <visual><origin xyz="0.03 0 0" rpy="0 1.5707963267949 0"/><geometry><cylinder radius="0.03" length="0.06"/></geometry><material name="blue"/></visual>
   </link>
-  <joint name="joint_5_b" type="revolute"><parent link="link_4_r"/><child link="link_5_b"/><origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 -1 0"/><limit lower="-2.14675498" upper="2.14675498" velocity="9.86111027" effort="100"/></joint>
+  <joint name="joint_5_b" type="revolute"><parent link="link_4_r"/><child link="link_5_b"/><origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 -1 0"/><limit lower="-2.14675497995303" upper="2.14675497995303" velocity="9.86111027376796" effort="100"/></joint>
   <link name="link_6_t">
     <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.2"/><inertia ixx="0.0002" ixy="0" ixz="0" iyy="0.0002" iyz="0" izz="0.0002"/></inertial>
-    <visual><origin xyz="0.066 0 0" rpy="0 1.57079633 0"/><geometry><cylinder radius="0.03" length="0.012"/></geometry><material name="dark"/></visual>
+    <visual><origin xyz="0.066 0 0" rpy="0 1.5707963267949 0"/><geometry><cylinder radius="0.03" length="0.012"/></geometry><material name="dark"/></visual>
   </link>
-  <joint name="joint_6_t" type="revolute"><parent link="link_5_b"/><child link="link_6_t"/><origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="-1 0 0"/><limit lower="-7.9412481" upper="7.9412481" velocity="17.4532925" effort="100"/></joint>
+  <joint name="joint_6_t" type="revolute"><parent link="link_5_b"/><child link="link_6_t"/><origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="-1 0 0"/><limit lower="-7.9412480965742" upper="7.9412480965742" velocity="17.4532925199433" effort="100"/></joint>
   <link name="flange">
   </link>
   <joint name="joint_6_t-flange" type="fixed"><parent link="link_6_t"/><child link="flange"/><origin xyz="0.072 0 0" rpy="0 0 0"/></joint>
   <link name="tool0">
   </link>
-  <joint name="flange-tool0" type="fixed"><parent link="flange"/><child link="tool0"/><origin xyz="0 0 0" rpy="3.14159265 -1.57079633 0"/></joint>
+  <joint name="flange-tool0" type="fixed"><parent link="flange"/><child link="tool0"/><origin xyz="0 0 0" rpy="3.14159265358979 -1.5707963267949 0"/></joint>
   <link name="hande_coupler">
     <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.1"/><inertia ixx="0.0001" ixy="0" ixz="0" iyy="0.0001" iyz="0" izz="0.0001"/></inertial>
     <visual><origin xyz="0 0 0.0055" rpy="0 0 0"/><geometry><cylinder radius="0.0375" length="0.011"/></geometry><material name="dark"/></visual>
@@ -89,7 +89,7 @@
     <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.06"/><inertia ixx="6e-05" ixy="0" ixz="0" iyy="6e-05" iyz="0" izz="6e-05"/></inertial>
     <visual><origin xyz="0 0 -0.0115" rpy="0 0 0"/><geometry><box size="0.042 0.042 0.023"/></geometry><material name="dark"/></visual>
   </link>
-  <joint name="tool0-camera_link" type="fixed"><parent link="tool0"/><child link="camera_link"/><origin xyz="-0.065 0 0.06" rpy="0.261799388 0 1.57079633"/></joint>
+  <joint name="tool0-camera_link" type="fixed"><parent link="tool0"/><child link="camera_link"/><origin xyz="-0.065 0 0.06" rpy="0.261799387799149 0 1.5707963267949"/></joint>
   <link name="camera_color_optical_frame">
   </link>
   <joint name="camera_link-optical" type="fixed"><parent link="camera_link"/><child link="camera_color_optical_frame"/><origin xyz="0 0 0" rpy="0 0 0"/></joint>

@@ -226,6 +226,7 @@ class ClientSession:
         self.trajectory: Any = None
         self.urdf_view: Any = None
         self._play_thread: threading.Thread | None = None
+        self.preview_handles: dict[str, Any] = {}
         self.last_heatmap_ms: float | None = None
         self.heat_count = 0
         self._build_gui()
@@ -357,8 +358,8 @@ class ClientSession:
         self.status_md.content = f"**Active backbone:** `{name}`"
         if name == "geometry":
             self.banner_md.content = (
-                "> ⚠️ **Geometry fallback in use**: matching uses the weights-free `geometry` backbone. "
-                f"{why if self.state.heatmap.backbone == 'auto' else ''}"
+                "> **Geometry fallback in use**: no foundation-model weights found, so matching uses the "
+                "weights-free `geometry` backbone (see `gta weights status`)."
             )
         else:
             self.banner_md.content = ""
@@ -406,8 +407,8 @@ class ClientSession:
         span = float(np.max(hi - lo)) + 0.25
         # Position first: viser's position setter also translates look_at.
         self.client.camera.up_direction = (0.0, 0.0, 1.0)
-        self.client.camera.position = (float(c[0]) + 1.1 * span, float(c[1]) - 0.25 * span, 1.2 * span)
-        self.client.camera.look_at = (float(c[0]) + 0.1 * span, float(c[1]) - 0.25 * span, 0.0)
+        self.client.camera.position = (float(c[0]) + 0.8 * span, float(c[1]) + 0.3 * span, 0.85 * span)
+        self.client.camera.look_at = (float(c[0]) + 0.1 * span, float(c[1]) + 0.3 * span, 0.0)
 
     def _pick_reference(self) -> None:
         key = self.app.catalog.key_for_label(str(self.ref_dd.value))
@@ -656,7 +657,7 @@ class ClientSession:
         nxt = ann.next_required(required)
         lines = []
         for n in required:
-            mark = "✅" if n in ann.keypoints else ("➡️ **next**" if n == nxt else "⬜")
+            mark = "[x]" if n in ann.keypoints else ("**[next]**" if n == nxt else "[ ]")
             lines.append(f"- {mark} `{n}`")
         extra = [n for n in ann.keypoints if n not in required]
         self.required_md.content = (
@@ -768,7 +769,7 @@ class ClientSession:
                 position=tuple(res.point + [0, 0, 0.015]),
             )
         self.legend.content = legend_html(lo, hi)
-        conf = "⚠️ **low confidence**" if res.low_confidence else "ok"
+        conf = "**LOW CONFIDENCE**" if res.low_confidence else "ok"
         self.heat_md.content = (
             f"**{sel}** -> pixel [{res.pixel[0]:.0f}, {res.pixel[1]:.0f}]"
             + (f", point {np.round(res.point, 3).tolist()} m" if res.point is not None else "")
@@ -847,7 +848,7 @@ class ClientSession:
         )
         self.ground_md.content = (
             f"**Source:** {data.source}\n\n{legend}\n\n"
-            + (f"⚠️ **Low confidence:** {', '.join(low)}\n\n" if low else "")
+            + (f"**Low confidence:** {', '.join(low)}\n\n" if low else "")
             + data.table_markdown()
         )
         self._update_probe()
@@ -871,18 +872,146 @@ class ClientSession:
     def _rollout(self) -> None:
         self._ensure_robot()
         try:
-            from gta_core.robot.rollout import rollout  # noqa: F401
+            from gta_core.robot import rollout as rollout_mod
         except ImportError:
             self.steps_md.content = "_The rollout is not available yet (gta_core.robot.rollout)._"
             self.notify("Preview", "the robot rollout is not available yet; showing the GP4 at home", "yellow", 6)
             return
-        raise GTAError("rollout wiring pending")
+        if self.grounding is None:
+            self._ground()
+        assert self.grounding is not None
+        traj = None
+        raw = self.grounding.raw
+        if raw is not None:
+            try:
+                from gta_core.skills import tasks as tasks_mod
+
+                fn = getattr(tasks_mod, "rollout_task", None) or getattr(tasks_mod, "preview_task", None)
+                traj = fn(raw) if fn is not None else None
+            except ImportError:
+                traj = None
+        if traj is None:
+            traj = self._fallback_rollout(rollout_mod)
+        self.trajectory = traj
+        self._show_rollout(traj)
+
+    def _fallback_rollout(self, rollout_mod: Any) -> Any:
+        """Without task rollouts: move the TCP to 8 cm above the first grounded keypoint."""
+        from gta_core.skills.controllers import PosAlign
+
+        data = self.grounding
+        if data is None or not data.keypoints:
+            raise GTAError("nothing grounded to preview: ground the task (or annotate keypoints) first")
+        kp = data.keypoints[0]
+        obj = rollout_mod.RolloutObject("target", points={"kp": kp.point})
+        step = rollout_mod.RolloutStep(
+            f"approach {kp.name}", [PosAlign("gripper.tcp", "target.kp", theta=0.08, alpha="world.z")], timeout=6.0
+        )
+        self.notify("Preview", "task rollout unavailable: previewing an approach to the first keypoint", "yellow", 6)
+        return rollout_mod.rollout([step], [obj])
+
+    def _show_rollout(self, traj: Any) -> None:
+        t = np.asarray(traj.t, dtype=float)
+        self.time_sl.max = float(max(t[-1], 0.01))
+        self.time_sl.step = float(max(t[-1] / 200, 0.01))
+        lines = []
+        for st in traj.steps:
+            ok = "[ok]" if st.success else "[FAILED]"
+            lines.append(f"- {ok} **{st.name}**" + ("" if st.success else f": {st.reason}"))
+        failed = traj.failed_step() if callable(getattr(traj, "failed_step", None)) else None
+        if failed is not None:
+            self.notify("Step failed", f"{failed.name}: {failed.reason}", "red", None)
+        self.steps_md.content = "**Steps**\n\n" + "\n".join(lines) + f"\n\nduration {t[-1]:.2f} s, {len(t)} samples"
+        try:
+            import tempfile
+
+            from gta_core.robot.plot import plot_trajectory
+
+            with tempfile.TemporaryDirectory() as d:
+                png = plot_trajectory(traj, Path(d) / "plot.png", title="rollout")
+                import cv2
+
+                img = cv2.cvtColor(cv2.imread(str(png)), cv2.COLOR_BGR2RGB)
+            self.plot_img.image = img[::2, ::2]
+        except Exception as e:  # noqa: BLE001 - a plot failure must not hide the rollout
+            log.warning("plot failed: %s", e)
+        self._draw_tool_clouds()
+        self._show_time(0.0)
+        self.state.playing = True
+        self._start_player()
+
+    def _draw_tool_clouds(self) -> None:
+        """Grounded object clouds, each under its own node so it can follow the gripper."""
+        raw = self.grounding.raw if self.grounding else None
+        objects = getattr(raw, "objects", {}) or {}
+        for name, obj in objects.items() if isinstance(objects, dict) else []:
+            cloud = getattr(obj, "cloud", None)
+            if cloud is None or len(cloud) == 0:
+                continue
+            cols = getattr(obj, "colors", None)
+            cols = cols if cols is not None else np.full((len(cloud), 3), 200, np.uint8)
+            self.preview_handles[name] = self.client.scene.add_point_cloud(
+                f"/preview/{scene_views_safe(name)}",
+                np.asarray(cloud, np.float32),
+                np.asarray(cols, np.uint8),
+                point_size=0.003,
+            )
+
+    def _start_player(self) -> None:
+        if self._play_thread is not None and self._play_thread.is_alive():
+            return
+
+        def loop() -> None:
+            last = time.perf_counter()
+            while self.client.client_id in self.app.sessions and self.trajectory is not None:
+                time.sleep(1 / 30)
+                now = time.perf_counter()
+                if self.state.playing:
+                    t_end = float(self.trajectory.t[-1])
+                    t = self.state.preview_time + (now - last)
+                    if t > t_end:
+                        t = t_end
+                        self.state.playing = False
+                    self.guarded("Preview", self._show_time, t)
+                    self.time_sl.value = round(t, 3)
+                last = now
+
+        self._play_thread = threading.Thread(target=loop, daemon=True, name=f"gta-play-{self.client.client_id}")
+        self._play_thread.start()
 
     def _toggle_play(self) -> None:
+        if self.trajectory is None:
+            raise GTAError("run the rollout first")
+        if not self.state.playing and self.state.preview_time >= float(self.trajectory.t[-1]) - 1e-6:
+            self.state.preview_time = 0.0
         self.state.playing = not self.state.playing
+        self._start_player()
 
     def _show_time(self, t: float) -> None:
-        self.state.preview_time = t
+        self.state.preview_time = float(t)
+        traj = self.trajectory
+        if traj is None or self.urdf_view is None:
+            return
+        ts = np.asarray(traj.t, dtype=float)
+        i = int(np.clip(np.searchsorted(ts, t), 0, len(ts) - 1))
+        names = list(self.urdf_view.get_actuated_joint_names())
+        cfg = np.zeros(len(names))
+        for j, jn in enumerate(traj.joint_names):
+            if jn in names:
+                cfg[names.index(jn)] = traj.q[i, j]
+        grip = getattr(traj, "gripper", None)
+        for k, jn in enumerate(names):
+            if "finger" in jn and grip is not None:
+                cfg[k] = float(grip[i])
+        self.urdf_view.update_cfg(cfg)
+        for name, poses in (getattr(traj, "objects", {}) or {}).items():
+            h = self.preview_handles.get(name)
+            if h is not None:
+                T = np.asarray(poses[i])
+                h.wxyz = scene_views.rot_to_wxyz(T[:3, :3])
+                h.position = tuple(float(x) for x in T[:3, 3])
+        self.preview_frames = getattr(self, "preview_frames", 0) + 1
+        self._update_probe()
 
     # ------------------------------------------------------------------ test hooks
 
@@ -901,6 +1030,9 @@ class ClientSession:
             "heatmaps": self.heat_count,
             "heatmap_ms": self.last_heatmap_ms,
             "axes": len(self.grounding.axes) if self.grounding else 0,
+            "preview_time": self.state.preview_time,
+            "preview_frames": getattr(self, "preview_frames", 0),
+            "playing": self.state.playing,
         }
         if self.ref and self.ref.cloud is not None:
             pts = self.ref.cloud.points + self.ref_offset

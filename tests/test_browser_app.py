@@ -1,0 +1,208 @@
+"""Real-browser tests: headless Debian Chromium (Playwright) against a running `gta app`.
+
+One app process and one page are shared by the tests of this module, which run in
+order: render -> click a keypoint -> heatmap -> grounding -> preview. Screenshots go
+to test-artifacts/. Clicks go through the canvas at the screen position of a
+reference-cloud point; the app publishes that position (computed from the client's
+camera) only when started with GTA_APP_TEST_HOOKS=1.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import ROOT
+from tests.test_app_util import make_frame_dir
+
+pytestmark = pytest.mark.browser
+
+CHROMIUM = "/usr/bin/chromium"
+ARTIFACTS = ROOT / "test-artifacts"
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _wait_port(port: int, proc: subprocess.Popen, timeout: float = 60.0) -> None:
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if proc.poll() is not None:
+            raise RuntimeError(f"gta app exited early with code {proc.returncode}")
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.3)
+    raise TimeoutError(f"gta app did not listen on port {port}")
+
+
+@pytest.fixture(scope="module")
+def app_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    if not Path(CHROMIUM).exists():
+        pytest.skip("Debian chromium is not installed")
+    pytest.importorskip("playwright")
+    tmp = tmp_path_factory.mktemp("app")
+    ref = make_frame_dir(tmp / "ref", centre=(0.40, 0.18), seed=0)
+    tgt = make_frame_dir(tmp / "tgt", centre=(0.42, 0.16), yaw=0.5, seed=1)
+    port = _free_port()
+    env = dict(os.environ, GTA_APP_TEST_HOOKS="1", GTA_APP_MAX_POINTS="8000", PYTHONUNBUFFERED="1")
+    gta = shutil.which("gta") or str(Path(sys.executable).parent / "gta")
+    log = open(tmp / "app.log", "w")  # noqa: SIM115 - closed below
+    proc = subprocess.Popen(
+        [
+            gta,
+            "app",
+            "--port",
+            str(port),
+            "--reference",
+            str(ref),
+            "--target",
+            str(tgt),
+            "--workspace",
+            str(tmp / "ws"),
+        ],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        env=env,
+        cwd=ROOT,
+    )
+    try:
+        _wait_port(port, proc)
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        log.close()
+        ARTIFACTS.mkdir(exist_ok=True)
+        shutil.copy(tmp / "app.log", ARTIFACTS / "browser-app.log")
+
+
+@pytest.fixture(scope="module")
+def page(app_url: str, tmp_path_factory: pytest.TempPathFactory):
+    from playwright.sync_api import sync_playwright
+
+    ARTIFACTS.mkdir(exist_ok=True)
+    profile = tmp_path_factory.mktemp("chromium-profile")
+    with sync_playwright() as p:
+        ctx = p.chromium.launch_persistent_context(
+            str(profile),
+            executable_path=CHROMIUM,
+            headless=True,
+            args=FLAGS,
+            viewport={"width": 1280, "height": 800},
+        )
+        pg = ctx.new_page()
+        pg.goto(app_url)
+        yield pg
+        ctx.close()
+
+
+def probe(pg, key: str | None = None, timeout: float = 30.0, until=None) -> dict:
+    """The app's test probe (JSON in a markdown element); waits until ``until(probe)`` holds."""
+    t0 = time.time()
+    last: dict = {}
+    while time.time() - t0 < timeout:
+        loc = pg.get_by_text("PROBE ", exact=False)
+        if loc.count():
+            try:
+                last = json.loads(loc.first.inner_text().split("PROBE ", 1)[1])
+            except (ValueError, IndexError):
+                last = {}
+            if (key is None or last.get(key) is not None) and (until is None or until(last)):
+                return last
+        time.sleep(0.25)
+    raise AssertionError(f"probe condition not met in {timeout}s; last probe: {last}")
+
+
+def shot(pg, name: str) -> Path:
+    path = ARTIFACTS / f"{name}.png"
+    pg.screenshot(path=str(path))
+    return path
+
+
+def click_tab(pg, name: str) -> None:
+    pg.get_by_role("tab", name=name).click()
+    time.sleep(0.3)
+
+
+def test_page_renders(page) -> None:
+    page.wait_for_selector("canvas", timeout=30_000)
+    p = probe(page, "ref_screen")
+    assert page.get_by_text("Active backbone").count() == 1
+    assert 0 < p["ref_screen"][0] < 1 and 0 < p["ref_screen"][1] < 1
+    time.sleep(1.5)
+    assert shot(page, "01-render").stat().st_size > 10_000
+
+
+def test_click_on_reference_cloud_adds_keypoint(page) -> None:
+    p = probe(page, "ref_screen")
+    box = page.locator("canvas").first.bounding_box()
+    assert box is not None
+    x = box["x"] + p["ref_screen"][0] * box["width"]
+    y = box["y"] + p["ref_screen"][1] * box["height"]
+    page.mouse.click(x, y)
+    p = probe(page, until=lambda d: len(d.get("keypoints", [])) >= 1)
+    assert p["keypoints"][0] in ("kp1", "handle")
+    click_tab(page, "Annotate")
+    shot(page, "02-keypoint")
+
+
+def test_heatmap_appears_on_target(page) -> None:
+    p = probe(page, until=lambda d: d.get("heatmaps", 0) >= 1, timeout=90)
+    assert p["heatmap_ms"] is not None and p["heatmap_ms"] < 1000
+    click_tab(page, "Heatmap")
+    assert page.get_by_text("peak cosine", exact=False).count() >= 1
+    time.sleep(1.0)
+    shot(page, "03-heatmap")
+
+
+def test_grounded_axes_show(page) -> None:
+    click_tab(page, "Annotate")
+    page.get_by_role("button", name="Load the reference's keypoints").click()
+    probe(page, until=lambda d: len(d.get("keypoints", [])) >= 3)
+    click_tab(page, "Grounding")
+    page.get_by_role("button", name="Ground task on the targets").click()
+    p = probe(page, until=lambda d: d.get("axes", 0) >= 1, timeout=90)
+    assert p["axes"] >= 1
+    assert page.get_by_text("Source:", exact=False).count() >= 1
+    time.sleep(1.0)
+    shot(page, "04-grounding")
+
+
+def test_preview_plays(page) -> None:
+    click_tab(page, "Preview")
+    page.get_by_role("button", name="Run rollout").click()
+    p1 = probe(page, until=lambda d: d.get("preview_frames", 0) >= 2, timeout=120)
+    p2 = probe(page, until=lambda d: d.get("preview_frames", 0) > p1["preview_frames"] + 3, timeout=30)
+    assert p2["preview_time"] >= p1["preview_time"]
+    assert page.get_by_text("Steps", exact=False).count() >= 1
+    time.sleep(1.0)
+    shot(page, "05-preview")

@@ -327,8 +327,34 @@ def _load_error(what: str, path: Path, e: Exception) -> WeightsNotFoundError:
     )
 
 
+#: loaded models, so that building a backbone twice (the app switching back and forth) loads once
+_LOADED: dict[tuple[str, str, str, str], Any] = {}
+MAX_LOADED = 4
+
+
+def _memo(kind: str, path: Path, device: str, dtype: Any, load: Any) -> Any:
+    key = (kind, str(Path(path).resolve()), str(device), str(dtype))
+    if key not in _LOADED:
+        while len(_LOADED) >= MAX_LOADED:
+            _LOADED.pop(next(iter(_LOADED)))
+        _LOADED[key] = load()
+    return _LOADED[key]
+
+
+def clear_loaded() -> None:
+    """Forget every loaded model (frees their memory once no backbone holds them)."""
+    _LOADED.clear()
+
+
 def load_dinov2(path: Path, device: str = "cpu", dtype: Any = None) -> Any:
-    """A DINOv2 model (transformers ``AutoModel``: ``Dinov2Model`` or ``Dinov2WithRegistersModel``), in eval mode."""
+    """A DINOv2 model (transformers ``AutoModel``: ``Dinov2Model`` or ``Dinov2WithRegistersModel``), in eval mode.
+
+    Loaded once per (folder, device, dtype) in this process.
+    """
+    return _memo("dinov2", path, device, dtype, lambda: _load_dinov2(path, device, dtype))
+
+
+def _load_dinov2(path: Path, device: str, dtype: Any) -> Any:
     from transformers import AutoModel
 
     try:
@@ -351,7 +377,14 @@ class SDComponents:
 
 
 def load_sd(path: Path, device: str = "cpu", dtype: Any = None) -> SDComponents:
-    """UNet, VAE, CLIP text encoder, tokenizer and a DDPM scheduler from a diffusers folder layout."""
+    """UNet, VAE, CLIP text encoder, tokenizer and a DDPM scheduler from a diffusers folder layout.
+
+    Loaded once per (folder, device, dtype) in this process.
+    """
+    return _memo("sd", path, device, dtype, lambda: _load_sd(path, device, dtype))
+
+
+def _load_sd(path: Path, device: str, dtype: Any) -> SDComponents:
     from diffusers import AutoencoderKL, DDPMScheduler, UNet2DConditionModel
     from transformers import CLIPTextModel, CLIPTokenizer
 

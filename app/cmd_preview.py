@@ -1,15 +1,125 @@
-"""`gta preview`: not implemented yet."""
+"""`gta preview`: ground a task on its target frames and roll it out on the GP4.
+
+Usage::
+
+    gta preview --task sample_data/tasks/scraping.yaml --out out/scraping
+    gta preview --task T.yaml --target spatula=DIR --target pan=DIR2 --out OUT
+    gta preview --task T.yaml --target DIR1 DIR2 --out OUT     # positional: in the task's object order
+
+Writes ``OUT/grounding.json`` (the grounded task), ``OUT/trajectory.json`` (joints,
+gripper, carried-object poses, per-step controller errors and forces) and
+``OUT/trajectory.png``, and prints a step summary.
+
+Exit codes: 0 when every step succeeds; 1 when a step fails (the files are still
+written, and the failed step and its reason are printed); 2 on bad input (one
+``error:`` line).
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
+import time
+from pathlib import Path
 
-from gta_core.errors import GTAError
+from gta_core.errors import GTAError, SchemaError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("rest", nargs=argparse.REMAINDER)
+    p.add_argument("--task", required=True, help="task YAML (e.g. sample_data/tasks/scraping.yaml)")
+    p.add_argument(
+        "--target",
+        action="extend",
+        nargs="+",
+        default=[],
+        metavar="[OBJECT=]DIR",
+        help="target frame per object: OBJECT=DIR, or bare DIRs in the task's object order (default: the task's own)",
+    )
+    p.add_argument(
+        "--backbone", default="auto", help="feature backbone: auto|geometry|dinov2|sd|sd-dino (default auto)"
+    )
+    p.add_argument("--solver", default="daqp", help="QP solver: daqp (default), proxqp, osqp, quadprog")
+    p.add_argument("--mode", default="strict", choices=["strict", "weighted"], help="priority mode (default strict)")
+    p.add_argument("--dt", type=float, default=0.01, help="control period in seconds (default 0.01)")
+    p.add_argument("--out", required=True, help="output folder")
+
+
+def parse_targets(values: list[str], object_names: list[str], where: str) -> dict[str, str]:
+    """``{object: dir}`` from ``OBJECT=DIR`` items or bare DIRs in object order (not both for one object)."""
+    out: dict[str, str] = {}
+    bare = [v for v in values if "=" not in v]
+    named = [v for v in values if "=" in v]
+    if len(bare) > len(object_names):
+        raise SchemaError(
+            f"--target: {len(bare)} bare target folders but {where} has {len(object_names)} objects "
+            f"({', '.join(object_names)}); use OBJECT=DIR"
+        )
+    for name, d in zip(object_names, bare, strict=False):
+        out[name] = d
+    for v in named:
+        name, d = v.split("=", 1)
+        if name not in object_names:
+            raise SchemaError(f"--target {v}: unknown object '{name}'; {where} has {', '.join(object_names)}")
+        if name in out:
+            raise SchemaError(f"--target: object '{name}' given twice")
+        out[name] = d
+    for name, d in out.items():
+        if not Path(d).is_dir():
+            raise SchemaError(f"--target {name}={d}: not a folder")
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
-    raise GTAError("gta preview: not yet implemented")
+    from gta_core.io import write_json
+    from gta_core.robot.plot import plot_trajectory
+    from gta_core.robot.qp import QPConfig
+    from gta_core.robot.rollout import RolloutConfig, rollout_task
+    from gta_core.skills.tasks import ground_task, load_task
+
+    if not (args.dt > 0 and args.dt <= 0.1):
+        raise GTAError(f"--dt {args.dt}: expected a control period in (0, 0.1] seconds")
+    task_path = Path(args.task)
+    if not task_path.is_file():
+        raise GTAError(f"--task {task_path}: file not found")
+    lifted = load_task(task_path)
+    targets = parse_targets(list(args.target), list(lifted.objects), str(task_path))
+    cfg = RolloutConfig(dt=args.dt, qp=QPConfig(solver=args.solver, mode=args.mode))
+    out = Path(args.out)
+
+    t0 = time.perf_counter()
+    grounded = ground_task(lifted, targets, backbone=args.backbone, progress=False)
+    t_ground = time.perf_counter() - t0
+    write_json(out / "grounding.json", grounded.to_json())
+    if getattr(grounded, "backbone_reason", ""):
+        print(f"backbone: {grounded.backbone} ({grounded.backbone_reason})")
+    for w in grounded.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+
+    t1 = time.perf_counter()
+    traj = rollout_task(grounded, config=cfg)
+    t_roll = time.perf_counter() - t1
+    traj.save(out / "trajectory.json")
+    plot_trajectory(traj, out / "trajectory.png", title=f"{lifted.name}: {args.mode} / {args.solver}")
+
+    print(
+        f"task {lifted.name}: {len(traj.steps)}/{len(grounded.steps)} steps run, dt {args.dt:g} s, {args.mode}/{args.solver}"
+    )
+    for s in traj.steps:
+        dur = float(traj.t[s.end] - traj.t[s.start])
+        errs = ", ".join(f"{c['type']} {c['final_error']:.3g} {c['unit']}" for c in s.controllers)
+        force = f", force hold {s.force_hold_error:.1%} of {s.force_target:g} N" if s.force_target else ""
+        print(f"  [{'ok' if s.success else 'FAIL'}] {s.name} ({dur:.2f} s): {errs}{force}")
+    rep = traj.limit_report()
+    qp_ms = sum(s.qp_time_ms for s in traj.steps) / max(len(traj.steps), 1)
+    print(
+        f"limits: max |qd|/v_max {rep['max_velocity_ratio']:.2f}, position overshoot {rep['max_position_overshoot_rad']:.1e} rad; "
+        f"QP {qp_ms:.3f} ms/step; grounding {t_ground:.1f} s, rollout {t_roll:.1f} s"
+    )
+    print(f"wrote {out / 'grounding.json'}, {out / 'trajectory.json'}, {out / 'trajectory.png'}")
+    failed = traj.failed_step
+    if failed is not None or len(traj.steps) < len(grounded.steps):
+        name = failed.name if failed else "?"
+        reason = failed.reason if failed else "not run"
+        print(f"step '{name}' failed: {reason}", file=sys.stderr)
+        return 1
+    return 0

@@ -23,7 +23,7 @@ finger direction), ``"gripper.z"`` (the approach axis), ``"world.x|y|z"``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -70,6 +70,7 @@ class RolloutStep:
         contact: the surface the tool touches in this step, or None.
         timeout: s.
         hold: s to keep running after convergence (e.g. to show a force held).
+        done: the step's termination test; default: every controller is ``done``.
     """
 
     name: str
@@ -79,6 +80,12 @@ class RolloutStep:
     contact: ContactSpec | None = None
     timeout: float = 20.0
     hold: float = 0.0
+    done: Callable[[WorldState], bool] | None = None
+
+    def finished(self, state: WorldState) -> bool:
+        if self.done is not None:
+            return bool(self.done(state))
+        return all(c.done(state) for c in self.controllers)
 
 
 @dataclass
@@ -210,7 +217,8 @@ class Trajectory:
 class _Scene:
     """Mutable world during a rollout: objects, what is held, the gripper opening."""
 
-    def __init__(self, objects: Sequence[RolloutObject]) -> None:
+    def __init__(self, objects: Sequence[RolloutObject], world_axes: dict[str, np.ndarray]) -> None:
+        self.world_axes = {**WORLD_AXES, **world_axes}
         self.objects = {o.name: o for o in objects}
         self.pose = {o.name: np.eye(4) for o in objects}  # T_world_object (world = as grounded)
         self.held: str | None = None
@@ -223,7 +231,7 @@ class _Scene:
 
     def state(self, T_world_tcp: np.ndarray, force: np.ndarray, t: float) -> WorldState:
         points: dict[str, np.ndarray] = {"gripper.tcp": T_world_tcp[:3, 3].copy()}
-        axes: dict[str, np.ndarray] = dict(WORLD_AXES)
+        axes: dict[str, np.ndarray] = dict(self.world_axes)
         for i, a in enumerate("xyz"):
             axes[f"gripper.{a}"] = T_world_tcp[:3, i].copy()
         for name, obj in self.objects.items():
@@ -309,6 +317,7 @@ def rollout(
     q0: np.ndarray | None = None,
     config: RolloutConfig | None = None,
     raise_on_failure: bool = False,
+    world_axes: dict[str, np.ndarray] | None = None,
 ) -> Trajectory:
     """Execute ``steps`` from ``q0`` (default: the home posture) and record the trajectory.
 
@@ -325,7 +334,7 @@ def rollout(
     q = robot.check_q(robot.q_home if q0 is None else q0).copy()
     if not robot.within_limits(q):
         raise RobotError(f"rollout: start configuration {q.tolist()} is outside the joint limits")
-    scene = _Scene(objects)
+    scene = _Scene(objects, world_axes or {})
     rec = _Recorder(robot, scene)
     T = robot.fk(q)
     rec.add(0.0, q, T, 0.0)
@@ -362,7 +371,7 @@ def rollout(
             rows = [c.rows(state, dt) for c in step.controllers]
             last_rows = rows
             fmeas = _measured_force(fctl, state) if fctl is not None else 0.0
-            if all(c.done(state) for c in step.controllers):
+            if step.finished(state):
                 done_since = t_step if done_since is None else done_since
                 if t_step - done_since >= step.hold - 1e-9:
                     success = True
@@ -536,3 +545,54 @@ def _stall_reason(robot: RobotModel, q, controllers, rows, stall_time: float) ->
     if s[-1] < 0.02:
         return msg + "; the arm is at a singularity (fully stretched?): target unreachable", "UnreachableTargetError"
     return msg, "StepFailedError"
+
+
+def from_grounded(task: Any) -> tuple[list[RolloutStep], list[RolloutObject]]:
+    """Rollout steps and objects from a :class:`gta_core.skills.grounded.GroundedTask`.
+
+    Each step keeps the grounded step's own termination (``GroundedStep.done``) and timeout; its grasp
+    (``{"object", ...}``), release, and contact (``{"tool_point", "point", "normal", "stiffness", "damping"}``)
+    become the rollout's gripper action and spring.
+    """
+    objects = []
+    for name, obj in task.objects.items():
+        cloud = np.asarray(obj.cloud, dtype=np.float64).reshape(-1, 3) if len(obj.cloud) else None
+        objects.append(
+            RolloutObject(
+                name,
+                {k: np.asarray(kp.point, dtype=np.float64) for k, kp in obj.keypoints.items()},
+                {k: np.asarray(a.vector, dtype=np.float64) for k, a in obj.axes.items()},
+                cloud,
+            )
+        )
+    steps = []
+    for gs in task.steps:
+        contact = None
+        if gs.contact:
+            c = gs.contact
+            contact = ContactSpec(
+                str(c["tool_point"]),
+                np.asarray(c.get("point", c.get("surface_point")), dtype=np.float64),
+                np.asarray(c.get("normal", c.get("surface_normal")), dtype=np.float64),
+                float(c.get("stiffness", 2000.0)),
+                float(c.get("damping", 20.0)),
+            )
+        steps.append(
+            RolloutStep(
+                name=gs.name,
+                controllers=list(gs.controllers),
+                grasp=(gs.grasp or {}).get("object") if gs.grasp else None,
+                release=bool(gs.release),
+                contact=contact,
+                timeout=float(gs.timeout),
+                done=gs.done,
+            )
+        )
+    return steps, objects
+
+
+def rollout_task(task: Any, config: RolloutConfig | None = None, robot: RobotModel | None = None) -> Trajectory:
+    """Roll a grounded task out from the home posture (see :func:`rollout`); world axes come with it."""
+    steps, objects = from_grounded(task)
+    extra = {k: np.asarray(a.vector, dtype=np.float64) for k, a in getattr(task, "world_axes", {}).items()}
+    return rollout(steps, objects, robot=robot, config=config, world_axes=extra)

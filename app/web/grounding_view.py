@@ -99,6 +99,8 @@ def from_transfer(matches: dict[str, Any], axis_pairs: list[tuple[str, str]] | N
 
 
 def _kind_of_controller(c: Any) -> str:
+    if hasattr(c, "translational"):
+        return "translational" if c.translational else "rotational"
     kind = str(getattr(c, "kind", "") or getattr(c, "space", "") or "").lower()
     cname = type(c).__name__.lower()
     if "rot" in kind or "axisalign" in cname:
@@ -145,13 +147,13 @@ def from_grounded_task(gt: Any) -> GroundingViewData:
                 )[:200]
             for attr in ("axis", "a1", "a2", "alpha"):
                 ax = getattr(c, attr, None)
-                aname = getattr(ax, "name", None)
+                aname = ax if isinstance(ax, str) else getattr(ax, "name", None)
                 if aname and aname in by_name:
                     by_name[aname].kind = kind
                     by_name[aname].controller = cname
             data.rows.append({"step": str(sname), "controller": cname, "kind": kind, "grounded": str(desc)})
     summary = getattr(gt, "summary", None)
-    if not data.rows and summary:
+    if summary:
         rows = summary() if callable(summary) else summary
-        data.rows = [{k: str(v) for k, v in dict(r).items()} for r in rows]
+        data.rows = [{k: "" if v is None else str(v) for k, v in dict(r).items()} for r in rows]
     return data

@@ -790,7 +790,12 @@ class ClientSession:
             try:
                 from gta_core.skills.tasks import ground_task
 
-                data = from_grounded_task(ground_task(app.task, None, hs.backbone))
+                gt = ground_task(
+                    app.task, None, hs.backbone, progress=False, estimator=hs.estimator, temperature=hs.temperature
+                )
+                data = from_grounded_task(gt)
+                for w in getattr(gt, "warnings", []) or []:
+                    self.notify("Grounding warning", str(w), "yellow", 10)
             except ImportError:
                 data = None
         if data is None:
@@ -882,14 +887,8 @@ class ClientSession:
         assert self.grounding is not None
         traj = None
         raw = self.grounding.raw
-        if raw is not None:
-            try:
-                from gta_core.skills import tasks as tasks_mod
-
-                fn = getattr(tasks_mod, "rollout_task", None) or getattr(tasks_mod, "preview_task", None)
-                traj = fn(raw) if fn is not None else None
-            except ImportError:
-                traj = None
+        if raw is not None and hasattr(rollout_mod, "rollout_task"):
+            traj = rollout_mod.rollout_task(raw)
         if traj is None:
             traj = self._fallback_rollout(rollout_mod)
         self.trajectory = traj

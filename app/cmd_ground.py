@@ -129,34 +129,56 @@ def _print_table(kps: dict[str, dict[str, Any]], backbone: str, estimator: str) 
 
 def _run_task(args: argparse.Namespace) -> int:
     try:
-        from gta_core.skills import tasks as task_mod
+        from gta_core.skills.tasks import ground_task, load_task
     except ImportError:
         raise _fail("--task is not available yet (gta_core.skills.tasks is missing)") from None
-    if not (hasattr(task_mod, "load_task") and hasattr(task_mod, "ground_task")):
-        raise _fail("--task is not available yet (gta_core.skills.tasks has no load_task/ground_task)")
+    from app.cmd_preview import parse_targets
+
     if args.reference or args.keypoints:
         raise _fail("--task brings its own references; drop --reference/--keypoints")
-    task = task_mod.load_task(Path(args.task))
-    targets = args.target or None
-    grounded = task_mod.ground_task(task, targets=targets, backbone=args.backbone)
-    doc = grounded.to_json()
-    used = str(doc.get("backbone", args.backbone)) if isinstance(doc, dict) else args.backbone
-    reason = str(doc.get("backbone_reason", "")) if isinstance(doc, dict) else ""
-    _warn_fallback(args.backbone, used, reason)
-    if isinstance(doc, dict):
-        doc.setdefault("task", args.task)
-        doc.setdefault("estimator", args.estimator)
-        kps = doc.get("keypoints")
-        if isinstance(kps, dict) and all(isinstance(v, dict) and "pixel" in v and "point" in v for v in kps.values()):
-            _print_table(
-                {k: {"score": 1.0, "low_confidence": False, **v} for k, v in kps.items()}, used, args.estimator
-            )
-        axes = doc.get("axes")
-        if isinstance(axes, dict):
-            for name, ax in axes.items():
-                vec = ax.get("vector") if isinstance(ax, dict) else ax
-                prov = ax.get("provenance", "") if isinstance(ax, dict) else ""
-                print(f"axis {name:<24} {vec}  {prov}")
+    task = load_task(Path(args.task))
+    targets = parse_targets(list(args.target or []), list(task.objects), str(args.task))
+    grounded = ground_task(
+        task,
+        targets=targets or None,
+        backbone=args.backbone,
+        progress=False,
+        estimator=args.estimator,
+        temperature=args.temperature,
+        window=args.window,
+    )
+    _warn_fallback(args.backbone, grounded.backbone, grounded.backbone_reason)
+    full = grounded.to_json()
+    keypoints: dict[str, Any] = {}
+    axes: dict[str, Any] = {}
+    frames: dict[str, Any] = {}
+    for oname, obj in full["objects"].items():
+        frames[oname] = obj.get("frame_path") or obj.get("frame")
+        for kn, kp in obj["keypoints"].items():
+            keypoints[f"{oname}.{kn}"] = {k: v for k, v in kp.items() if k != "name"}
+        for an, ax in obj["axes"].items():
+            axes[an if "." in an else f"{oname}.{an}"] = ax
+    for an, ax in full.get("world_axes", {}).items():
+        axes.setdefault(an, ax)
+    doc: dict[str, Any] = {
+        "keypoints": keypoints,
+        "axes": axes,
+        "steps": full["steps"],
+        "warnings": full.get("warnings", []),
+        "backbone": grounded.backbone,
+        "backbone_reason": grounded.backbone_reason,
+        "estimator": args.estimator,
+        "temperature": args.temperature,
+        "task": args.task,
+        "targets": frames,
+    }
+    _print_table(keypoints, grounded.backbone, args.estimator)
+    for name, ax in axes.items():
+        vec = ", ".join(f"{x:+.3f}" for x in ax["vector"])
+        print(f"axis {name:<28} [{vec}]  {ax.get('provenance', '')}")
+    print(grounded.summary_text())
+    for w in doc["warnings"]:
+        sys.stderr.write(f"warning: {w}\n")
     if args.out:
         from gta_core.io import write_json
 

@@ -166,3 +166,64 @@ def test_ground_two_references(pair, capsys):
     assert isinstance(doc["reference"], list) and len(doc["reference"]) == 2
     tip = doc["keypoints"]["tip"]
     assert abs(tip["pixel"][0] - 48) <= 4 and abs(tip["pixel"][1] - 36) <= 4
+
+
+TASK = """
+name: mini
+objects:
+  spatula:
+    class: spatula
+    role: tool
+    reference: {frame: spat_ref, keypoints: spat_kp.json}
+    target: spat_tgt
+  pan:
+    class: pan
+    role: target
+    reference: {frame: pan_ref, keypoints: pan_kp.json}
+    target: pan_tgt
+axes:
+  spatula.tip_dir: {from_keypoints: [neck, tip]}
+  pan.surface_normal: {normal_at: center, radius: 0.03}
+steps:
+  - name: grasp
+    controllers:
+      - AxisAlign: {a1: gripper.z, a2: world.down}
+      - PosAlign: {g1: gripper.tcp, g2: spatula.handle}
+    grasp: {object: spatula, at: handle}
+"""
+
+GREEN = (0, 255, 0)
+
+
+def test_ground_task_writes_axes_and_controllers(pair, capsys):
+    tmp = pair["tmp"]
+    _scene(tmp, "spat_ref", {RED: (12, 12), BLUE: (30, 24), GREEN: (50, 36)})
+    _scene(tmp, "spat_tgt", {RED: (52, 10), BLUE: (34, 24), GREEN: (12, 38)})
+    save_keypoints(tmp / "spat_kp.json", {"handle": [12.0, 12.0], "neck": [30.0, 24.0], "tip": [50.0, 36.0]})
+    _scene(tmp, "pan_ref", {RED: (20, 20), BLUE: (44, 30)})
+    _scene(tmp, "pan_tgt", {RED: (40, 28), BLUE: (16, 12)})
+    save_keypoints(tmp / "pan_kp.json", {"center": [20.0, 20.0], "handle": [44.0, 30.0]})
+    (tmp / "task.yaml").write_text(TASK)
+    out = tmp / "task_g.json"
+    argv = ["ground", "--task", str(tmp / "task.yaml"), "--backbone", "geometry", "--estimator", "argmax"]
+    assert main([*argv, "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert set(doc["keypoints"]) == {"spatula.handle", "spatula.neck", "spatula.tip", "pan.center", "pan.handle"}
+    assert abs(doc["keypoints"]["pan.center"]["pixel"][0] - 40) <= 4
+    tip_dir = np.array(doc["axes"]["spatula.tip_dir"]["vector"])
+    # neck (34, 24) -> tip (12, 38) in the image; the camera looks down with x right, y flipped: world -x, -y.
+    assert tip_dir[0] < -0.5 and tip_dir[1] < 0 and abs(tip_dir[2]) < 1e-6
+    normal = doc["axes"]["pan.surface_normal"]
+    np.testing.assert_allclose(normal["vector"], [0, 0, 1], atol=1e-6)
+    assert normal["provenance"].startswith("normal@pan.center (PCA, r=0.03 m")
+    assert doc["steps"][0]["name"] == "grasp" and len(doc["steps"][0]["controllers"]) == 2
+    assert doc["backbone"] == "geometry" and doc["task"] == str(tmp / "task.yaml")
+    printed = capsys.readouterr().out
+    assert "AxisAlign" in printed and "spatula.tip_dir" in printed
+    # Targets by object name; an unknown object is one error line.
+    assert main([*argv, "--target", f"pan={tmp / 'pan_tgt'}"]) == 0
+    capsys.readouterr()
+    assert main([*argv, "--target", f"cup={tmp / 'pan_tgt'}"]) == 2
+    assert "unknown object 'cup'" in _err(capsys)
+    assert main([*argv, "--reference", str(pair["ref"])]) == 2
+    assert "brings its own references" in _err(capsys)

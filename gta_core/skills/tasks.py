@@ -530,6 +530,10 @@ def _parse_controller(
             v = _check_keypoint(cx, v, f"{pp}.{k}", objects, None)
         if k in moving:
             _check_moving(cx, v, f"{pp}.{k}", objects, held, point=True)
+        elif held is not None and _split(v)[0] == held:
+            raise cx.err(
+                f"{pp}.{k}", f"'{v}' is on the held tool '{held}', so the goal would move with it; use a target point"
+            )
         out[k] = v
     for k in cls.AXIS_PARAMS:
         if params.get(k) is None:
@@ -537,6 +541,10 @@ def _parse_controller(
         v = _check_axis(cx, params[k], f"{pp}.{k}", objects, axes, None, gripper=True)
         if k in moving:
             _check_moving(cx, v, f"{pp}.{k}", objects, held, point=False)
+        elif held is not None and _split(v)[0] == held and not (typ == "ForceAlign" and k == "a1"):
+            raise cx.err(
+                f"{pp}.{k}", f"'{v}' is on the held tool '{held}', so the goal would move with it; use a target axis"
+            )
         out[k] = v
     try:
         cls(**out)  # numbers, shapes and signs

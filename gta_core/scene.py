@@ -154,6 +154,8 @@ class Camera:
             raise FrameError(f"{where}: 'width' and 'height' must be integers")
         K = _as_matrix(data["K"], (3, 3), "K", where)
         try:
+            if isinstance(data["depth_scale"], bool):
+                raise TypeError("a boolean is not a scale")
             depth_scale = float(data["depth_scale"])
         except (TypeError, ValueError):
             raise FrameError(f"{where}: 'depth_scale' must be a number (metres per depth unit)") from None
@@ -351,7 +353,7 @@ def _decode_image(data: bytes, where: str) -> np.ndarray:
         raise FrameError(f"{where}: file is empty")
     buf = np.frombuffer(data, dtype=np.uint8)
     # Check the header size before decoding (decompression bombs).
-    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24:
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24 and data[12:16] == b"IHDR":
         w = int.from_bytes(data[16:20], "big")
         h = int.from_bytes(data[20:24], "big")
         if w * h > MAX_PIXELS:

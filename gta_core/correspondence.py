@@ -95,6 +95,8 @@ def reference_descriptors(fm: FeatureMap, pixels: np.ndarray, window: int = 3) -
     pts[..., 0] = np.clip(pts[..., 0], 0, w - 1)
     pts[..., 1] = np.clip(pts[..., 1], 0, h - 1)
     f = fm.sample(pts.reshape(-1, 2)).reshape(len(uv), window * window, fm.channels)
+    if not np.isfinite(f).all():
+        raise BackboneError(f"reference feature map from '{fm.backbone}' contains NaN or inf at the keypoints")
     return f.mean(axis=1).astype(np.float32)
 
 

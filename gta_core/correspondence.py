@@ -331,6 +331,11 @@ class Match:
         }
 
 
+#: Softmax weights below exp(-SOFTMAX_CUTOFF) relative to the peak are dropped (their total is < P e^-40:
+#: numerically nothing), so the expectation only touches the pixels near the top of the map.
+SOFTMAX_CUTOFF = 40.0
+
+
 def _softmax(s: np.ndarray, temperature: float) -> np.ndarray:
     z = (s.astype(np.float64) - float(s.max())) / temperature
     e = np.exp(z)
@@ -339,11 +344,23 @@ def _softmax(s: np.ndarray, temperature: float) -> np.ndarray:
 
 @dataclass
 class _Searched:
-    """The searched pixels of one target: flat indices, pixels (P, 2), 3D points (P, 3) or None."""
+    """The searched pixels of one target: flat indices (P,), pixels (P, 2) int, depths (P,) or None.
+
+    3D points are computed only for the pixels an estimator actually weighs (:meth:`points`).
+    """
 
     idx: np.ndarray
     uv: np.ndarray
-    pts: np.ndarray | None
+    z: np.ndarray | None
+    frame: Frame | None
+
+    @property
+    def has_depth(self) -> bool:
+        return self.z is not None
+
+    def points(self, sel: np.ndarray) -> np.ndarray:
+        assert self.z is not None and self.frame is not None  # internal: callers check has_depth
+        return self.frame.camera.pixel_to_world(self.uv[sel], self.z[sel])
 
 
 def estimate(
@@ -364,32 +381,32 @@ def estimate(
     k = int(np.argmax(s))
     score = float(s[k])
     peak_uv = searched.uv[k]
-    if estimator == "argmax":
-        pt = None if searched.pts is None else searched.pts[k].copy()
-        spread = _spread(s, searched, temperature, pt if pt is not None else peak_uv)
-        return peak_uv.astype(np.float64), pt, score, spread, None
-    sel = slice(None)
+    # Only pixels within SOFTMAX_CUTOFF temperatures of the peak carry weight.
+    sel = np.nonzero(s >= score - SOFTMAX_CUTOFF * temperature)[0]
     if estimator.startswith("windowed"):
-        du = np.abs(searched.uv[:, 0] - peak_uv[0])
-        dv = np.abs(searched.uv[:, 1] - peak_uv[1])
-        sel = np.nonzero((du <= window_px[0]) & (dv <= window_px[1]))[0]
-    ss = s[sel]
-    wts = _softmax(ss, temperature)
+        du = np.abs(searched.uv[sel, 0] - peak_uv[0])
+        dv = np.abs(searched.uv[sel, 1] - peak_uv[1])
+        sel = sel[(du <= window_px[0]) & (dv <= window_px[1])]
+    wts = _softmax(s[sel], temperature)
     uv = searched.uv[sel].astype(np.float64)
-    if estimator.endswith("-2d") or searched.pts is None:
+    three_d = searched.has_depth and not estimator.endswith("-2d")
+    if estimator == "argmax":
+        if searched.has_depth:
+            pts = searched.points(sel)
+            pt = searched.points(np.array([k]))[0]
+            spread = float(np.sqrt(wts @ np.sum((pts - pt) ** 2, axis=1)))
+        else:
+            pt = None
+            spread = float(np.sqrt(wts @ np.sum((uv - peak_uv) ** 2, axis=1)))
+        return peak_uv.astype(np.float64), pt, score, spread, None
+    if not three_d:
         pix = wts @ uv
         spread = float(np.sqrt(wts @ np.sum((uv - pix) ** 2, axis=1)))
         return pix, None, score, spread, pix
-    pts = searched.pts[sel]
+    pts = searched.points(sel)
     point = wts @ pts
     spread = float(np.sqrt(wts @ np.sum((pts - point) ** 2, axis=1)))
     return peak_uv.astype(np.float64), point, score, spread, None
-
-
-def _spread(s: np.ndarray, searched: _Searched, temperature: float, centre: np.ndarray) -> float:
-    wts = _softmax(s, temperature)
-    x = searched.pts if searched.pts is not None and centre.shape == (3,) else searched.uv.astype(np.float64)
-    return float(np.sqrt(wts @ np.sum((x - centre) ** 2, axis=1)))
 
 
 def _searched_pixels(frame: Frame | None, fm: FeatureMap) -> _Searched:
@@ -399,12 +416,10 @@ def _searched_pixels(frame: Frame | None, fm: FeatureMap) -> _Searched:
         if not mask.any():
             raise GroundingError(f"{frame.name}: the target has no valid depth pixel to match against")
         v, u = np.nonzero(mask)
-        uv = np.stack([u, v], axis=1)
-        pts = frame.camera.pixel_to_world(uv, frame.depth[v, u])
-        return _Searched(v * w + u, uv, pts)
+        return _Searched(v * w + u, np.stack([u, v], axis=1), frame.depth[v, u], frame)
     v, u = np.mgrid[0:h, 0:w]
     uv = np.stack([u.ravel(), v.ravel()], axis=1)
-    return _Searched(np.arange(h * w), uv, None)
+    return _Searched(np.arange(h * w), uv, None, None)
 
 
 # --------------------------------------------------------------------------- matching
@@ -520,7 +535,7 @@ def match(
     maps = _combined_heatmaps(fms, kpss, tgt_fms, names, combine, descriptor_window)
 
     searched = _searched_pixels(tgt_frame, tgt_fm)
-    has_depth = searched.pts is not None
+    has_depth = searched.has_depth
     mask = None
     if has_depth:
         mask = np.zeros(tgt_fm.image_size, dtype=bool).reshape(-1)

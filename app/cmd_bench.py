@@ -1,15 +1,51 @@
-"""`gta bench`: not implemented yet."""
+"""`gta bench`: performance figures, each a ratio against the naive way measured in the same run.
+
+Example::
+
+    gta bench --out docs/results/bench.json --markdown docs/results/bench.md
+    gta bench --quick            # tiny sizes: the CI smoke run, not for the README
+
+Writes a JSON list of ``{"name", "value", "unit", "baseline", "notes"}`` and prints a table.
+See :mod:`gta_core.bench` for how each figure is measured.
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
 
 from gta_core.errors import GTAError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("rest", nargs=argparse.REMAINDER)
+    p.add_argument("--out", default=None, help="write the figures to this JSON file")
+    p.add_argument("--markdown", default=None, help="also write a Markdown table (with the machine) to this file")
+    p.add_argument("--quick", action="store_true", help="tiny sizes and few repeats (smoke test)")
+    p.add_argument("--only", default=None, help="comma-separated sections: heatmap, keypoints, qp, rollout, features")
 
 
 def run(args: argparse.Namespace) -> int:
-    raise GTAError("gta bench: not yet implemented")
+    from gta_core.bench import SECTIONS, format_table, machine, run_bench
+    from gta_core.io import atomic_write_text, write_json
+
+    sections = SECTIONS
+    if args.only:
+        sections = tuple(s.strip() for s in args.only.split(",") if s.strip())
+        bad = [s for s in sections if s not in SECTIONS]
+        if bad or not sections:
+            raise GTAError(
+                f"--only: unknown section(s) {', '.join(bad) or '(none)'}; choose from {', '.join(SECTIONS)}"
+            )
+    figs = run_bench(quick=args.quick, sections=sections, log=lambda s: sys.stderr.write(s + "\n"))
+    table = format_table(figs)
+    where = machine()
+    print(f"machine: {where}{' (quick: tiny sizes)' if args.quick else ''}")
+    print(table)
+    if args.out:
+        write_json(args.out, [f.to_json() for f in figs])
+        print(f"wrote {args.out}")
+    if args.markdown:
+        head = f"Measured with `gta bench` on {where}{' (quick)' if args.quick else ''}.\n\n"
+        atomic_write_text(args.markdown, head + table + "\n")
+        print(f"wrote {args.markdown}")
+    return 0

@@ -348,6 +348,22 @@ class Frame:
 # --------------------------------------------------------------------------- loading
 
 
+def _jpeg_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from a JPEG's SOF header, or None when there is none before the scan."""
+    i = 2
+    while i + 9 <= len(data) and data[i] == 0xFF:
+        marker = data[i + 1]
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            i += 2
+            continue
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            return int.from_bytes(data[i + 7 : i + 9], "big"), int.from_bytes(data[i + 5 : i + 7], "big")
+        if marker == 0xDA:
+            return None
+        i += 2 + int.from_bytes(data[i + 2 : i + 4], "big")
+    return None
+
+
 def _decode_image(data: bytes, where: str) -> np.ndarray:
     if len(data) == 0:
         raise FrameError(f"{where}: file is empty")
@@ -358,6 +374,10 @@ def _decode_image(data: bytes, where: str) -> np.ndarray:
         h = int.from_bytes(data[20:24], "big")
         if w * h > MAX_PIXELS:
             raise FrameError(f"{where}: image is {w}x{h}, larger than the {MAX_PIXELS}-pixel limit")
+    if data[:3] == b"\xff\xd8\xff":
+        size = _jpeg_size(data)
+        if size is not None and size[0] * size[1] > MAX_PIXELS:
+            raise FrameError(f"{where}: image is {size[0]}x{size[1]}, larger than the {MAX_PIXELS}-pixel limit")
     try:
         img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
     except cv2.error:

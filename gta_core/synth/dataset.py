@@ -143,7 +143,7 @@ def internet_look(rng: np.random.Generator) -> Look:
         table_color2=tuple(float(x) for x in c),
         background=tuple(float(x) for x in c),
         exposure=float(rng.uniform(1.0, 1.15)),
-        color_noise=0.8,
+        color_noise=0.4,
         extra={"style": "internet"},
     )
 
@@ -159,11 +159,17 @@ class ViewParams:
     fx_scale: float
 
 
-def sample_view(rng: np.random.Generator, style: str) -> ViewParams:
-    """Camera placement for a ``style`` of "target", "reference" (RGB-D) or "internet"."""
+def sample_view(rng: np.random.Generator, style: str, cls: str = "") -> ViewParams:
+    """Camera placement for a ``style`` of "target", "reference" (RGB-D) or "internet".
+
+    Wrist views are 0.35-0.55 m away at 30-70 degrees elevation (screws, 6-8 cm long,
+    are looked at from 0.28-0.42 m, as a robot would do); internet pictures from
+    0.45-0.7 m (0.3-0.45 m for screws) at 40-80 degrees with a longer focal length.
+    """
+    near = cls == "screw"
     if style == "internet":
         return ViewParams(
-            float(rng.uniform(0.45, 0.7)),
+            float(rng.uniform(0.3, 0.45) if near else rng.uniform(0.45, 0.7)),
             float(rng.uniform(np.radians(40), np.radians(80))),
             float(rng.uniform(-np.pi, np.pi)),
             float(rng.uniform(-0.25, 0.25)),
@@ -171,7 +177,7 @@ def sample_view(rng: np.random.Generator, style: str) -> ViewParams:
         )
     az = np.radians(50 if style == "target" else 70)
     return ViewParams(
-        float(rng.uniform(0.35, 0.55)),
+        float(rng.uniform(0.28, 0.42) if near else rng.uniform(0.35, 0.55)),
         float(rng.uniform(np.radians(30), np.radians(70))),
         float(rng.uniform(-az, az)),
         float(rng.uniform(-0.15, 0.15)),
@@ -216,7 +222,7 @@ def make_frame(
     # person, who picks a view that shows the parts) the one that shows most keypoints.
     best: tuple[int, Camera, ViewParams] | None = None
     for _ in range(30):
-        view = sample_view(rng, style)
+        view = sample_view(rng, style, cls)
         target = _view_target(obj, pose, rng)
         cam = orbit_camera(target, view.distance, view.elevation, view.azimuth, view.roll, width, height, view.fx_scale)
         if not _object_in_view(obj, pose, cam):

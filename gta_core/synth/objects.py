@@ -383,7 +383,7 @@ def _whisk(rng: np.random.Generator, seed: int) -> SynthObject:
         R * np.sqrt(np.clip(1 - ((xi - c) / (1 - c)) ** 2, 0, 1)),
     )
     for k in range(n_loops):
-        phi = np.pi * k / n_loops
+        phi = np.pi / 2 + np.pi * k / n_loops  # loop 0 lies in the vertical plane
         x = np.r_[xi, xi[::-1][1:]] * Lw
         rr2 = np.r_[r, -r[::-1][1:]]
         path = np.c_[x, rr2 * np.cos(phi), rr2 * np.sin(phi)]
@@ -398,7 +398,11 @@ def _whisk(rng: np.random.Generator, seed: int) -> SynthObject:
     parts, pts = _rest_on_table(parts, pts)
     # the tip is snapped from just above the crossing of the wires (after resting)
     anchors2 = {k: (pts[k], h) for k, (_, h) in anchors.items()}
-    anchors2["tip"] = (pts["tip"] + np.array([-0.001, 0, 0.006]), "closest")
+    # the tip: on top of the vertical wire loop, just short of its far end
+    anchors2["tip"] = (
+        pts["tip"] - 0.004 * (pts["tip"] - pts["neck"]) / np.linalg.norm(pts["tip"] - pts["neck"]),
+        "down",
+    )
     return _finish("whisk", seed, parts, anchors2, params, rest=False)
 
 
@@ -600,7 +604,8 @@ def _screw(rng: np.random.Generator, seed: int) -> SynthObject:
         slot_m.params = {"axis": "x", "width": 0.0012, "length": rh * 1.6, "cross": bool(rng.integers(2))}
         part = _P(v, f, slot_m, "head", R=Z_TO_X)
         parts.append(part)
-    anchors = {"head": (np.array([L + 0.003, 0, 0]), "closest"), "tip": (np.array([-0.003, 0, 0]), "closest")}
+    # head: centre of the head's end face (on the axis); tip: top of the point, 2.5 mm from its end
+    anchors = {"head": (np.array([L + 0.003, 0, 0]), "closest"), "tip": (np.array([0.0025, 0, 0]), "down")}
     params = {"length": L, "diameter": 2 * rM, "pitch": pitch, "head": head}
     return _finish("screw", seed, parts, anchors, params, rest=True)
 
@@ -648,12 +653,12 @@ def _screwdriver(rng: np.random.Generator, seed: int) -> SynthObject:
     parts.append(_P(v, f, hm, "handle", R=Z_TO_X))
     anchors = {
         "handle": (np.array([Ls + 0.5 * Lh, 0, 0]), "down_after_rest"),
-        "tip": (np.array([-0.002, 0, 0]), "closest"),
+        "tip": (np.array([0.003, 0, 0]), "down_after_rest"),  # top of the blade, 3 mm from its end
     }
     params = {"length": total, "handle_length": Lh, "handle_radius": rh, "tip": tip, "flutes": flutes}
     pts = {k: a for k, (a, _) in anchors.items()}
     parts, pts = _rest_on_table(parts, pts)
-    anchors2 = {"handle": (pts["handle"], "down"), "tip": (pts["tip"], "closest")}
+    anchors2 = {"handle": (pts["handle"], "down"), "tip": (pts["tip"], "down")}
     return _finish("screwdriver", seed, parts, anchors2, params, rest=False)
 
 

@@ -109,7 +109,8 @@ class Look:
         shadows: cast shadows from the light.
         table: "wood", "tiles", "cloth" or "plain"; table_color / table_color2: its colours (0..1).
         background: colour of rays that miss everything.
-        exposure: overall gain; color_noise: std of the per-pixel colour noise (0..255 units).
+        exposure: overall gain; color_noise: std of the per-pixel colour noise (0..255 units);
+        blur: std (pixels) of the lens blur.
         noise_k: depth noise std growth (1/m), std = noise_sigma0 + noise_k * z**2 (m).
     """
 
@@ -122,7 +123,8 @@ class Look:
     table_color2: tuple[float, float, float] = (0.4, 0.3, 0.2)
     background: tuple[float, float, float] = (0.25, 0.25, 0.27)
     exposure: float = 1.0
-    color_noise: float = 1.5
+    color_noise: float = 0.5
+    blur: float = 0.0
     noise_sigma0: float = 0.0002
     noise_k: float = 0.004
     extra: dict[str, Any] = field(default_factory=dict)
@@ -270,7 +272,7 @@ def _table_albedo(look: Look, p: np.ndarray) -> np.ndarray:
         col = np.where(g[:, None] > 0, c1, c2) * (0.95 + 0.1 * _NOISE(p, 40.0)[:, None])
         return np.where(grout[:, None], col * 0.6, col)
     if look.table == "cloth":
-        weave = 0.5 + 0.25 * (np.sin(p[:, 0] * 2400) + np.sin(p[:, 1] * 2400))
+        weave = 0.5 + 0.25 * (np.sin(p[:, 0] * 1300) + np.sin(p[:, 1] * 1300))
         return (c1 * (0.85 + 0.15 * weave[:, None])) * (0.9 + 0.2 * _NOISE.fbm(p, 8.0)[:, None])
     # plain: a studio backdrop with a soft gradient and mottling
     return (c1 * (0.9 + 0.15 * _NOISE.fbm(p, 3.0)[:, None])) * (1 + 0.15 * np.tanh(p[:, 0:1] - 0.4))
@@ -280,7 +282,7 @@ def _table_albedo(look: Look, p: np.ndarray) -> np.ndarray:
 
 
 def _table_mesh() -> tuple[np.ndarray, np.ndarray]:
-    v = np.array([[-0.4, -1.0, 0.0], [1.4, -1.0, 0.0], [1.4, 1.0, 0.0], [-0.4, 1.0, 0.0]], dtype=np.float32)
+    v = np.array([[-1.5, -2.5, 0.0], [3.0, -2.5, 0.0], [3.0, 2.5, 0.0], [-1.5, 2.5, 0.0]], dtype=np.float32)
     return v, np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)
 
 
@@ -405,6 +407,7 @@ def render(
     img = col.reshape(H, W, 3)
     inst = gid.reshape(H, W).astype(np.int16)
     img = _antialias_edges(img, inst, np.where(ok, t, 0).reshape(H, W))
+    img = cv2.GaussianBlur(img.astype(np.float32), (3, 3), look.blur).astype(np.float64) if look.blur > 0 else img
     img = img * 255 + rng.normal(0, look.color_noise, img.shape)
     color = np.clip(np.round(img), 0, 255).astype(np.uint8)
 

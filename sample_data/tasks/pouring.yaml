@@ -33,7 +33,7 @@ steps:
       - AxisAlign: {a1: gripper.z, a2: world.down}
       - AxisAlign: {a1: gripper.x, a2: mug.grasp_dir}          # fingers (y) across the handle loop
       - PosAlign: {g1: gripper.tcp, g2: mug.handle, theta: 0.08, alpha: world.up}
-    termination: {converged: {position: 0.005, rotation: 2}, timeout: 20}
+    termination: {converged: {position: 0.004, rotation: 1.5}, timeout: 20}
   - name: mug_grasp
     controllers:
       - AxisAlign: {a1: gripper.z, a2: world.down}
@@ -58,7 +58,7 @@ steps:
       - AxisAlign: {a1: mug.up, a2: world.up}
       - AxisAlign: {a1: mug.pour_axis, a2: world.y}
       - PosAlign: {g1: mug.rim, g2: bowl.center, theta: 0.12, alpha: world.up}
-    termination: {converged: {position: 0.005, rotation: 2}, timeout: 20}
+    termination: {converged: {position: 0.004, rotation: 1.5}, timeout: 20}
   - name: mug_place
     controllers:
       - AxisAlign: {a1: mug.up, a2: world.up}
@@ -72,7 +72,7 @@ steps:
       - AxisAlign: {a1: gripper.z, a2: world.down}
       - AxisAlign: {a1: gripper.x, a2: whisk.grasp_dir}
       - PosAlign: {g1: gripper.tcp, g2: whisk.handle, theta: 0.08, alpha: world.up}
-    termination: {converged: {position: 0.005, rotation: 2}, timeout: 20}
+    termination: {converged: {position: 0.004, rotation: 1.5}, timeout: 20}
   - name: whisk_grasp
     controllers:
       - AxisAlign: {a1: gripper.z, a2: world.down}

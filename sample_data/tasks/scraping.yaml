@@ -32,7 +32,7 @@ steps:
       - AxisAlign: {a1: gripper.z, a2: world.down}
       - AxisAlign: {a1: gripper.x, a2: spatula.grasp_dir}                  # fingers (y) across the handle
       - PosAlign: {g1: gripper.tcp, g2: spatula.handle, theta: 0.08, alpha: world.up}
-    termination: {converged: {position: 0.005, rotation: 2}, timeout: 20}
+    termination: {converged: {position: 0.004, rotation: 1.5}, timeout: 20}
   - name: grasp
     controllers:
       - AxisAlign: {a1: gripper.z, a2: world.down}
@@ -44,19 +44,28 @@ steps:
     controllers:
       - AxisAlign: {a1: gripper.z, a2: world.down}
       - PosAlign: {g1: spatula.tip, g2: pan.center, theta: 0.15, alpha: world.up}
-    termination: {converged: {position: 0.01, rotation: 3}, timeout: 20}
+    termination: {converged: {position: 0.004, rotation: 2}, timeout: 20}
   - name: align
     controllers:
       - AxisAlign: {a1: spatula.tip_dir, a2: pan.surface_dir, theta: [0, 0, 45], ref: pan.scrape_dir}
       - AxisAlign: {a1: gripper.y, a2: pan.scrape_side}
       - PosAlign: {g1: spatula.tip, g2: pan.center, theta: 0.02, alpha: world.up}
     termination: {converged: {position: 0.003, rotation: 1}, timeout: 20}
+  - name: press
+    controllers:
+      - ForceAlign: {a1: pan.surface_dir, theta: 5.0, at: spatula.tip}
+      - AxisAlign: {a1: spatula.tip_dir, a2: pan.surface_dir, theta: [0, 0, 45], ref: pan.scrape_dir}
+      - AxisAlign: {a1: gripper.y, a2: pan.scrape_side}
+      - PosAlign: {g1: spatula.tip, g2: pan.center}             # lateral only (the push axis is the force's)
+    contact: {tool_point: spatula.tip, surface_point: pan.center, surface_normal: pan.surface_normal,
+              stiffness: 2000, damping: 30}
+    termination: {force: {tolerance: 0.1}, converged: {position: 0.003, rotation: 2}, timeout: 15}
   - name: scrape
     controllers:
       - ForceAlign: {a1: pan.surface_dir, theta: 5.0, at: spatula.tip}
       - AxisAlign: {a1: spatula.tip_dir, a2: pan.surface_dir, theta: [0, 0, 45], ref: pan.scrape_dir}
       - AxisAlign: {a1: gripper.y, a2: pan.scrape_side}
-      - PosWaypoint: {g1: spatula.tip, g2: pan.center, alpha: pan.scrape_dir, theta: [-0.03, 0.0, 0.03]}
+      - PosWaypoint: {g1: spatula.tip, g2: pan.center, alpha: pan.scrape_dir, theta: [0.0, 0.03, 0.06], speed: 0.03}
     contact: {tool_point: spatula.tip, surface_point: pan.center, surface_normal: pan.surface_normal,
               stiffness: 2000, damping: 30}
     termination: {force: {tolerance: 0.15}, waypoints: true, timeout: 20}
@@ -64,4 +73,4 @@ steps:
     controllers:
       - AxisAlign: {a1: spatula.tip_dir, a2: pan.surface_dir, theta: [0, 0, 45], ref: pan.scrape_dir}
       - PosAlign: {g1: spatula.tip, g2: pan.center, theta: 0.08, alpha: world.up}
-    termination: {converged: {position: 0.005, rotation: 2}, timeout: 15}
+    termination: {converged: {position: 0.004, rotation: 1.5}, timeout: 15}

@@ -34,7 +34,7 @@ steps:
       - AxisAlign: {a1: gripper.z, a2: world.down}
       - AxisAlign: {a1: gripper.x, a2: screw.grasp_dir}
       - PosAlign: {g1: gripper.tcp, g2: screw.head, theta: 0.08, alpha: world.up}
-    termination: {converged: {position: 0.005, rotation: 2}, timeout: 20}
+    termination: {converged: {position: 0.004, rotation: 1.5}, timeout: 20}
   - name: screw_grasp
     controllers:
       - AxisAlign: {a1: gripper.z, a2: world.down}
@@ -45,30 +45,30 @@ steps:
   - name: screw_align
     controllers:
       - AxisAlign: {a1: screw.screw_axis, a2: plate_hole.insert}
-      - AxisAlign: {a1: gripper.y, a2: plate_hole.edge_dir}
+      - AxisAlign: {a1: gripper.y, a2: world.y}                  # fingers along world y (y is perpendicular to the screw axis)
       - PosAlign: {g1: screw.tip, g2: plate_hole.hole, theta: 0.03, alpha: plate_hole.hole_axis}
     termination: {converged: {position: 0.003, rotation: 1}, timeout: 20}
   - name: screw_insert
     controllers:
       - ForceAlign: {a1: plate_hole.insert, theta: 10.0, at: screw.tip}
       - AxisAlign: {a1: screw.screw_axis, a2: plate_hole.insert}
-      - AxisAlign: {a1: gripper.y, a2: plate_hole.edge_dir, theta: [0, 0, 90], ref: plate_hole.side}   # turn 90 deg
       - PosAlign: {g1: screw.tip, g2: plate_hole.hole}          # lateral only (the push axis is the force's)
+      - AxisAlign: {a1: gripper.y, a2: world.y, theta: [0, 0, -45], ref: world.x}   # turn -45 deg about the insertion axis
     contact: {tool_point: screw.tip, surface_point: plate_hole.hole, surface_normal: plate_hole.hole_axis,
               stiffness: 3000, damping: 40}
     release: true
-    termination: {force: {tolerance: 0.15}, converged: {position: 0.003, rotation: 2}, timeout: 20}
+    termination: {force: {tolerance: 0.15}, converged: {position: 0.003, rotation: 1.5}, timeout: 20}
   - name: screw_retreat
     controllers:
       - AxisAlign: {a1: gripper.x, a2: plate_hole.insert}
       - PosAlign: {g1: gripper.tcp, g2: plate_hole.hole, theta: 0.15, alpha: plate_hole.hole_axis}
-    termination: {converged: {position: 0.01, rotation: 3}, timeout: 15}
+    termination: {converged: {position: 0.004, rotation: 2}, timeout: 15}
   - name: driver_pregrasp
     controllers:
       - AxisAlign: {a1: gripper.z, a2: world.down}
       - AxisAlign: {a1: gripper.x, a2: screwdriver.grasp_dir}
       - PosAlign: {g1: gripper.tcp, g2: screwdriver.handle, theta: 0.08, alpha: world.up}
-    termination: {converged: {position: 0.005, rotation: 2}, timeout: 20}
+    termination: {converged: {position: 0.004, rotation: 1.5}, timeout: 20}
   - name: driver_grasp
     controllers:
       - AxisAlign: {a1: gripper.z, a2: world.down}
@@ -79,15 +79,15 @@ steps:
   - name: driver_align
     controllers:
       - AxisAlign: {a1: screwdriver.shaft_dir, a2: plate_hole.insert}
-      - AxisAlign: {a1: gripper.y, a2: plate_hole.edge_dir}
+      - AxisAlign: {a1: gripper.y, a2: world.y}                  # fingers along world y (y is perpendicular to the screw axis)
       - PosAlign: {g1: screwdriver.tip, g2: screw.head, theta: 0.03, alpha: plate_hole.hole_axis}
     termination: {converged: {position: 0.003, rotation: 1}, timeout: 20}
   - name: drive
     controllers:
       - ForceAlign: {a1: plate_hole.insert, theta: 8.0, at: screwdriver.tip}
       - AxisAlign: {a1: screwdriver.shaft_dir, a2: plate_hole.insert}
-      - AxisAlign: {a1: gripper.y, a2: plate_hole.edge_dir, theta: [0, 0, 90], ref: plate_hole.side}   # turn 90 deg
       - PosAlign: {g1: screwdriver.tip, g2: screw.head}
+      - AxisAlign: {a1: gripper.y, a2: world.y, theta: [0, 0, -45], ref: world.x}   # turn -45 deg about the insertion axis
     contact: {tool_point: screwdriver.tip, surface_point: screw.head, surface_normal: plate_hole.hole_axis,
               stiffness: 3000, damping: 40}
-    termination: {force: {tolerance: 0.15}, converged: {position: 0.003, rotation: 2}, timeout: 20}
+    termination: {force: {tolerance: 0.15}, converged: {position: 0.003, rotation: 1.5}, timeout: 20}

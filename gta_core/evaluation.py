@@ -381,8 +381,57 @@ class FeatureStore:
         return self._mem[key]
 
     def get_pair(self, reference: Frame, target: Frame) -> tuple[FeatureMap, FeatureMap]:
-        """Pair features for backbones that fuse a pair jointly (cached per ordered pair)."""
-        return self.cache.extract_pair(self.backbone, reference, target)
+        """Pair features for backbones that build a pair jointly (not cached on disk: one map per pair).
+
+        The per-frame work inside such a backbone is memoised for the run where the backbone exposes it
+        (see :func:`memoize_frame_work`), so each frame is still analysed once.
+        """
+        return self.backbone.extract_pair(reference, target)
+
+    def clear(self) -> None:
+        """Forget the in-memory maps (and any memoised per-frame work)."""
+        self._mem.clear()
+        memo = getattr(self.backbone, "_gta_eval_memo", None)
+        if memo is not None:
+            for m in memo:
+                m.clear()
+
+
+def memoize_frame_work(backbone: Backbone) -> None:
+    """Memoise a pair-building backbone's per-frame steps on this instance, keyed by the frame object.
+
+    The ``geometry`` backbone builds pair features from ``analyze(frame)`` (segmentation and canonical
+    frame) and ``_describe(frame, analysis, planar_local=None, fill_px=0)``; only ``_describe`` with
+    replacement planar coordinates (an RGB-only reference's virtual view) depends on the pair. So
+    ``analyze`` runs once per frame and ``_describe`` once per frame and role; the pair's own work is
+    all that repeats. Frames must stay alive while memoised (:meth:`FeatureStore.clear` forgets them).
+    """
+    if getattr(backbone, "_gta_eval_memo", None) is not None:
+        return
+    memo_a: dict[int, Any] = {}
+    memo_d: dict[tuple[Any, ...], FeatureMap] = {}
+    an, de = getattr(backbone, "analyze", None), getattr(backbone, "_describe", None)
+    if callable(an):
+
+        def analyze(frame: Frame) -> Any:
+            k = id(frame)
+            if k not in memo_a:
+                memo_a[k] = an(frame)
+            return memo_a[k]
+
+        backbone.analyze = analyze  # type: ignore[attr-defined]
+    if callable(de):
+
+        def describe(frame: Frame, geo: Any, planar_local: Any = None, fill_px: int = 0) -> FeatureMap:
+            if planar_local is not None:
+                return de(frame, geo, planar_local=planar_local, fill_px=fill_px)
+            k = (id(frame), id(geo), fill_px)
+            if k not in memo_d:
+                memo_d[k] = de(frame, geo, fill_px=fill_px)
+            return memo_d[k]
+
+        backbone._describe = describe  # type: ignore[attr-defined]
+    backbone._gta_eval_memo = (memo_a, memo_d)  # type: ignore[attr-defined]
 
 
 def per_frame_features(backbone: Backbone) -> bool:
@@ -554,7 +603,16 @@ def _init_worker(
     from gta_core.features import get_backbone
 
     bb = backbone if backbone is not None else get_backbone(backbone_name)
-    _W.update(root=Path(root), store=FeatureStore(bb, Path(cache_dir)), config=EvalConfig(**config), name=backbone_name)
+    if not per_frame_features(bb):
+        memoize_frame_work(bb)
+    _W.update(
+        frames={},
+        cls=None,
+        root=Path(root),
+        store=FeatureStore(bb, Path(cache_dir)),
+        config=EvalConfig(**config),
+        name=backbone_name,
+    )
 
 
 def _extract_one(rel: str) -> str:
@@ -568,8 +626,19 @@ def _run_target(pairs: list[Pair]) -> list[tuple[str, list[dict[str, Any]]]]:
     store: FeatureStore = _W["store"]
     config: EvalConfig = _W["config"]
     name: str = _W["name"]
+    frames: dict[str, Frame] = _W["frames"]
+    if _W["cls"] != pairs[0].cls:  # keep one class's frames (and memoised work) in memory at a time
+        frames.clear()
+        store.clear()
+        _W["cls"] = pairs[0].cls
+
+    def frame(rel: str) -> Frame:
+        if rel not in frames:
+            frames[rel] = load_frame(root / rel)
+        return frames[rel]
+
     tgt_dir = root / pairs[0].target.path
-    tgt_frame = load_frame(tgt_dir)
+    tgt_frame = frame(pairs[0].target.path)
     specs = controllers_for(pairs[0].cls)
     truth = truth_controllers(specs, _gt(tgt_dir), str(tgt_dir))
     per_frame = per_frame_features(store.backbone)
@@ -581,7 +650,7 @@ def _run_target(pairs: list[Pair]) -> list[tuple[str, list[dict[str, Any]]]]:
             ref_fm = store.get(ref_dir)
             t_fm = tgt_fm
         else:
-            ref_fm, t_fm = store.get_pair(load_frame(ref_dir), tgt_frame)
+            ref_fm, t_fm = store.get_pair(frame(p.reference.path), tgt_frame)
         assert t_fm is not None
         rows = evaluate_pair(p, ref_fm, reference_keypoints(ref_dir), t_fm, tgt_frame, truth, name, config)
         out.append((p.key(name), rows))

@@ -1,5 +1,5 @@
 # Screwing: grasp the screw by its head, hold it upright above the hole, push it in with
-# ForceAlign along the insertion axis while turning it 90 deg about that axis; release it,
+# ForceAlign along the insertion axis while turning it 45 deg about that axis; release it,
 # then grasp the screwdriver, align its shaft on the screw head and drive with force and rotation.
 name: screwing
 description: Insert the screw into the plate hole with force and rotation, then drive it with the screwdriver.
@@ -50,14 +50,14 @@ steps:
     termination: {converged: {position: 0.003, rotation: 1}, timeout: 20}
   - name: screw_insert
     controllers:
-      - ForceAlign: {a1: plate_hole.insert, theta: 10.0, at: screw.tip}
+      - ForceAlign: {a1: plate_hole.insert, theta: 10.0, at: screw.tip, max_speed: 0.02}
       - AxisAlign: {a1: screw.screw_axis, a2: plate_hole.insert}
       - PosAlign: {g1: screw.tip, g2: plate_hole.hole}          # lateral only (the push axis is the force's)
       - AxisAlign: {a1: gripper.y, a2: world.y, theta: [0, 0, -45], ref: world.x}   # turn -45 deg about the insertion axis
     contact: {tool_point: screw.tip, surface_point: plate_hole.hole, surface_normal: plate_hole.hole_axis,
               stiffness: 3000, damping: 40}
     release: true
-    termination: {force: {tolerance: 0.15}, converged: {position: 0.003, rotation: 1.5}, timeout: 20}
+    termination: {force: {tolerance: 0.15}, converged: {position: 0.003, rotation: 2}, timeout: 20}
   - name: screw_retreat
     controllers:
       - AxisAlign: {a1: gripper.x, a2: plate_hole.insert}

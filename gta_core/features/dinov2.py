@@ -118,7 +118,14 @@ class DINOv2Backbone(BaseBackbone):
         if module is not None:
             model = str(getattr(getattr(module, "config", None), "_name_or_path", "") or "custom-module")
         super().__init__(
-            model=model, size=size, patch=PATCH, final_norm=bool(final_norm), device=dev, dtype=dt, layer="last"
+            model=model,
+            weights=_weights.fingerprint(self._path) if self._path is not None else "module",
+            size=size,
+            patch=PATCH,
+            final_norm=bool(final_norm),
+            device=dev,
+            dtype=dt,
+            layer="last",
         )
 
     @property

@@ -43,6 +43,7 @@ finest layer's grid, concatenated and L2-normalised (``fusion="raw"``: raw chann
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -177,6 +178,7 @@ class SDBackbone(BaseBackbone):
         self._text: Any = None
         super().__init__(
             model=model,
+            weights=_weights.fingerprint(self._path) if self._path is not None else "components",
             size=size,
             layers=list(parse_layers(layers)),
             timestep=int(timestep),
@@ -293,3 +295,51 @@ class SDBackbone(BaseBackbone):
 
         a, b = fuse([self.extract_layers(reference), self.extract_layers(target)], None, self.config, self.name)
         return a, b
+
+
+def random_components(config: str = "v1-5", device: str = "cpu", dtype: Any = None) -> _weights.SDComponents:
+    """SD v1-5-sized UNet, VAE and CLIP text encoder with random weights (benchmarks; no weights needed).
+
+    The tokenizer is a two-token stand-in (only the empty prompt is tokenised), the scheduler the v1-5 DDPM schedule.
+    """
+    from diffusers import AutoencoderKL, DDPMScheduler, UNet2DConditionModel
+    from transformers import CLIPTextConfig, CLIPTextModel, CLIPTokenizer
+
+    if config != "v1-5":
+        raise BackboneError(f"unknown SD config '{config}': only 'v1-5'")
+    unet = UNet2DConditionModel(
+        sample_size=64,
+        block_out_channels=(320, 640, 1280, 1280),
+        layers_per_block=2,
+        down_block_types=("CrossAttnDownBlock2D",) * 3 + ("DownBlock2D",),
+        up_block_types=("UpBlock2D",) + ("CrossAttnUpBlock2D",) * 3,
+        cross_attention_dim=768,
+        attention_head_dim=8,
+    )
+    vae = AutoencoderKL(
+        block_out_channels=(128, 256, 512, 512),
+        down_block_types=("DownEncoderBlock2D",) * 4,
+        up_block_types=("UpDecoderBlock2D",) * 4,
+        layers_per_block=2,
+        latent_channels=4,
+        sample_size=512,
+    )
+    text = CLIPTextModel(
+        CLIPTextConfig(
+            vocab_size=49408,
+            hidden_size=768,
+            intermediate_size=3072,
+            num_attention_heads=12,
+            num_hidden_layers=12,
+            max_position_embeddings=77,
+            bos_token_id=0,
+            eos_token_id=1,
+            pad_token_id=1,
+        )
+    )
+    tok = CLIPTokenizer(vocab={"<|startoftext|>": 0, "<|endoftext|>": 1}, merges=[], model_max_length=77)
+    sched = DDPMScheduler(num_train_timesteps=1000, beta_schedule="scaled_linear", beta_start=0.00085, beta_end=0.012)
+    parts = [
+        (m.to(device=device) if dtype is None else m.to(device=device, dtype=dtype)).eval() for m in (unet, vae, text)
+    ]
+    return _weights.SDComponents(parts[0], parts[1], parts[2], tok, sched, Path("random-v1-5"))

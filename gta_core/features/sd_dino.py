@@ -61,16 +61,22 @@ class PCA:
 def fit_pca(x: np.ndarray, dims: int) -> PCA:
     """PCA of (N, C) samples to ``k = min(dims, C)`` dims (exact: eigendecomposition of the covariance).
 
-    The sign of each component is fixed (its largest-magnitude entry is positive), so the basis is deterministic.
+    The covariance is accumulated in float32 (torch BLAS) and decomposed in float64. The sign of each
+    component is fixed (its largest-magnitude entry is positive), so the basis is deterministic.
     """
-    x = np.asarray(x, dtype=np.float64)
+    import torch
+
+    x = np.asarray(x)
     if x.ndim != 2 or x.shape[0] < 1:
         raise BackboneError(f"PCA needs (N, C) samples with N >= 1, got shape {x.shape}")
+    if not np.isfinite(x).all():
+        raise BackboneError("PCA: the features contain NaN or inf")
     k = int(min(dims, x.shape[1]))
-    mean = x.mean(axis=0)
-    xc = x - mean
-    cov = xc.T @ xc / max(1, x.shape[0] - 1)
-    vals, vecs = np.linalg.eigh(cov)
+    mean = x.mean(axis=0, dtype=np.float64)
+    xc = torch.from_numpy(np.ascontiguousarray(x - mean, dtype=np.float32))
+    cov = (xc.T @ xc).double() / max(1, x.shape[0] - 1)
+    vals_t, vecs_t = torch.linalg.eigh(cov)
+    vals, vecs = vals_t.numpy(), vecs_t.numpy()
     order = np.argsort(vals)[::-1][:k]
     comps = vecs[:, order]
     signs = np.sign(comps[np.abs(comps).argmax(axis=0), np.arange(k)])

@@ -255,6 +255,21 @@ def resolve_auto(weights_dir: str | os.PathLike[str] | None = None, **_options: 
     )
 
 
+def fingerprint(folder: Path) -> str:
+    """``<folder>@<hash>``: identifies the weights in a folder by the sizes and times of its weight files.
+
+    It goes into the backbones' config, so cached features never outlive the weights that made them.
+    """
+    import hashlib
+
+    h = hashlib.sha256()
+    for p in sorted(Path(folder).rglob("*")):
+        if p.is_file() and p.suffix in (".safetensors", ".json"):
+            st = p.stat()
+            h.update(f"{p.relative_to(folder)}:{st.st_size}:{st.st_mtime_ns}".encode())
+    return f"{folder}@{h.hexdigest()[:12]}"
+
+
 # --------------------------------------------------------------------------- download
 
 

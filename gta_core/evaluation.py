@@ -504,6 +504,21 @@ def truth_controllers(specs: Sequence[ControllerSpec], gt: dict[str, Any], where
     return out
 
 
+def _row_head(pair: Pair, backbone: str, config: EvalConfig, s: ControllerSpec) -> dict[str, Any]:
+    return {
+        "experiment": pair.experiment,
+        "class": pair.cls,
+        "reference_class": pair.reference.cls,
+        "reference": pair.reference.path,
+        "reference_has_depth": pair.reference.has_depth,
+        "target": pair.target.path,
+        "backbone": backbone,
+        "estimator": config.estimator,
+        "controller": s.name,
+        "controller_type": s.type,
+    }
+
+
 def evaluate_pair(
     pair: Pair,
     ref_fm: FeatureMap,
@@ -534,18 +549,7 @@ def evaluate_pair(
     points = {n: m.point for n, m in matches.items() if m.point is not None}
     rows: list[dict[str, Any]] = []
     for s in specs:
-        row: dict[str, Any] = {
-            "experiment": pair.experiment,
-            "class": pair.cls,
-            "reference_class": pair.reference.cls,
-            "reference": pair.reference.path,
-            "reference_has_depth": pair.reference.has_depth,
-            "target": pair.target.path,
-            "backbone": backbone,
-            "estimator": config.estimator,
-            "controller": s.name,
-            "controller_type": s.type,
-        }
+        row = _row_head(pair, backbone, config, s)
         kps = [k for k in s.keypoints if k in matches]
         row["score"] = round(float(min(matches[k].score for k in kps)), 4) if kps else None
         row["low_confidence"] = any(matches[k].low_confidence for k in kps)
@@ -642,19 +646,37 @@ def _run_target(pairs: list[Pair]) -> list[tuple[str, list[dict[str, Any]]]]:
     specs = controllers_for(pairs[0].cls)
     truth = truth_controllers(specs, _gt(tgt_dir), str(tgt_dir))
     per_frame = per_frame_features(store.backbone)
-    tgt_fm = store.get(tgt_dir, tgt_frame) if per_frame else None
     out: list[tuple[str, list[dict[str, Any]]]] = []
     for p in pairs:
         ref_dir = root / p.reference.path
-        if per_frame:
-            ref_fm = store.get(ref_dir)
-            t_fm = tgt_fm
-        else:
-            ref_fm, t_fm = store.get_pair(frame(p.reference.path), tgt_frame)
-        assert t_fm is not None
-        rows = evaluate_pair(p, ref_fm, reference_keypoints(ref_dir), t_fm, tgt_frame, truth, name, config)
+        try:
+            if per_frame:
+                ref_fm, t_fm = store.get(ref_dir), store.get(tgt_dir, tgt_frame)
+            else:
+                ref_fm, t_fm = store.get_pair(frame(p.reference.path), tgt_frame)
+            rows = evaluate_pair(p, ref_fm, reference_keypoints(ref_dir), t_fm, tgt_frame, truth, name, config)
+        except WeightsNotFoundError:
+            raise
+        except GTAError as e:  # this pair failed (features or matching): every controller is a failed row
+            rows = failed_rows(p, specs, name, config, f"{type(e).__name__}: {' '.join(str(e).split())}")
         out.append((p.key(name), rows))
     return out
+
+
+def failed_rows(
+    pair: Pair, specs: Sequence[ControllerSpec], backbone: str, config: EvalConfig, why: str
+) -> list[dict[str, Any]]:
+    """Rows for a pair whose features or matches could not be computed (errors None, ``failure`` set)."""
+    return [
+        {
+            **_row_head(pair, backbone, config, s),
+            "score": None,
+            "low_confidence": True,
+            ("position_error_cm" if s.type == "position" else "rotation_error_deg"): None,
+            "failure": why,
+        }
+        for s in specs
+    ]
 
 
 def _load_state(path: Path, config: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:

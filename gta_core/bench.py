@@ -192,6 +192,7 @@ def bench_heatmap(
             "torch": lambda: torch_naive_heatmap(fm, desc),
         },
         repeats,
+        warmup=0,
     )
     exact = cosine_heatmap(fm, desc)
     naive = naive_heatmap(fm, desc)
@@ -539,7 +540,7 @@ def run_bench(
     if quick:
         grid, image, chans, rep = (6, 8), (48, 64), [(16, "")], 3
     else:
-        grid, image, chans, rep = (60, 80), (480, 640), [(768, ""), (1536, "_c1536")], 5
+        grid, image, chans, rep = (60, 80), (480, 640), [(768, ""), (1536, "_c1536")], 3
     if "heatmap" in sections:
         for c, suffix in chans:
             log(f"bench: heatmap, {c} channels")

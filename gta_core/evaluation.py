@@ -620,7 +620,12 @@ def _init_worker(
 
 
 def _extract_one(rel: str) -> str:
-    _W["store"].get(_W["root"] / rel)
+    try:
+        _W["store"].get(_W["root"] / rel)
+    except WeightsNotFoundError:
+        raise
+    except GTAError:  # this frame's pairs fail again when scored, and are recorded as failed rows
+        pass
     return rel
 
 

@@ -328,3 +328,31 @@ def test_summary_tables_and_goals():
     assert goals["bowl"][2] is True
     md = ev.summary_markdown(rows)
     assert "0.80 [0.65, 1.05]" in md and "met for 1 of 1 classes" in md and "1 failed" in md
+
+
+class FlakyBackbone(ColorBackbone):
+    """Fails on one frame, like a backbone that cannot describe an odd view."""
+
+    name = "flaky-test"
+
+    def extract(self, frame: Frame) -> FeatureMap:
+        if str(frame.path).endswith("bowl/target_v1_c0"):
+            from gta_core.errors import BackboneError
+
+            raise BackboneError(f"{frame.name}: descriptor contains NaN")
+        return super().extract(frame)
+
+
+def test_a_failing_pair_becomes_failed_rows(tiny, tmp_path, monkeypatch):
+    from gta_core.features import registry
+
+    monkeypatch.setitem(registry.BACKBONES, "flaky-test", f"{__name__}:FlakyBackbone")
+    res = ev.run_eval(tiny, tmp_path / "o", backbones=["flaky-test"], progress=False, log=lambda s: None)
+    assert res.backbones_run == ["flaky-test"]
+    bad = [r for r in res.rows if r["target"] == "bowl/target_v1_c0"]
+    assert len(bad) == 2 * 2 and all(
+        r.get("failure") and r.get("position_error_cm", r.get("rotation_error_deg")) is None for r in bad
+    )
+    good = [r for r in res.rows if r["target"] != "bowl/target_v1_c0"]
+    assert good and not any(r.get("failure") for r in good)
+    assert "Failed groundings" in (tmp_path / "o" / "eval_summary.md").read_text()

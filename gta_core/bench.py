@@ -461,15 +461,18 @@ def _rollout_fn() -> Callable[[Any], Any]:
 
 
 def bench_frame(seed: int = 0) -> Any:
-    """A 640x480 RGB-D frame from the synthetic generator when it is available, else a plain box on a table."""
-    from gta_core.scene import Camera, Frame
+    """A 640x480 RGB-D frame: a shipped synthetic spatula target (sample_data), else a plain box on a table."""
+    from gta_core.errors import FrameError
+    from gta_core.scene import Camera, Frame, load_frame
 
-    try:  # pragma: no cover - depends on the generator's API
-        from gta_core.synth import render_scene  # type: ignore[attr-defined]
-
-        return render_scene("spatula", seed=seed)
-    except Exception:  # noqa: BLE001
-        pass
+    sample = Path(__file__).resolve().parents[1] / "sample_data"
+    for d in sorted(sample.glob("spatula/target_*")):
+        try:
+            f = load_frame(d)
+        except FrameError:
+            continue
+        if f.has_depth and (f.height, f.width) == (480, 640):
+            return f
     h, w = 480, 640
     T = np.eye(4)
     T[:3, :3] = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])

@@ -7,10 +7,13 @@ the same code users run (``GTA_WEIGHTS_DIR`` / ``weights_dir``).
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
@@ -18,7 +21,7 @@ pytest.importorskip("diffusers")
 
 from gta_core.errors import BackboneError, WeightsNotFoundError  # noqa: E402
 from gta_core.features import get_backbone  # noqa: E402
-from gta_core.features.base import FeatureMap  # noqa: E402
+from gta_core.features.base import BaseBackbone, FeatureMap  # noqa: E402
 from gta_core.features.dinov2 import PATCH, DINOv2Backbone, fit_size  # noqa: E402
 from gta_core.features.sd import SDBackbone, decoder_layers  # noqa: E402
 from gta_core.features.sd_dino import SDDINOBackbone, co_pca, fit_pca  # noqa: E402
@@ -53,7 +56,7 @@ def save_tiny_dinov2(path: Path) -> None:
 
 def save_tiny_sd(path: Path) -> None:
     from diffusers import AutoencoderKL, PNDMScheduler, UNet2DConditionModel
-    from transformers import CLIPTextConfig, CLIPTextModel, CLIPTokenizer
+    from transformers import CLIPTextConfig, CLIPTextModel
 
     torch.manual_seed(0)
     UNet2DConditionModel(
@@ -83,7 +86,14 @@ def save_tiny_sd(path: Path) -> None:
     for c in "abcdefghijklmnopqrstuvwxyz":
         vocab[c] = len(vocab)
         vocab[c + "</w>"] = len(vocab)
-    CLIPTokenizer(vocab=vocab, merges=[], model_max_length=77).save_pretrained(path / "tokenizer")
+    # the tokenizer in the files the v1-5 repo ships (vocab.json + merges.txt), not a tokenizer.json
+    tok = path / "tokenizer"
+    tok.mkdir(parents=True)
+    (tok / "vocab.json").write_text(json.dumps(vocab))
+    (tok / "merges.txt").write_text("#version: 0.2\n")
+    special = {"bos_token": "<|startoftext|>", "eos_token": "<|endoftext|>", "pad_token": "<|endoftext|>"}
+    (tok / "special_tokens_map.json").write_text(json.dumps({**special, "unk_token": "<|endoftext|>"}))
+    (tok / "tokenizer_config.json").write_text(json.dumps({"model_max_length": 77, "tokenizer_class": "CLIPTokenizer"}))
     CLIPTextModel(
         CLIPTextConfig(
             vocab_size=len(vocab),
@@ -101,6 +111,15 @@ def save_tiny_sd(path: Path) -> None:
     PNDMScheduler(
         num_train_timesteps=1000, beta_schedule="scaled_linear", beta_start=0.00085, beta_end=0.012
     ).save_pretrained(path / "scheduler")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _one_thread():  # noqa: ANN202
+    """Tiny models gain nothing from threads, and on a shared CI machine threads oversubscribe the cores."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
 
 
 @pytest.fixture(scope="module")
@@ -234,19 +253,19 @@ def test_sd_output_blocks_indexing_matches_up_blocks(sd: SDBackbone, weights_dir
         SDBackbone(size=128, weights_dir=str(weights_dir), layers=("decoder.3",))
 
 
-def test_sd_seeded_determinism_and_ensemble(sd: SDBackbone, weights_dir: Path) -> None:
+def test_sd_seeded_determinism_and_ensemble(weights_dir: Path) -> None:
     f = make_frame()
+    sd = SDBackbone(size=64, weights_dir=str(weights_dir))
     a = sd.extract_layers(f)
     b = sd.extract_layers(f)
     for x, y in zip(a, b, strict=True):
         np.testing.assert_array_equal(x.grid, y.grid)
-    other = SDBackbone(size=128, weights_dir=str(weights_dir), seed=1).extract_layers(f)
+    other = SDBackbone(size=64, weights_dir=str(weights_dir), seed=1).extract_layers(f)
     assert not np.allclose(a[2].grid, other[2].grid)
-    ens = SDBackbone(size=128, weights_dir=str(weights_dir), ensemble_size=2).extract_layers(f)
-    # the ensemble of seeds 0 and 1 is the mean of the two single-seed runs... only for the linear parts, so
-    # check the weaker properties: a different result, same shapes, finite
-    assert all(e.grid.shape == x.grid.shape and np.isfinite(e.grid).all() for e, x in zip(ens, a, strict=True))
-    assert not np.allclose(ens[2].grid, a[2].grid)
+    ens = SDBackbone(size=64, weights_dir=str(weights_dir), ensemble_size=2).extract_layers(f)
+    # the ensemble of seeds 0 and 1 is the mean of the two single-seed runs (each batch item runs on its own)
+    for e_, x, y in zip(ens, a, other, strict=True):
+        np.testing.assert_allclose(e_.grid, (x.grid + y.grid) / 2, rtol=1e-4, atol=1e-5)
 
 
 def test_sd_only_features_are_unit_norm(sd: SDBackbone) -> None:
@@ -420,19 +439,83 @@ def test_cache_hit_skips_the_model(tmp_path: Path, weights_dir: Path) -> None:
         assert set(z.files) <= {"grid", "meta", "valid"}
 
 
-def test_cache_pair_key_and_lru(tmp_path: Path, weights_dir: Path) -> None:
+class _PairFuser(BaseBackbone):
+    """A stand-in pair-fusing backbone (its features depend on both frames), counting its calls."""
+
+    name = "pair-stub"
+    calls = 0
+
+    def extract(self, frame: Frame) -> FeatureMap:
+        return self.extract_pair(frame, frame)[0]
+
+    def extract_pair(self, reference: Frame, target: Frame) -> tuple[FeatureMap, FeatureMap]:
+        type(self).calls += 1
+        both = float(reference.color.mean() + 2 * target.color.mean())
+        g = np.full((2, 3, 4), both, np.float32)
+        return FeatureMap.covering(g, reference.color.shape[:2], self.name), FeatureMap.covering(
+            g, target.color.shape[:2], self.name
+        )
+
+
+def test_cache_pair_key_and_lru(tmp_path: Path) -> None:
     from gta_core.features.cache import FeatureCache
 
-    bb = SDDINOBackbone(dino_size=112, sd_size=128, pca_dims=4, weights_dir=str(weights_dir))
+    bb = _PairFuser(k=1)
     cache = FeatureCache(tmp_path / "c", memory_items=1, disk=False)
     f0, f1 = make_frame(seed=0), make_frame(seed=1)
     a, b = cache.extract_pair(bb, f0, f1)
-    a2, b2 = cache.extract_pair(bb, f0, f1)
-    assert cache.misses == 2 and cache.hits == 0  # an LRU of 1 map cannot hold a pair (2 maps)
-    big = FeatureCache(tmp_path / "c", memory_items=8, disk=False)
+    a2, _ = cache.extract_pair(bb, f0, f1)
+    assert _PairFuser.calls == 2 and cache.hits == 0  # an LRU of 1 map cannot hold a pair (2 maps)
+    big = FeatureCache(tmp_path / "c", memory_items=8)
     big.extract_pair(bb, f0, f1)
     big.extract_pair(bb, f0, f1)
-    assert big.hits == 1
+    assert _PairFuser.calls == 3 and big.hits == 1
     np.testing.assert_array_equal(a.grid, a2.grid)
     c, _ = big.extract_pair(bb, f1, f0)  # order matters: reference first
-    assert big.misses == 2 and c.grid.shape == b.grid.shape
+    assert _PairFuser.calls == 4 and not np.allclose(c.grid, a.grid)
+    disk = FeatureCache(tmp_path / "c", memory_items=8)  # a new process: hits on disk
+    d, _ = disk.extract_pair(bb, f0, f1)
+    assert _PairFuser.calls == 4 and disk.hits == 1
+    np.testing.assert_array_equal(d.grid, a.grid)
+
+
+def test_non_fusing_backbones_are_cached_per_frame(tmp_path: Path, dino: DINOv2Backbone) -> None:
+    from gta_core.features.cache import FeatureCache
+
+    cache = FeatureCache(tmp_path, disk=False)
+    f0, f1 = make_frame(seed=0), make_frame(seed=1)
+    cache.extract_pair(dino, f0, f1)
+    cache.extract(dino, f1)
+    cache.extract_pair(dino, f1, f0)
+    assert cache.misses == 2 and cache.hits == 3
+
+
+def test_progress_bar_shown_for_neural_backbones(
+    tmp_path: Path, dino: DINOv2Backbone, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from gta_core.features.cache import FeatureCache
+
+    FeatureCache(tmp_path, disk=False, progress=True).extract_many(dino, [make_frame(seed=0), make_frame(seed=1)])
+    assert "dinov2 features" in capsys.readouterr().err
+    FeatureCache(tmp_path, disk=False, progress=False).extract(dino, make_frame(seed=2))
+    assert "dinov2 features" not in capsys.readouterr().err
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    n=st.integers(2, 40),
+    c=st.integers(1, 12),
+    dims=st.integers(1, 300),
+    seed=st.integers(0, 2**16),
+)
+def test_pca_properties(n: int, c: int, dims: int, seed: int) -> None:
+    x = np.random.default_rng(seed).normal(size=(n, c)) * 3 + 1
+    p = fit_pca(x, dims)
+    k = min(dims, c)
+    assert p.components.shape == (c, k)
+    np.testing.assert_allclose(p.components.T @ p.components, np.eye(k), atol=1e-8)
+    y = p.transform(x)
+    np.testing.assert_allclose(y.mean(axis=0), 0, atol=1e-4)
+    # the variance along each component is what it claims, in decreasing order
+    np.testing.assert_allclose(y.var(axis=0, ddof=1), p.explained, rtol=1e-3, atol=1e-4)
+    assert np.all(np.diff(p.explained) <= 1e-6 * max(1.0, p.explained[0]))

@@ -245,7 +245,10 @@ def cosine_heatmap(fm: FeatureMap, descriptors: np.ndarray, mask: np.ndarray | N
 
     Returns:
         (N, H, W) float32 cosine similarities in [-1, 1]. Equal (to float32 rounding) to
-        :func:`naive_cosine_heatmap`, without ever building the (C, H, W) upsampled features.
+        :func:`naive_cosine_heatmap`, without ever building the (C, H, W) upsampled features: the
+        absolute error is about ``1e-7 max|F| / |f|`` (``F`` the grid cells, ``f`` the interpolated
+        feature), so below 1e-5 wherever ``|f|`` is at least 1% of the largest cell; where ``|f|`` is
+        below 1e-6 of it the cosine is reported as 0.
 
     Raises:
         GroundingError: when a descriptor is all zeros (cosine undefined).

@@ -65,7 +65,11 @@ def test_fast_heatmap_equals_naive(c, hg, wg, h, w, n, seed, positive):
     fast = cosine_heatmap(fm, d)
     naive = naive_cosine_heatmap(fm, d)
     assert fast.shape == (n, h, w) and fast.dtype == np.float32
-    np.testing.assert_allclose(fast, naive, atol=1e-5)
+    # Cosine is ill-conditioned where the interpolated feature nearly vanishes (float32 dot products: error
+    # ~1e-7 max|F| / |f|), e.g. a 1-channel grid changing sign; compare where |f| >= 1% of the largest cell.
+    norms = np.linalg.norm(fm.upsample().astype(np.float64), axis=0)
+    ok = norms >= 1e-2 * np.linalg.norm(g, axis=0).max()
+    np.testing.assert_allclose(fast[:, ok], naive[:, ok], atol=1e-5)
 
 
 @pytest.mark.parametrize(

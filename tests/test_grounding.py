@@ -234,9 +234,12 @@ def test_project_onto_plane_is_unit_and_orthogonal(v, n):
         return
     ax = GroundedAxis("a", v, None, "global")
     nu = n / np.linalg.norm(n)
-    if np.linalg.norm(ax.vector - (ax.vector @ nu) * nu) < 1e-5:
+    residual = np.linalg.norm(ax.vector - (ax.vector @ nu) * nu)
+    if residual < 1e-7:  # parallel (the library's threshold is 1e-6)
         with pytest.raises(DegenerateAxisError):
             project_onto_plane(ax, n)
+        return
+    if residual < 1e-5:  # too close to the threshold to say
         return
     p = project_onto_plane(ax, GroundedAxis("n", n))
     assert np.linalg.norm(p.vector) == pytest.approx(1.0)

@@ -95,6 +95,44 @@ def _read_index(root: Path) -> list[FrameEntry]:
     return entries
 
 
+#: Objects stand on the table plane z = 0 (world convention); points above this are "object".
+TABLE_EPS_M = 0.003
+#: Table margin kept around the objects in the displayed cloud, metres.
+TABLE_MARGIN_M = 0.06
+
+
+def _display_mask(frame: Frame) -> np.ndarray | None:
+    """(H, W) bool: the objects and a margin of table around them, when the frame shows a table at z = 0.
+
+    Frames of a wide table would otherwise spend the point budget on bare table and push the
+    reference far to the side. None (keep everything) when there is no such table plane.
+    """
+    try:
+        pts = frame.points_map()
+    except Exception:  # noqa: BLE001 - display helper: fall back to the full cloud
+        return None
+    valid = frame.valid & np.isfinite(pts).all(axis=-1)
+    if valid.sum() < 100:
+        return None
+    z = pts[..., 2]
+    table = valid & (np.abs(z) <= TABLE_EPS_M)
+    above = valid & (z > TABLE_EPS_M)
+    n = int(valid.sum())
+    if table.sum() < 0.3 * n or above.sum() < 0.005 * n:
+        return None
+    import cv2
+
+    # Depth noise grows with range and speckles the far table above z = 0: objects are the
+    # above-table pixels that survive a morphological opening.
+    solid = cv2.morphologyEx(above.astype(np.uint8), cv2.MORPH_OPEN, np.ones((7, 7), np.uint8)).astype(bool)
+    if solid.sum() < 50:
+        return None
+    xy = pts[solid][:, :2]
+    lo, hi = np.percentile(xy, 0.5, axis=0) - TABLE_MARGIN_M, np.percentile(xy, 99.5, axis=0) + TABLE_MARGIN_M
+    inside = (pts[..., 0] >= lo[0]) & (pts[..., 0] <= hi[0]) & (pts[..., 1] >= lo[1]) & (pts[..., 1] <= hi[1])
+    return valid & inside
+
+
 class Catalog:
     """Selectable frames and their loaded, downsampled data (thread-safe, shared)."""
 
@@ -141,6 +179,15 @@ class Catalog:
                 return k
         return None
 
+    def key_for_path(self, path: Path | str) -> str | None:
+        """The key of the entry whose frame directory is ``path`` (resolved), if any."""
+        want = Path(path).resolve()
+        with self._lock:
+            for k, e in self.entries.items():
+                if Path(e.path).resolve() == want:
+                    return k
+        return None
+
     def get(self, key: str) -> LoadedFrame:
         """The loaded frame for ``key`` (raises FrameError for an unknown key or a bad frame)."""
         with self._lock:
@@ -158,7 +205,7 @@ class Catalog:
     def _make(self, entry: FrameEntry, frame: Frame) -> LoadedFrame:
         cloud = None
         if frame.has_depth:
-            pts, cols, px = frame.point_cloud(max_points=self.max_points)
+            pts, cols, px = frame.point_cloud(max_points=self.max_points, mask=_display_mask(frame))
             if len(pts):
                 cloud = Cloud(pts.astype(np.float32), np.ascontiguousarray(cols, dtype=np.uint8), px.astype(np.int32))
         gt: dict[str, Any] = {}

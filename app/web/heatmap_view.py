@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from gta_core.errors import BackboneError, GTAError
+from gta_core.errors import BackboneError, GroundingError, GTAError
 from gta_core.scene import Frame
 
 #: Feature pairs kept in memory.
@@ -140,6 +140,103 @@ class HeatmapResult:
     ms: float
 
 
+@dataclass
+class TargetSearch:
+    """Per-target work a click does not need to redo (cached by :func:`target_search`).
+
+    Attributes:
+        searched: the matcher's searched pixels (valid-depth pixels with their depths).
+        outside: (H, W) bool, pixels outside the search mask (painted MASKED_VALUE), or None.
+        has_depth: whether the target has depth.
+    """
+
+    searched: Any
+    outside: np.ndarray | None
+    has_depth: bool
+
+
+_SEARCH_CACHE: dict[int, tuple[Frame, Any, TargetSearch]] = {}
+_SEARCH_LOCK = threading.Lock()
+
+
+def target_search(target: Frame, fm: Any) -> TargetSearch | None:
+    """The cached searched pixels and mask of ``target`` (None if the matcher's internals are unavailable).
+
+    Keyed by the frame object and its depth array, so a frame changed in place is re-prepared.
+    """
+    try:
+        from gta_core.correspondence import _searched_pixels
+    except ImportError:
+        return None
+    key = id(target)
+    with _SEARCH_LOCK:
+        hit = _SEARCH_CACHE.get(key)
+        if hit is not None and hit[0] is target and hit[1] is target.depth:
+            return hit[2]
+    searched = _searched_pixels(target, fm)
+    outside = None
+    if searched.has_depth:
+        inside = np.zeros(target.height * target.width, dtype=bool)
+        inside[searched.idx] = True
+        outside = ~inside.reshape(target.height, target.width)
+    ts = TargetSearch(searched, outside, bool(searched.has_depth))
+    with _SEARCH_LOCK:
+        if len(_SEARCH_CACHE) >= 16:
+            _SEARCH_CACHE.pop(next(iter(_SEARCH_CACHE)))
+        _SEARCH_CACHE[key] = (target, target.depth, ts)
+    return ts
+
+
+def _fast_match(
+    pair: FeaturePair,
+    name: str,
+    uv: np.ndarray,
+    target: Frame,
+    estimator: str,
+    temperature: float,
+    search: TargetSearch,
+) -> Any:
+    """One keypoint through the matcher's public pieces, reusing the cached per-target work.
+
+    Same result as ``correspondence.match(..., return_heatmaps=True)`` for the app's 3-D
+    estimators (tests/test_app_heatmap.py checks this); only the descriptor, one grid
+    matrix-vector product, its upsampling and the estimator run per click.
+    """
+    from gta_core import correspondence as corr
+
+    desc = corr.reference_descriptors(pair.ref, np.asarray(uv, dtype=np.float64).reshape(1, 2), 3)
+    if not np.linalg.norm(desc) > 0:
+        raise GroundingError(
+            f"reference keypoint '{name}' has an all-zero descriptor (a featureless pixel?); move it onto the object"
+        )
+    heat = corr.cosine_heatmap(pair.tgt, desc)[0]
+    fm = pair.tgt
+    win_px = (5 * fm.scale[0] + 0.5, 5 * fm.scale[1] + 0.5)
+    pix, pt, score, spread, _ = corr.estimate(heat, search.searched, estimator, temperature, win_px)
+    if pt is not None and estimator != "argmax":
+        proj, z = target.camera.project(np.asarray(pt).reshape(1, 3))
+        if np.isfinite(proj).all() and z[0] > 0:
+            pix = proj[0]
+    if search.outside is not None:
+        heat[search.outside] = corr.MASKED_VALUE
+    low = score < corr.LOW_CONFIDENCE_SCORE or (search.has_depth and spread > corr.LOW_CONFIDENCE_SPREAD)
+    return corr.Match(name, np.asarray(pix, dtype=np.float64), pt, score, bool(low), estimator, spread, heat)
+
+
+def warm_target(pair: FeaturePair, target: Frame) -> None:
+    """Do the per-target work of a heatmap ahead of the first click (Gram terms, norm map, search mask)."""
+    try:
+        from gta_core.correspondence import prepare_target
+    except ImportError:
+        return
+    prepare_target(pair.tgt)
+    target_search(target, pair.tgt)
+
+
+#: Estimators with a cached fast path (the 2-D ones go through ``match``).
+FAST_ESTIMATORS = ("argmax", "soft-argmax", "windowed")
+
+
 def compute_heatmap(
     pair: FeaturePair,
     name: str,
@@ -147,8 +244,14 @@ def compute_heatmap(
     target: Frame,
     estimator: str = "soft-argmax",
     temperature: float = 0.01,
+    fast: bool = True,
 ) -> HeatmapResult:
-    """Match reference keypoint ``name`` at pixel ``uv`` on ``target`` (timed)."""
+    """Match reference keypoint ``name`` at pixel ``uv`` on ``target`` (timed).
+
+    With ``fast`` (default) the per-target work (searched pixels, mask; the matcher caches the
+    Gram terms and norm map itself) is reused between clicks; ``fast=False`` calls
+    :func:`gta_core.correspondence.match` in full.
+    """
     try:
         from gta_core.correspondence import match
     except ImportError as e:
@@ -156,17 +259,22 @@ def compute_heatmap(
     if not (np.isfinite(temperature) and temperature > 0):
         raise GTAError(f"temperature must be a positive number, got {temperature}")
     t0 = time.perf_counter()
-    m = match(
-        pair.ref,
-        {name: np.asarray(uv, dtype=np.float64)},
-        pair.tgt,
-        target,
-        estimator=estimator,
-        temperature=float(temperature),
-        return_heatmaps=True,
-    )[name]
+    search = target_search(target, pair.tgt) if fast and estimator in FAST_ESTIMATORS else None
+    if search is not None:
+        m = _fast_match(pair, name, uv, target, estimator, float(temperature), search)
+    else:
+        m = match(
+            pair.ref,
+            {name: np.asarray(uv, dtype=np.float64)},
+            pair.tgt,
+            target,
+            estimator=estimator,
+            temperature=float(temperature),
+            return_heatmaps=True,
+        )[name]
     ms = (time.perf_counter() - t0) * 1000.0
-    assert m.heatmap is not None
+    if m.heatmap is None:
+        raise GTAError(f"the matcher returned no heatmap for '{name}'")
     return HeatmapResult(
         name,
         m.heatmap,
@@ -180,8 +288,10 @@ def compute_heatmap(
 
 
 def heat_range(heat: np.ndarray, valid: np.ndarray | None) -> tuple[float, float]:
-    """Colour range: from the 5th percentile of the searched pixels to the peak."""
+    """Colour range: from the 5th percentile of the searched pixels (subsampled) to the peak."""
     vals = heat[valid] if valid is not None and valid.any() else heat.reshape(-1)
+    if vals.size > 20_000:  # the 5th percentile of an even subsample is plenty for a colour range
+        vals = vals[:: vals.size // 20_000]
     vals = vals[np.isfinite(vals)]
     if vals.size == 0:
         return -1.0, 1.0

@@ -46,7 +46,7 @@ from app.web.grounding_view import (
     from_grounded_task,
     from_transfer,
 )
-from app.web.heatmap_view import FeatureStore, colorize, compute_heatmap, heat_range, legend_html
+from app.web.heatmap_view import FeatureStore, colorize, compute_heatmap, heat_range, legend_html, warm_target
 from app.web.state import ESTIMATORS, ClientState, StateStore
 from app.web.uploads import PendingFrame, store_frame
 from gta_core.errors import GTAError
@@ -59,6 +59,8 @@ STATIC = ROOT / "static"
 SAMPLE_DATA = ROOT / "sample_data"
 BACKBONES = ("auto", "geometry", "dinov2", "sd", "sd-dino")
 BRAND_RGB = (16, 122, 140)
+#: localStorage key of the browser's session token.
+TOKEN_KEY = "gta-studio-session"
 REF_RGB = (30, 110, 230)
 
 
@@ -214,6 +216,7 @@ class ClientSession:
         self.client = client
         self.state: ClientState = app.store.get(client.client_id)
         self.state.heatmap.backbone = app.cfg.backbone
+        self.restored = self._claim_token()
         self.dedupe = ClickDeduper()
         self.lock = threading.RLock()
         self.ref: LoadedFrame | None = None
@@ -231,12 +234,42 @@ class ClientSession:
         self.heat_count = 0
         self._build_gui()
         client.scene.set_up_direction("+z")
+        # Group nodes, so the preview can hide the camera frames in one go.
+        self.groups = {n: client.scene.add_frame(n, show_axes=False) for n in ("/target", "/reference", "/context")}
         client.scene.on_click()(self._on_scene_click)
         self._initial_frames()
         if app.cfg.test_hooks:
             client.camera.on_update(lambda _: self._update_probe())
 
     # ------------------------------------------------------------------ helpers
+
+    def _claim_token(self) -> bool:
+        """Read this browser's session token from its localStorage (or issue one); restore its session.
+
+        A token already used by another open tab is not shared: this tab gets a fresh one (and
+        the browser's storage then points at the newest tab's session).
+        """
+        import secrets
+
+        token = None
+        try:
+            token = self.client.local_storage.get_item(TOKEN_KEY, timeout=3.0)
+        except (RuntimeError, TimeoutError) as e:
+            log.info("client %s: no localStorage token (%s)", self.client.client_id, e)
+        in_use = {s.state.token for s in self.app.sessions.values() if s is not self}
+        restored = False
+        if self.app.store.valid_token(token) and token not in in_use:
+            restored = self.app.store.load_session(str(token), self.state)
+            self.state.token = str(token)
+        else:
+            self.state.token = secrets.token_hex(16)
+        try:
+            self.client.local_storage.set_item(TOKEN_KEY, self.state.token)
+        except Exception:  # noqa: BLE001 - storage is a convenience
+            pass
+        if self.state.heatmap.backbone not in BACKBONES:
+            self.state.heatmap.backbone = self.app.cfg.backbone
+        return restored
 
     def notify(self, title: str, body: str, color: str = "red", seconds: float | None = 8.0) -> None:
         try:
@@ -276,6 +309,7 @@ class ClientSession:
     def autosave(self) -> None:
         try:
             self.app.store.autosave(self.state)
+            self.app.store.save_session(self.state)
         except (GTAError, OSError) as e:
             log.warning("autosave failed: %s", e)
 
@@ -346,6 +380,8 @@ class ClientSession:
             self.play_btn.on_click(lambda _: self.guarded("Play", self._toggle_play))
             self.time_sl = gui.add_slider("Time (s)", 0.0, 1.0, 0.01, 0.0)
             self.time_sl.on_update(lambda _: self.guarded("Scrub", self._show_time, float(self.time_sl.value)))
+            self.frames_cb = gui.add_checkbox("Show camera frames during preview", False)
+            self.frames_cb.on_update(lambda _: self._set_frames_visible(bool(self.frames_cb.value)))
             self.steps_md = gui.add_markdown("_No rollout yet._")
             self.plot_img = gui.add_image(np.full((8, 8, 3), 255, np.uint8), label="Task errors and forces")
         b_help = gui.add_button("Help", icon=viser.Icon.HELP)
@@ -373,10 +409,27 @@ class ClientSession:
 
     # ------------------------------------------------------------------ scenes
 
+    def _task_default_keys(self) -> tuple[str | None, str | None]:
+        """Catalog keys of the task's tool object's reference and target (e.g. the spatula)."""
+        objs = getattr(self.app.task, "objects", None) or {}
+        specs = sorted(objs.values(), key=lambda o: getattr(o, "role", "") != "tool")
+        for spec in specs:
+            ref = self.app.catalog.key_for_path(spec.reference_frame)
+            tgt = self.app.catalog.key_for_path(spec.target) if spec.target is not None else None
+            if ref or tgt:
+                return ref, tgt
+        return None, None
+
     def _initial_frames(self) -> None:
         cat = self.app.catalog
         ref_key = "cli:reference" if "cli:reference" in cat.entries else None
         tgt_key = "cli:target" if "cli:target" in cat.entries else None
+        if self.restored:
+            ref_key = self.state.reference if self.state.reference in cat.entries else ref_key
+            tgt_key = self.state.target if self.state.target in cat.entries else tgt_key
+        task_ref, task_tgt = self._task_default_keys()
+        ref_key = ref_key or task_ref
+        tgt_key = tgt_key or task_tgt
         refs, tgts = cat.choices("reference"), cat.choices("target")
         if ref_key is None:
             pref = [k for k in refs if "spatula/reference" in k]
@@ -389,9 +442,44 @@ class ClientSession:
             return
         self.ref_dd.value = cat.label(ref_key)
         self.tgt_dd.value = cat.label(tgt_key)
+        selected = self.state.selected if self.restored else None
         self.guarded("Loading reference", self._set_reference, ref_key)
         self.guarded("Loading target", self._set_target, tgt_key)
         self._default_camera()
+        if selected in self.state.annotation.keypoints:
+            self.state.selected = selected
+            self._refresh_keypoints()
+            self._refresh_heatmap()
+        if self.restored:
+            self.notify("Session restored", "your frames, settings and keypoints are back", "green", 4)
+
+    def _draw_context(self) -> None:
+        """The task's other objects (e.g. the pan next to the spatula), as clouds of their target frames."""
+        sc = self.client.scene
+        try:
+            sc.remove_by_name("/context")
+        except Exception:  # noqa: BLE001
+            pass
+        self.groups["/context"] = sc.add_frame("/context", show_axes=False)
+        objs = getattr(self.app.task, "objects", None) or {}
+        shown = self.tgt.entry.path.resolve() if self.tgt else None
+        for name, spec in objs.items():
+            if spec.target is None or Path(spec.target).resolve() == shown:
+                continue
+            key = self.app.catalog.key_for_path(spec.target)
+            if key is None:
+                continue
+            lf = self.app.catalog.get(key)
+            if lf.cloud is None:
+                continue
+            keep = lf.cloud.points[:, 2] > 0.003  # the object, not the table around it
+            if not keep.any():
+                continue
+            pts = lf.cloud.points[keep]
+            safe = scene_views_safe(name)
+            sc.add_point_cloud(f"/context/{safe}", pts, lf.cloud.colors[keep], point_size=0.003, point_shape="rounded")
+            top = pts[np.argmax(pts[:, 2])]
+            sc.add_label(f"/context/{safe}_label", f"{name} (task object)", position=tuple(top + [0, 0, 0.04]))
 
     def _default_camera(self) -> None:
         pts = []
@@ -425,12 +513,17 @@ class ClientSession:
             self.autosave()
             self.ref = self.app.catalog.get(key)
             self.state.reference = key
-            restored = self.app.store.restore(key)
+            mine = self.state.work.get(key)
+            restored = mine if mine is not None else self.app.store.restore(key)
             self.state.annotation.keypoints = dict(restored) if restored else {}
             self.state.annotation.history.clear()
             self.state.selected = None
             self._layout()
             self._refresh_keypoints()
+            try:
+                self.app.store.save_session(self.state)
+            except (GTAError, OSError) as e:
+                log.warning("session save failed: %s", e)
             if restored:
                 self.notify("Restored", f"{len(restored)} autosaved keypoints restored", "green", 4)
 
@@ -439,6 +532,8 @@ class ClientSession:
             self.tgt = self.app.catalog.get(key)
             self.state.target = key
             self._layout()
+            self.guarded("Task objects", self._draw_context)
+            self.autosave()
             self._refresh_heatmap()
 
     def _layout(self) -> None:
@@ -479,6 +574,7 @@ class ClientSession:
             h = self._draw_image("/reference/image", f.color, self.ref_plane)
             h.on_click(self._on_ref_image_click)
             sc.add_label("/reference/label", "reference: " + self.ref.entry.label, position=hi + [0, 0, 0.03])
+        self._set_frames_visible(True)
         self._update_probe()
 
     def _draw_image(self, name: str, img: np.ndarray, plane: ImagePlane) -> Any:
@@ -726,7 +822,8 @@ class ClientSession:
                     "Extracting features", f"{hs.backbone} on {ref.entry.label} and {tgt.entry.label}", loading=True
                 )
                 try:
-                    self.app.features.get(hs.backbone, rk, ref.frame, tk, tgt.frame)
+                    pair = self.app.features.get(hs.backbone, rk, ref.frame, tk, tgt.frame)
+                    warm_target(pair, tgt.frame)  # per-target prep now, so the first click is fast too
                 finally:
                     note.remove()
                 log.info("features %s: %.2fs", hs.backbone, time.perf_counter() - t0)
@@ -749,14 +846,16 @@ class ClientSession:
             px = self.tgt.cloud.pixels
             cols = colorize(res.heatmap[px[:, 1], px[:, 0]], lo, hi)
             sc.add_point_cloud("/target/cloud", self.tgt.cloud.points, cols, point_size=0.003, point_shape="rounded")
-        img = self.tgt.frame.color.astype(np.float32)
-        heat_rgb = colorize(res.heatmap, lo, hi).astype(np.float32)
+        # Blend at the resolution the browser gets (images wider than 480 px are sent at 1/step).
+        step = int(np.ceil(self.tgt.frame.width / 480)) if self.tgt.frame.width > 480 else 1
+        img = self.tgt.frame.color[::step, ::step].astype(np.float32)
+        heat_rgb = colorize(res.heatmap[::step, ::step], lo, hi).astype(np.float32)
         blend = (0.35 * img + 0.65 * heat_rgb).astype(np.uint8)
-        u, v = int(round(res.pixel[0])), int(round(res.pixel[1]))
-        blend[max(v - 3, 0) : v + 4, max(u - 3, 0) : u + 4] = (255, 255, 255)
+        u, v = int(round(res.pixel[0] / step)), int(round(res.pixel[1] / step))
+        blend[max(v - 2, 0) : v + 3, max(u - 2, 0) : u + 3] = (255, 255, 255)
         if self.tgt_plane is not None:
             self._draw_image("/target/image", blend, self.tgt_plane)
-        self.heat_img.image = blend[::2, ::2] if blend.shape[1] > 400 else blend
+        self.heat_img.image = blend
         server_ms = (time.perf_counter() - t0) * 1000.0
         self.last_heatmap_ms = res.ms
         self.heat_count += 1
@@ -783,6 +882,7 @@ class ClientSession:
     # ------------------------------------------------------------------ grounding
 
     def _ground(self) -> None:
+        self._set_frames_visible(True)
         app = self.app
         hs = self.state.heatmap
         data: GroundingViewData | None = None
@@ -790,9 +890,14 @@ class ClientSession:
             try:
                 from gta_core.skills.tasks import ground_task
 
+                task, targets, notes = self._task_for_grounding()
+                for n in notes:
+                    self.notify("Grounding", n, "blue", 8)
+                t0 = time.perf_counter()
                 gt = ground_task(
-                    app.task, None, hs.backbone, progress=False, estimator=hs.estimator, temperature=hs.temperature
+                    task, targets, hs.backbone, progress=False, estimator=hs.estimator, temperature=hs.temperature
                 )
+                log.info("ground_task %s: %.2fs", task.name, time.perf_counter() - t0)
                 data = from_grounded_task(gt)
                 for w in getattr(gt, "warnings", []) or []:
                     self.notify("Grounding warning", str(w), "yellow", 10)
@@ -818,12 +923,43 @@ class ClientSession:
         self.grounding = data
         self._draw_grounding(data)
 
+    def _task_for_grounding(self) -> tuple[Any, dict[str, Any], list[str]]:
+        """The loaded task with this tab's frames: its target for the object of that class, and its
+        annotation as that object's reference when every required keypoint is placed."""
+        import dataclasses
+
+        task = self.app.task
+        targets: dict[str, Any] = {}
+        notes: list[str] = []
+        objs = dict(task.objects)
+
+        def cls_of(lf: LoadedFrame | None) -> str:
+            return lf.entry.cls if lf is not None else ""
+
+        for name, spec in task.objects.items():
+            if self.tgt is not None and self.tgt.frame.has_depth and cls_of(self.tgt) == spec.cls:
+                targets[name] = self.tgt.frame
+            if self.ref is not None and cls_of(self.ref) == spec.cls:
+                kps = self.state.annotation.keypoints
+                missing = [k for k in spec.keypoint_names if k not in kps]
+                if missing:
+                    notes.append(
+                        f"{name}: using the task's reference keypoints (annotate {', '.join(missing)} to use yours)"
+                    )
+                    continue
+                path = self.app.workspace / "keypoints" / f"task_{scene_views_safe(name)}.json"
+                write_json(path, {"keypoints": {k: {"pixel": [float(x) for x in kps[k]]} for k in spec.keypoint_names}})
+                objs[name] = dataclasses.replace(spec, reference_frame=self.ref.entry.path, reference_keypoints=path)
+                notes.append(f"{name}: grounding your annotation of {self.ref.entry.label}")
+        return dataclasses.replace(task, objects=objs), targets, notes
+
     def _draw_grounding(self, data: GroundingViewData) -> None:
         sc = self.client.scene
         try:
             sc.remove_by_name("/grounding")
         except Exception:  # noqa: BLE001
             pass
+        self.groups["/grounding"] = sc.add_frame("/grounding", show_axes=False)
         for i, kp in enumerate(data.keypoints):
             col = LOW_CONF_RGB if kp.low_confidence else KEYPOINT_RGB
             sc.add_icosphere(f"/grounding/kp{i}", 0.008, col, position=tuple(kp.point))
@@ -917,7 +1053,8 @@ class ClientSession:
         for st in traj.steps:
             ok = "[ok]" if st.success else "[FAILED]"
             lines.append(f"- {ok} **{st.name}**" + ("" if st.success else f": {st.reason}"))
-        failed = traj.failed_step() if callable(getattr(traj, "failed_step", None)) else None
+        failed = getattr(traj, "failed_step", None)
+        failed = failed() if callable(failed) else failed
         if failed is not None:
             self.notify("Step failed", f"{failed.name}: {failed.reason}", "red", None)
         self.steps_md.content = "**Steps**\n\n" + "\n".join(lines) + f"\n\nduration {t[-1]:.2f} s, {len(t)} samples"
@@ -935,9 +1072,26 @@ class ClientSession:
         except Exception as e:  # noqa: BLE001 - a plot failure must not hide the rollout
             log.warning("plot failed: %s", e)
         self._draw_tool_clouds()
+        self._set_frames_visible(bool(self.frames_cb.value))
+        self._preview_camera()
         self._show_time(0.0)
         self.state.playing = True
         self._start_player()
+
+    def _preview_camera(self) -> None:
+        """Look at the robot and the task objects from the front left."""
+        objs = getattr(self.grounding.raw, "objects", {}) if self.grounding else {}
+        pts = [np.asarray(o.cloud) for o in (objs or {}).values() if getattr(o, "cloud", None) is not None]
+        c = np.concatenate(pts).mean(axis=0) if pts and sum(len(p) for p in pts) else np.array([0.4, 0.05, 0.0])
+        target = np.array([0.5 * c[0], 0.5 * c[1], 0.18])  # between the robot base and the objects
+        self.client.camera.up_direction = (0.0, 0.0, 1.0)
+        self.client.camera.position = tuple(float(x) for x in target + np.array([0.75, -0.75, 0.45]))
+        self.client.camera.look_at = tuple(float(x) for x in target)
+
+    def _set_frames_visible(self, on: bool) -> None:
+        """Show or hide the camera frames' clouds and images (hidden while previewing)."""
+        for h in self.groups.values():
+            h.visible = on
 
     def _draw_tool_clouds(self) -> None:
         """Grounded object clouds, each under its own node so it can follow the gripper."""
@@ -1035,7 +1189,8 @@ class ClientSession:
         }
         if self.ref and self.ref.cloud is not None:
             pts = self.ref.cloud.points + self.ref_offset
-            c = np.median(pts, axis=0)
+            obj = pts[self.ref.cloud.points[:, 2] > 0.008]  # a point on the object, not the table
+            c = np.median(obj if len(obj) > 20 else pts, axis=0)
             j = int(np.argmin(np.linalg.norm(pts - c, axis=1)))
             info["ref_point"] = pts[j].tolist()
             info["ref_screen"] = self._screen(pts[j])

@@ -31,6 +31,7 @@ from gta_core.scene import parse_keypoints
 ESTIMATORS = ("argmax", "soft-argmax", "windowed")
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
+_TOKEN_RE = re.compile(r"^[0-9a-f]{16,64}$")
 
 
 def check_keypoint_name(name: str) -> str:
@@ -159,9 +160,13 @@ class ClientState:
         heatmap: backbone, temperature and estimator.
         preview_time: playback time of the rollout, seconds.
         playing: whether the preview is playing.
+        token: the browser's session token (kept in its localStorage), "" until known.
+        work: reference key -> keypoints in progress on that reference, for this token.
     """
 
     client_id: int
+    token: str = ""
+    work: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     reference: str = ""
     target: str = ""
     annotation: Annotation = field(default_factory=Annotation)
@@ -211,6 +216,73 @@ class StateStore:
             return None
         path = self.autosave_path(state.reference)
         return write_json(path, state.annotation.to_json({"reference": state.reference}))
+
+    # Sessions: a browser's token (localStorage) -> its frames, settings and keypoints in progress.
+
+    @staticmethod
+    def valid_token(token: Any) -> bool:
+        return isinstance(token, str) and bool(_TOKEN_RE.match(token))
+
+    def session_path(self, token: str) -> Path:
+        if not self.valid_token(token):
+            raise KeypointsError(f"session token {token!r} is not valid (16-64 hex digits)")
+        return self.workspace / "sessions" / f"{token}.json"
+
+    def save_session(self, state: ClientState) -> Path | None:
+        """Write the client's session (frames, heatmap settings, keypoints per reference) atomically."""
+        if not self.valid_token(state.token):
+            return None
+        if state.reference:
+            state.work[state.reference] = {k: v.copy() for k, v in state.annotation.keypoints.items()}
+        doc = {
+            "reference": state.reference,
+            "target": state.target,
+            "selected": state.selected,
+            "heatmap": {
+                "backbone": state.heatmap.backbone,
+                "temperature": float(state.heatmap.temperature),
+                "estimator": state.heatmap.estimator,
+            },
+            "work": {
+                ref: {"keypoints": {k: {"pixel": [float(v[0]), float(v[1])]} for k, v in kps.items()}}
+                for ref, kps in state.work.items()
+            },
+        }
+        return write_json(self.session_path(state.token), doc)
+
+    def load_session(self, token: str, state: ClientState) -> bool:
+        """Fill ``state`` from the token's saved session; False when there is none (or it is corrupt)."""
+        if not self.valid_token(token):
+            return False
+        path = self.session_path(token)
+        if not path.is_file():
+            return False
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+            if not isinstance(data, dict):
+                return False
+            work: dict[str, dict[str, np.ndarray]] = {}
+            for ref, doc in (data.get("work") or {}).items():
+                kps = doc.get("keypoints") if isinstance(doc, dict) else None
+                work[str(ref)] = parse_keypoints(doc, f"{path}: work.{ref}") if kps else {}
+            hs = data.get("heatmap") or {}
+        except (OSError, ValueError, KeypointsError, AttributeError, TypeError):
+            return False
+        state.token = token
+        state.work = work
+        state.reference = str(data.get("reference") or "")
+        state.target = str(data.get("target") or "")
+        sel = data.get("selected")
+        state.selected = str(sel) if isinstance(sel, str) else None
+        if isinstance(hs, dict):
+            if isinstance(hs.get("backbone"), str):
+                state.heatmap.backbone = hs["backbone"]
+            t = hs.get("temperature")
+            if isinstance(t, int | float) and np.isfinite(t) and t > 0:
+                state.heatmap.temperature = float(t)
+            if hs.get("estimator") in ESTIMATORS:
+                state.heatmap.estimator = hs["estimator"]
+        return True
 
     def restore(self, reference: str) -> dict[str, np.ndarray] | None:
         """Keypoints autosaved for ``reference``, or None (a corrupt autosave is ignored)."""

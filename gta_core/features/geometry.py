@@ -1,0 +1,544 @@
+"""``geometry``: a weights-free descriptor from object-centric canonical coordinates.
+
+The offline default backbone. It needs no model weights and runs on any CPU. A descriptor says *where on
+the object* a pixel lies, in coordinates that line up between different instances of one class in
+different poses:
+
+1. **Segment** the object (:mod:`gta_core.features.geometry_segment`): height above the table plane for
+   RGB-D frames; colour against the table for RGB-only frames, whose pixels are lifted to their *shadow
+   points* (the pixel's ray meets the table plane z = 0).
+2. **Canonical frame** (:func:`canonical_frame`) from the object's *footprint* on the table: the object's
+   points are dropped onto the plane and rasterised into ``footprint_cell`` cells, so the statistics do not
+   depend on the camera's pixel density. The up axis is the table normal; ``e1`` is the footprint's major
+   principal axis, its sign chosen so that the footprint's skewness along it is positive, i.e. ``e1`` points
+   toward the *thin, long* part (a spatula's or pan's handle, a screwdriver's shaft, a mug's handle); ``e2 =
+   up x e1``. A footprint that is nearly isotropic (eigenvalue ratio below ``isotropy_ratio``: bowls) takes
+   ``e1`` from the world x axis instead. Coordinates are normalised per axis by the footprint's extent
+   (``u1, u2`` in [-1, 1]) and the height by the object's height (``uh`` in [0, 1]), so instances of
+   different size align.
+3. **Descriptor**: each feature group is embedded so that a dot product is a kernel of the coordinate
+   difference, then scaled by its weight; the groups are concatenated:
+
+   - ``planar`` (all frames): random Fourier features of ``(u1, u2) / sigma_planar`` -- the dot product of two
+     descriptors approximates ``exp(-|du|^2 / (2 sigma^2))``;
+   - ``spatial`` (depth frames): the same for ``(u1, u2, uh) / sigma_spatial``;
+   - ``normal`` (depth frames): the unit surface normal in the canonical frame;
+   - ``color`` (all frames): normalised Lab chroma (off by default: instances differ in colour).
+
+   Each group has unit norm before weighting, so every object cell of a depth frame has the same norm, and
+   a group absent from a frame (an RGB-only frame has no ``spatial`` or ``normal``) is a zero block: the
+   cosine against it is the remaining groups' similarity times a constant, so the argmax is unchanged.
+   Cells off the object are zero vectors with ``valid = False``: they never win a match.
+
+RGB-only frames (no depth) make a documented *support-plane prior*: the table is the world plane z = 0,
+the object's pixels are lifted to where their rays meet it, and only the planar coordinates of these shadow
+points are used. A point at height h seen at a horizontal distance r from the camera, at camera height H, is
+shifted by h r / (H - h) away from the camera: small for flat tools lying on the table, centimetres for the
+rim of a mug seen from the side. :meth:`GeometryBackbone.extract_pair` removes most of that bias when the
+reference is RGB-only and the target has depth: it computes the target's planar coordinates from the
+shadows cast from a *virtual camera* placed relative to the target object as the reference camera was
+relative to the reference object, so both frames are described the same way.
+
+Where it fails: objects whose footprint is symmetric both ways (the sign of ``e1`` is a guess, a flip
+moves every keypoint to its mirror image), mirror-symmetric parts with keypoints on one side only, classes
+whose keypoint positions vary in proportion between instances (the transfer is by normalised position,
+not by part), and RGB-only frames whose table is not one colour.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from gta_core.errors import BackboneError
+from gta_core.features.base import BaseBackbone, FeatureMap
+from gta_core.features.geometry_segment import Segment, crop, segment_color, segment_depth
+from gta_core.scene import Frame
+
+#: Every setting that changes the output (it all goes into FeatureMap.config, so caches key on it).
+DEFAULT_CONFIG: dict[str, Any] = {
+    # grid
+    "stride": 2,  # pixels per grid cell
+    # segmentation
+    "plane": "auto",  # "auto" | "world" (z = 0) | "ransac"
+    "plane_tolerance": 0.01,  # m: points this close to the world plane count as table
+    "plane_inlier_min": 0.15,  # fraction of valid points on z = 0 for "auto" to fall back on the world plane
+    "plane_max_tilt_deg": 2.0,  # "auto": a fitted plane this close to z = 0 (angle and offset) is taken as z = 0
+    "plane_max_shift": 0.003,  # m
+    "min_height": 0.003,  # m above the table for a depth pixel to be object
+    "max_height": 0.40,  # m
+    "min_pixels": 150,  # smallest object region (pixels)
+    "open_px": 1,  # morphological opening radius (pixels)
+    "border_px": 12,  # RGB-only: width of the border band that models the table colour
+    "lightness_weight": 0.5,  # RGB-only: weight of L against a, b (shading changes L most)
+    "color_noise": 2.0,  # RGB-only: Lab units added to the table colour spread
+    "color_threshold": 6.0,  # RGB-only: Mahalanobis distance beyond which a pixel is object
+    # canonical frame
+    "footprint_cell": 0.0025,  # m: raster cell of the footprint
+    "isotropy_ratio": 1.1,  # major/minor eigenvalue ratio below which e1 = world x
+    "close_m": 0.005,  # m: closing radius of the footprint raster (bridges a whisk's wires)
+    "end_fraction": 0.2,  # sign of e1: footprint area in this outer fraction of the length at each end ...
+    "end_ratio": 0.75,  # ... e1 points to the end with less area when the smaller/larger ratio is below this
+    "min_skew": 0.15,  # otherwise the footprint skewness decides when larger than this, else world x
+    "min_height_scale": 0.02,  # m: heights are divided by max(object height, this)
+    "extent_quantile": 0.005,  # robust footprint extent: this quantile and its complement
+    # descriptor
+    "n_frequencies": 16,  # random Fourier frequencies per group (2 dims each)
+    "seed": 0,
+    "sigma_planar": 0.08,  # kernel width in normalised footprint units
+    "sigma_spatial": [0.08, 0.12, 0.15],  # (u1, u2, uh)
+    "w_planar": 1.0,
+    "w_spatial": 1.0,
+    "w_normal": 0.3,
+    "w_color": 0.0,
+    "w_hole": 1.0,  # interior holes: position relative to the hole's centre, in hole radii
+    "sigma_hole": 0.35,
+    "hole_min_pixels": 20,
+    "ref_fill_px": 6,  # extract_pair: reference descriptors reach this many pixels off the object
+    "virtual_view": True,  # extract_pair: virtual-camera shadows for RGB-only references
+}
+
+GROUPS = ("planar", "spatial", "normal", "color")
+
+
+@dataclass
+class CanonicalFrame:
+    """An object-centric frame on the table.
+
+    Attributes:
+        origin: (3,) world point on the table plane below the footprint's extent centre (metres).
+        R: (3, 3) columns e1, e2, up in world coordinates.
+        lo, hi: (2,) footprint extent along e1, e2 (metres, relative to ``origin``; lo = -hi).
+        height_scale: metres that map to uh = 1.
+        sign_source: how the sign of e1 was chosen ("skew", "world-x" for isotropic footprints).
+        skew: the footprint's skewness along e1 (after the sign choice: >= 0 when sign_source is "skew").
+        anisotropy: major/minor eigenvalue ratio of the footprint.
+    """
+
+    origin: np.ndarray
+    R: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    height_scale: float
+    sign_source: str
+    skew: float
+    anisotropy: float
+
+    def to_local(self, points: np.ndarray) -> np.ndarray:
+        """World points (N, 3) -> metric canonical coordinates (N, 3) [s1, s2, h]."""
+        return (np.asarray(points, dtype=np.float64).reshape(-1, 3) - self.origin) @ self.R
+
+    def to_world(self, local: np.ndarray) -> np.ndarray:
+        """Metric canonical coordinates (N, 3) -> world points (N, 3)."""
+        return np.asarray(local, dtype=np.float64).reshape(-1, 3) @ self.R.T + self.origin
+
+    def normalise(self, local: np.ndarray) -> np.ndarray:
+        """Metric canonical (N, 3) -> normalised (N, 3) [u1, u2, uh]: u in [-1, 1] over the footprint."""
+        half = np.maximum((self.hi - self.lo) / 2, 1e-4)
+        return np.column_stack([local[:, 0] / half[0], local[:, 1] / half[1], local[:, 2] / self.height_scale])
+
+    @property
+    def size(self) -> float:
+        """Footprint length along e1 (metres)."""
+        return float(self.hi[0] - self.lo[0])
+
+
+def _plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors spanning the plane with normal n; t1 follows world x where possible."""
+    ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    t1 = ref - (ref @ n) * n
+    t1 /= np.linalg.norm(t1)
+    return t1, np.cross(n, t1)
+
+
+def canonical_frame(
+    points: np.ndarray, normal: np.ndarray, offset: float, cfg: dict[str, Any], heights: np.ndarray | None = None
+) -> CanonicalFrame:
+    """The canonical frame of an object from its points (N, 3) world metres on or above a plane.
+
+    Args:
+        points: (N, 3) object points (measured, or shadow points on the plane).
+        normal, offset: the support plane n . p + d = 0, n unit and toward the camera.
+        cfg: the backbone config (footprint_cell, isotropy_ratio, extent_quantile, min_height_scale).
+        heights: optional (N,) heights above the plane (defaults to n . p + d).
+    """
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(pts) < 3:
+        raise BackboneError(f"geometry backbone: an object needs at least 3 points for a frame, got {len(pts)}")
+    n = np.asarray(normal, dtype=np.float64)
+    h = pts @ n + offset if heights is None else np.asarray(heights, dtype=np.float64)
+    t1, t2 = _plane_basis(n)
+    ab = np.column_stack([pts @ t1, pts @ t2])
+    cell = float(cfg["footprint_cell"])
+    ij = np.floor(ab / cell).astype(np.int64)
+    ij0 = ij.min(axis=0)
+    ij -= ij0
+    span = ij.max(axis=0) + 1
+    if span.max() > 4000:
+        raise BackboneError(
+            f"geometry backbone: the object's footprint is {span.max() * cell:.2f} m across; objects larger than "
+            f"{4000 * cell:.0f} m are not supported (is the segmentation right?)"
+        )
+    r = max(0, int(round(float(cfg["close_m"]) / cell)))
+    img = np.zeros((int(span[0]) + 2 * r + 2, int(span[1]) + 2 * r + 2), dtype=np.uint8)
+    img[ij[:, 0] + r + 1, ij[:, 1] + r + 1] = 1
+    if r > 0:
+        import cv2
+
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        img = cv2.morphologyEx(img, cv2.MORPH_CLOSE, k)
+    occ = np.argwhere(img > 0) - (r + 1) + ij0
+    xy = (occ + 0.5) * cell
+    if len(xy) < 3:
+        raise BackboneError("geometry backbone: the object's footprint is a single cell; it is too small to describe")
+    mu = xy.mean(axis=0)
+    cov = np.cov((xy - mu).T)
+    evals, evecs = np.linalg.eigh(cov)
+    anis = float(evals[1] / max(evals[0], 1e-12))
+    if anis < cfg["isotropy_ratio"]:
+        d2 = np.array([1.0, 0.0])  # world x in the (t1, t2) basis (t1 follows world x)
+        sign_source, skew = "world-x", 0.0
+    else:
+        d2 = evecs[:, 1]
+        s = (xy - mu) @ d2
+        lo_s, hi_s = float(s.min()), float(s.max())
+        f = float(cfg["end_fraction"]) * (hi_s - lo_s)
+        a_hi, a_lo = int(np.sum(s > hi_s - f)), int(np.sum(s < lo_s + f))
+        skew = float(np.mean(s**3) / max(np.std(s) ** 3, 1e-12))
+        if min(a_hi, a_lo) < cfg["end_ratio"] * max(a_hi, a_lo):
+            sign_source = "thin-end"
+            if a_hi > a_lo:
+                d2, skew = -d2, -skew
+        elif abs(skew) > cfg["min_skew"]:
+            sign_source = "skew"
+            if skew < 0:
+                d2, skew = -d2, -skew
+        else:
+            sign_source = "world-x"
+            if d2[0] < 0:
+                d2, skew = -d2, -skew
+    e1 = d2[0] * t1 + d2[1] * t2
+    e2 = np.cross(n, e1)
+    q = float(cfg["extent_quantile"])
+    s1, s2 = (xy - mu) @ d2, (xy - mu) @ np.array([-d2[1], d2[0]])
+    lo = np.array([np.quantile(s1, q), np.quantile(s2, q)])
+    hi = np.array([np.quantile(s1, 1 - q), np.quantile(s2, 1 - q)])
+    centre2 = mu + ((lo[0] + hi[0]) / 2) * d2 + ((lo[1] + hi[1]) / 2) * np.array([-d2[1], d2[0]])
+    half = (hi - lo) / 2
+    origin = centre2[0] * t1 + centre2[1] * t2 - offset * n
+    hs = max(float(np.quantile(h, 0.98)) if len(h) else 0.0, float(cfg["min_height_scale"]))
+    return CanonicalFrame(origin, np.column_stack([e1, e2, n]), -half, half, hs, sign_source, skew, anis)
+
+
+def _fourier(coords: np.ndarray, sigma: np.ndarray, n_freq: int, seed: int, tag: int) -> np.ndarray:
+    """Unit-norm random Fourier features (N, 2 n_freq) of coords (N, D): dot ~ Gaussian kernel of width sigma."""
+    rng = np.random.default_rng([seed, tag])
+    W = rng.standard_normal((coords.shape[1], n_freq))
+    z = (coords / sigma) @ W
+    return np.concatenate([np.cos(z), np.sin(z)], axis=1) / np.sqrt(n_freq)
+
+
+def _normals_map(points: np.ndarray, camera_pos: np.ndarray) -> np.ndarray:
+    """(H, W, 3) unit normals from a world points map by central differences (NaN where undefined)."""
+    P = points
+    du = np.full_like(P, np.nan)
+    dv = np.full_like(P, np.nan)
+    du[:, 1:-1] = P[:, 2:] - P[:, :-2]
+    dv[1:-1] = P[2:] - P[:-2]
+    nrm = np.cross(du, dv)
+    ln = np.linalg.norm(nrm, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        nrm = nrm / ln
+        flip = np.einsum("hwc,hwc->hw", nrm, camera_pos - P) < 0
+    nrm[flip] *= -1
+    return nrm
+
+
+def _block_mean(x: np.ndarray, s: int) -> np.ndarray:
+    """(H, W, C) with NaN -> (ceil(H/s), ceil(W/s), C): per-channel nan-mean over s x s blocks."""
+    if s == 1:
+        return x
+    h, w, c = x.shape
+    hg, wg = -(-h // s), -(-w // s)
+    pad = np.full((hg * s, wg * s, c), np.nan)
+    pad[:h, :w] = x
+    blocks = pad.reshape(hg, s, wg, s, c)
+    ok = np.isfinite(blocks)
+    cnt = ok.sum(axis=(1, 3))
+    tot = np.where(ok, blocks, 0.0).sum(axis=(1, 3))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan)
+
+
+def _hole_coords(seg: Segment, local: np.ndarray, min_pixels: int) -> np.ndarray:
+    """(H, W, 2) position of hole pixels relative to their hole's centre, in hole radii (NaN elsewhere)."""
+    import cv2
+
+    out = np.full(local.shape[:2] + (2,), np.nan)
+    if not seg.holes.any():
+        return out
+    n, lab = cv2.connectedComponents(seg.holes.astype(np.uint8), connectivity=8)
+    for i in range(1, n):
+        sel = lab == i
+        if sel.sum() < min_pixels:
+            continue
+        p = local[sel][:, :2]
+        ok = np.isfinite(p).all(axis=1)
+        if ok.sum() < 3:
+            continue
+        c = p[ok].mean(axis=0)
+        r = float(np.sqrt(2 * np.mean(np.sum((p[ok] - c) ** 2, axis=1))))
+        if r <= 1e-4:
+            continue
+        out[sel] = (p - c) / r
+    return out
+
+
+@dataclass
+class ObjectGeometry:
+    """What the backbone learnt about a frame's object (diagnostics and pair handling).
+
+    Attributes:
+        segment: the segmentation (mask, world points, heights, support plane).
+        frame: the canonical frame.
+        local: (h, w, 3) metric canonical coordinates [s1, s2, h] of object pixels (NaN elsewhere).
+        box: (y0, y1, x0, x1) the window of the image, aligned to the stride, that holds the object; the
+            segment's arrays and ``local`` cover this window only.
+    """
+
+    segment: Segment
+    frame: CanonicalFrame
+    local: np.ndarray
+    box: tuple[int, int, int, int]
+
+
+class GeometryBackbone(BaseBackbone):
+    """Weights-free canonical-coordinate descriptor; see the module docstring for the method and its limits.
+
+    Args:
+        **config: overrides of :data:`DEFAULT_CONFIG` (unknown keys raise :class:`BackboneError`).
+    """
+
+    name = "geometry"
+
+    def __init__(self, **config: Any) -> None:
+        config.pop("device", None)  # the registry may pass generic options; geometry runs on the CPU
+        config.pop("dtype", None)
+        unknown = sorted(set(config) - set(DEFAULT_CONFIG))
+        if unknown:
+            raise BackboneError(
+                f"geometry backbone: unknown option(s) {', '.join(unknown)}; valid options are "
+                f"{', '.join(DEFAULT_CONFIG)}"
+            )
+        cfg = {**DEFAULT_CONFIG, **config}
+        if not (isinstance(cfg["stride"], int) and 1 <= cfg["stride"] <= 16):
+            raise BackboneError(f"geometry backbone: 'stride' must be an integer in 1..16, got {cfg['stride']!r}")
+        if cfg["plane"] not in ("auto", "world", "ransac"):
+            raise BackboneError(f"geometry backbone: 'plane' must be auto, world or ransac, got {cfg['plane']!r}")
+        for k in ("w_planar", "w_spatial", "w_normal", "w_color"):
+            if not float(cfg[k]) >= 0:
+                raise BackboneError(f"geometry backbone: '{k}' must be a non-negative weight, got {cfg[k]!r}")
+        if float(cfg["sigma_planar"]) <= 0 or len(cfg["sigma_spatial"]) != 3 or min(cfg["sigma_spatial"]) <= 0:
+            raise BackboneError("geometry backbone: 'sigma_planar' must be > 0 and 'sigma_spatial' three values > 0")
+        cfg["sigma_spatial"] = [float(s) for s in cfg["sigma_spatial"]]
+        super().__init__(**cfg)
+        self._cache: OrderedDict[str, ObjectGeometry] = OrderedDict()
+
+    def analyze(self, frame: Frame) -> ObjectGeometry:
+        """Segment the frame's object and compute its canonical frame and coordinates (memoised, 8 frames)."""
+        key = _frame_digest(frame)
+        if key in self._cache:
+            self._cache.move_to_end(key)
+            return self._cache[key]
+        geo = self._analyze(frame)
+        self._cache[key] = geo
+        while len(self._cache) > 8:
+            self._cache.popitem(last=False)
+        return geo
+
+    # ------------------------------------------------------------------ analysis
+
+    def _analyze(self, frame: Frame) -> ObjectGeometry:
+        cfg = self.config
+        seg = segment_depth(frame, cfg) if frame.has_depth else segment_color(frame, cfg)
+        st = int(cfg["stride"])
+        margin = int(cfg["ref_fill_px"]) + 2 * st
+        ys, xs = np.nonzero(seg.region)
+        y0 = max(0, (int(ys.min()) - margin) // st * st)
+        x0 = max(0, (int(xs.min()) - margin) // st * st)
+        y1 = min(frame.height, int(ys.max()) + margin + 1)
+        x1 = min(frame.width, int(xs.max()) + margin + 1)
+        box = (y0, y1, x0, x1)
+        seg = crop(seg, box)
+        region = seg.region
+        pts = seg.points[region]
+        cf = canonical_frame(pts, seg.normal, seg.offset, cfg, heights=seg.height[region])
+        local = np.full(seg.points.shape, np.nan)
+        loc = cf.to_local(pts)
+        if not seg.has_depth:
+            loc[:, 2] = 0.0
+        local[region] = loc
+        return ObjectGeometry(seg, cf, local, box)
+
+    # ------------------------------------------------------------------ descriptor
+
+    def _describe(
+        self, frame: Frame, geo: ObjectGeometry, planar_local: np.ndarray | None = None, fill_px: int = 0
+    ) -> FeatureMap:
+        """The feature map of an analysed frame (``planar_local``: replacement planar coordinates)."""
+        cfg = self.config
+        s = int(cfg["stride"])
+        seg, cf = geo.segment, geo.frame
+        region = seg.region
+        planar = geo.local[..., :2] if planar_local is None else planar_local[..., :2]
+        channels = [geo.local, planar]
+        use_normal = seg.has_depth and cfg["w_normal"] > 0
+        if use_normal:
+            nm = _normals_map(seg.points, frame.camera.position)
+            channels.append(np.where(seg.mask[..., None], nm @ cf.R, np.nan))
+        if cfg["w_hole"] > 0:
+            channels.append(
+                _hole_coords(seg, planar_local if planar_local is not None else geo.local, int(cfg["hole_min_pixels"]))
+            )
+        if cfg["w_color"] > 0:
+            import cv2
+
+            lab = cv2.cvtColor(frame.color, cv2.COLOR_RGB2LAB).astype(np.float64)
+            channels.append(np.where(seg.mask[..., None], lab[..., 1:] - 128.0, np.nan))
+        stacked = np.concatenate(channels, axis=-1)
+        stacked[~region] = np.nan
+        # A cell is on the object when any of its pixels is; each channel is the mean over those pixels.
+        stacked = _block_mean(stacked, s)
+        valid = np.isfinite(stacked[..., :5]).all(axis=-1)
+        hg, wg = valid.shape
+        x = stacked[valid]
+        u_loc = cf.normalise(x[:, 0:3])
+        u_pl = cf.normalise(np.column_stack([x[:, 3:5], np.zeros(len(x))]))[:, :2]
+        c = 5
+        nf, seed = int(cfg["n_frequencies"]), int(cfg["seed"])
+        blocks = [float(cfg["w_planar"]) * _fourier(u_pl, np.full(2, float(cfg["sigma_planar"])), nf, seed, 1)]
+        sp = _fourier(u_loc, np.asarray(cfg["sigma_spatial"]), nf, seed, 2)
+        blocks.append(float(cfg["w_spatial"]) * sp * (1.0 if seg.has_depth else 0.0))
+        if cfg["w_normal"] > 0:
+            nv = np.zeros((len(x), 3))
+            if use_normal:
+                nv = np.nan_to_num(x[:, c : c + 3])
+                nv = nv / np.maximum(np.linalg.norm(nv, axis=1, keepdims=True), 1e-9)
+                c += 3
+            blocks.append(float(cfg["w_normal"]) * nv)
+        if cfg["w_hole"] > 0:
+            hc = x[:, c : c + 2]
+            c += 2
+            ok = np.isfinite(hc).all(axis=1)
+            hb = _fourier(np.nan_to_num(hc), np.full(2, float(cfg["sigma_hole"])), nf, seed, 3)
+            blocks.append(float(cfg["w_hole"]) * hb * ok[:, None])
+        if cfg["w_color"] > 0:
+            ab = np.nan_to_num(x[:, c : c + 2])
+            ab = ab / np.maximum(np.linalg.norm(ab, axis=1, keepdims=True), 8.0)
+            blocks.append(float(cfg["w_color"]) * ab)
+        desc = np.concatenate(blocks, axis=1)
+        win = np.zeros((hg, wg, desc.shape[1]), dtype=np.float32)
+        win[valid] = desc
+        Hg, Wg = -(-frame.height // s), -(-frame.width // s)
+        gy, gx = geo.box[0] // s, geo.box[2] // s
+        grid = np.zeros((Hg, Wg, desc.shape[1]), dtype=np.float32)
+        grid[gy : gy + hg, gx : gx + wg] = win[: Hg - gy, : Wg - gx]
+        vfull = np.zeros((Hg, Wg), dtype=bool)
+        vfull[gy : gy + hg, gx : gx + wg] = valid[: Hg - gy, : Wg - gx]
+        valid = vfull
+        if fill_px > 0:
+            grid, valid = _fill_near(grid, valid, fill_px / s)
+        if not np.isfinite(grid).all():  # pragma: no cover - guarded above; never hand NaNs on
+            raise BackboneError(f"{frame.name}: geometry descriptor contains NaN")
+        return FeatureMap(
+            np.ascontiguousarray(grid.transpose(2, 0, 1)),
+            (frame.height, frame.width),
+            (float(s), float(s)),
+            ((s - 1) / 2, (s - 1) / 2),
+            self.name,
+            dict(cfg),
+            valid,
+        )
+
+    def extract(self, frame: Frame) -> FeatureMap:
+        """Features of one frame: (C, ceil(H/stride), ceil(W/stride)) grid, zero and invalid off the object.
+
+        Raises:
+            BackboneError: no object found (e.g. a frame of bare table), or no support plane.
+        """
+        return self._describe(frame, self.analyze(frame))
+
+    def extract_pair(self, reference: Frame, target: Frame) -> tuple[FeatureMap, FeatureMap]:
+        """Features of a reference and a target.
+
+        When the reference is RGB-only and the target has depth (and ``virtual_view`` is on), the target's
+        planar coordinates are those of the shadows its points would cast, onto the table, from a virtual
+        camera placed relative to the target object as the reference camera was relative to the reference
+        object (scaled by the footprint-size ratio). The reference's planar coordinates are shadow points
+        too, so both are described alike. The target map's config records ``paired_with`` (a hash of the
+        reference image and camera) so a cache keyed on the config never mixes pairings.
+        """
+        ref_geo = self.analyze(reference)
+        fr = self._describe(reference, ref_geo, fill_px=int(self.config["ref_fill_px"]))
+        tgt_geo = self.analyze(target)
+        if ref_geo.segment.has_depth or not tgt_geo.segment.has_depth or not self.config["virtual_view"]:
+            return fr, self._describe(target, tgt_geo)
+        planar = self._virtual_shadows(reference, ref_geo, tgt_geo)
+        ft = self._describe(target, tgt_geo, planar_local=planar)
+        ft.config["paired_with"] = _frame_digest(reference)
+        return fr, ft
+
+    def _virtual_shadows(self, reference: Frame, ref_geo: ObjectGeometry, tgt_geo: ObjectGeometry) -> np.ndarray:
+        """(H, W, 3) target canonical coordinates of virtual-camera shadow points (NaN off the object)."""
+        rf, tf = ref_geo.frame, tgt_geo.frame
+        c_ref = rf.to_local(reference.camera.position[None])[0]
+        ratio = tf.size / max(rf.size, 1e-6)
+        cam = c_ref * ratio  # virtual camera in target canonical coordinates
+        m = tgt_geo.segment.region
+        P = tgt_geo.local[m]
+        H = cam[2]
+        h = np.minimum(P[:, 2], 0.9 * H)
+        t = H / (H - h)
+        S = cam + (P - cam) * t[:, None]
+        S[:, 2] = 0.0
+        # Recompute the target's frame from its virtual shadow footprint so both frames are built alike.
+        world = tf.to_world(S)
+        seg = tgt_geo.segment
+        cf2 = canonical_frame(world, seg.normal, seg.offset, self.config, heights=np.zeros(len(world)))
+        # Keep the original axes' orientation (a re-estimate may flip e1 on near-symmetric footprints).
+        if cf2.R[:, 0] @ tf.R[:, 0] < 0:
+            cf2.R[:, :2] *= -1
+        loc2 = cf2.to_local(world)
+        # express in the original target frame's normalisation: rescale by extents
+        u = cf2.normalise(loc2)
+        half = (tf.hi - tf.lo) / 2
+        out = np.full(tgt_geo.local.shape, np.nan)
+        out[m] = np.column_stack([u[:, 0] * half[0], u[:, 1] * half[1], np.zeros(len(u))])
+        return out
+
+
+def _fill_near(grid: np.ndarray, valid: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Copy each valid cell's descriptor to the invalid cells within ``radius`` cells of it (nearest first)."""
+    from scipy.ndimage import distance_transform_edt
+
+    if valid.all() or not valid.any():
+        return grid, valid
+    dist, (iy, ix) = distance_transform_edt(~valid, return_indices=True)
+    near = (~valid) & (dist <= radius)
+    grid = grid.copy()
+    grid[near] = grid[iy[near], ix[near]]
+    return grid, valid | near
+
+
+def _frame_digest(frame: Frame) -> str:
+    """A short content hash of a frame (colour, depth, camera)."""
+    h = hashlib.sha1(np.ascontiguousarray(frame.color).tobytes())
+    if frame.depth is not None:
+        h.update(np.ascontiguousarray(frame.depth).tobytes())
+    h.update(np.ascontiguousarray(frame.camera.T_world_camera).tobytes())
+    h.update(np.ascontiguousarray(frame.camera.K).tobytes())
+    return h.hexdigest()[:16]

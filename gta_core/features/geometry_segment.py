@@ -1,0 +1,265 @@
+"""Object segmentation for the weights-free ``geometry`` backbone.
+
+Two paths, one result (:class:`Segment`):
+
+- **RGB-D frames** (:func:`segment_depth`): every pixel is lifted to the world; its signed height above the
+  support plane is taken; pixels between ``min_height`` and ``max_height`` are object candidates; the best
+  8-connected component is kept (largest area, discounted by distance from the image centre).
+- **RGB-only frames** (:func:`segment_color`): the table colour is modelled from a band along the image
+  border (robust mean and covariance in Lab); pixels far from it in Mahalanobis distance are object
+  candidates; the same component selection follows. Each object pixel's ray is then intersected with the
+  support plane, which gives its *shadow point*: where the pixel's ray meets the table.
+
+Support plane: the world convention puts the table top at ``z = 0`` (``T_world_camera`` is given). With
+``plane="auto"`` the world plane is used when at least ``plane_inlier_min`` of the valid depth points lie
+within ``plane_tolerance`` of it; otherwise (a camera without a usable world pose, a table that is not at
+z = 0) a plane is fitted with open3d RANSAC and oriented toward the camera. RGB-only frames always use the
+world plane z = 0: without depth there is nothing to fit.
+
+Assumptions and failure modes (measured in the report of the backbone):
+
+- one object of interest lies on a planar support; other objects are ignored when smaller or off-centre;
+- RGB-only: the table is close to one colour (or a texture whose colour spread is small next to the object's
+  contrast); an object of the table's colour, strong cast shadows or a cluttered background break it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+from gta_core.errors import BackboneError
+from gta_core.scene import Frame
+
+#: World support plane: unit normal n and offset d with n . p + d = 0 (the table top z = 0).
+WORLD_PLANE = (np.array([0.0, 0.0, 1.0]), 0.0)
+
+
+@dataclass
+class Segment:
+    """The object found in one frame.
+
+    Attributes:
+        mask: (H, W) bool object pixels.
+        points: (H, W, 3) float64 world points of object pixels (NaN elsewhere). For RGB-only frames these are
+            the shadow points on the support plane (height 0).
+        height: (H, W) float64 height above the support plane in metres (NaN off the object; 0 for RGB-only).
+        normal: (3,) unit support-plane normal (world), pointing toward the camera.
+        offset: support-plane offset d (n . p + d = 0), metres.
+        plane_source: "world" (z = 0) or "ransac".
+        has_depth: whether the points are measured (True) or shadow points (False).
+        holes: (H, W) bool interior holes of the object's silhouette (a plate's hole, the gap of a mug's
+            handle, between a whisk's wires); their pixels also have points and heights.
+    """
+
+    mask: np.ndarray
+    points: np.ndarray
+    height: np.ndarray
+    normal: np.ndarray
+    offset: float
+    plane_source: str
+    has_depth: bool
+    holes: np.ndarray
+
+    @property
+    def region(self) -> np.ndarray:
+        """(H, W) bool: object pixels and its interior holes (the pixels that get a descriptor)."""
+        return self.mask | self.holes
+
+
+def _select_component(
+    cand: np.ndarray, min_pixels: int, open_px: int, where: str, why: str, attach_px: int = 3
+) -> np.ndarray:
+    """Best 8-connected component of a candidate mask (area discounted by distance from the image centre).
+
+    The opening (radius ``open_px``) only picks the component; thin candidate structures (wires, a
+    shaft) within ``attach_px`` of it are then given back, and interior holes are filled.
+    """
+    m = cand.astype(np.uint8)
+    if open_px > 0:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * open_px + 1, 2 * open_px + 1))
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, k)
+    n, labels, stats, centroids = cv2.connectedComponentsWithStats(m, connectivity=8)
+    h, w = cand.shape
+    best, best_score = -1, 0.0
+    diag = float(np.hypot(h, w))
+    for i in range(1, n):
+        area = int(stats[i, cv2.CC_STAT_AREA])
+        if area < min_pixels:
+            continue
+        dc = float(np.hypot(centroids[i, 0] - (w - 1) / 2, centroids[i, 1] - (h - 1) / 2)) / diag
+        score = area * float(np.exp(-0.5 * (dc / 0.3) ** 2))
+        if score > best_score:
+            best, best_score = i, score
+    if best < 0:
+        raise BackboneError(
+            f"{where}: geometry backbone found no object ({why}; no connected region of at least {min_pixels} "
+            "pixels); the frame must show one object on the table"
+        )
+    sel = (labels == best).astype(np.uint8)
+    if attach_px > 0:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * attach_px + 1, 2 * attach_px + 1))
+        near = cv2.dilate(sel, k).astype(bool) & cand
+        n2, lab2 = cv2.connectedComponents(near.astype(np.uint8), connectivity=8)
+        keep = np.unique(lab2[sel.astype(bool)])
+        sel = np.isin(lab2, keep[keep > 0]).astype(np.uint8) | sel
+    return sel.astype(bool)
+
+
+def fill_holes(mask: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the mask with its interior holes (regions not connected to the border) filled."""
+    inv = (~mask).astype(np.uint8)
+    n, lab = cv2.connectedComponents(inv, connectivity=4)
+    border = np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))
+    outside = np.isin(lab, border[border > 0]) | mask
+    return mask | ~outside
+
+
+def support_plane(frame: Frame, points: np.ndarray, cfg: dict[str, Any]) -> tuple[np.ndarray, float, str]:
+    """The support plane (normal, offset, source) of an RGB-D frame; see the module docstring."""
+    mode = cfg["plane"]
+    n0, d0 = WORLD_PLANE
+    ok = np.isfinite(points[..., 0])
+    if not ok.any():
+        raise BackboneError(f"{frame.name}: the depth map has no valid pixel; the geometry backbone needs depth or RGB")
+    pts = points[ok]
+    if mode == "world":
+        return n0.copy(), d0, "world"
+    frac = float(np.mean(np.abs(pts @ n0 + d0) < cfg["plane_tolerance"]))
+    import open3d as o3d
+
+    sub = pts[:: max(1, len(pts) // 20000)]
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sub))
+    try:
+        o3d.utility.random.seed(0)
+    except AttributeError:  # pragma: no cover - older open3d
+        pass
+    model, inliers = pc.segment_plane(distance_threshold=cfg["plane_tolerance"] / 3, ransac_n=3, num_iterations=200)
+    if len(inliers) < 0.1 * len(sub):
+        if mode == "auto" and frac >= cfg["plane_inlier_min"]:
+            return n0.copy(), d0, "world"
+        raise BackboneError(
+            f"{frame.name}: no support plane found (the world plane z = 0 holds {frac:.0%} of the points and the "
+            "best fitted plane under 10%); the geometry backbone needs the object on a table"
+        )
+    n = np.asarray(model[:3], dtype=np.float64)
+    d = float(model[3])
+    s = float(np.linalg.norm(n))
+    n, d = n / s, d / s
+    if n @ frame.camera.position + d < 0:
+        n, d = -n, -d
+    # The fitted plane agrees with the world convention: use the exact world plane.
+    if (
+        mode == "auto"
+        and n @ n0 > np.cos(np.radians(cfg["plane_max_tilt_deg"]))
+        and abs(d - d0) < cfg["plane_max_shift"]
+    ):
+        return n0.copy(), d0, "world"
+    return n, d, "ransac"
+
+
+def points_map(frame: Frame) -> np.ndarray:
+    """(H, W, 3) float32 world points of every pixel (NaN where there is no depth); a fast Frame.points_map."""
+    d = frame.require_depth()
+    cam = frame.camera
+    h, w = d.shape
+    u = ((np.arange(w, dtype=np.float32) - cam.cx) / cam.fx)[None, :]
+    v = ((np.arange(h, dtype=np.float32) - cam.cy) / cam.fy)[:, None]
+    T = cam.T_world_camera.astype(np.float32)
+    x, y = u * d, v * d
+    out = np.empty((h, w, 3), dtype=np.float32)
+    for i in range(3):
+        out[..., i] = T[i, 0] * x + T[i, 1] * y + T[i, 2] * d + T[i, 3]
+    out[d <= 0] = np.nan
+    return out
+
+
+def crop(seg: Segment, box: tuple[int, int, int, int]) -> Segment:
+    """The segment restricted to the window ``box = (y0, y1, x0, x1)`` (arrays become window-sized)."""
+    y0, y1, x0, x1 = box
+    return Segment(
+        seg.mask[y0:y1, x0:x1],
+        seg.points[y0:y1, x0:x1],
+        seg.height[y0:y1, x0:x1],
+        seg.normal,
+        seg.offset,
+        seg.plane_source,
+        seg.has_depth,
+        seg.holes[y0:y1, x0:x1],
+    )
+
+
+def segment_depth(frame: Frame, cfg: dict[str, Any]) -> Segment:
+    """Segment the object of an RGB-D frame by height above the support plane."""
+    points = points_map(frame)
+    n, d, src = support_plane(frame, points, cfg)
+    h = points @ n + d
+    with np.errstate(invalid="ignore"):
+        cand = np.isfinite(h) & (h > cfg["min_height"]) & (h < cfg["max_height"])
+    mask = _select_component(
+        cand,
+        cfg["min_pixels"],
+        cfg["open_px"],
+        frame.name,
+        f"no pixel between {cfg['min_height'] * 1000:.0f} mm and {cfg['max_height'] * 1000:.0f} mm above the table",
+    )
+    holes = fill_holes(mask) & ~mask & np.isfinite(h)
+    region = mask | holes
+    pts = np.where(region[..., None], points, np.nan).astype(np.float64)
+    return Segment(mask, pts, np.where(region, h, np.nan).astype(np.float64), n, d, src, True, holes)
+
+
+def _lab(color: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(color, cv2.COLOR_RGB2LAB).astype(np.float64)
+
+
+def color_candidates(frame: Frame, cfg: dict[str, Any]) -> np.ndarray:
+    """(H, W) bool pixels whose colour differs from the table model learnt on the border band."""
+    lab = _lab(frame.color)
+    lab[..., 0] *= cfg["lightness_weight"]
+    h, w = lab.shape[:2]
+    b = int(cfg["border_px"])
+    band = np.zeros((h, w), dtype=bool)
+    band[:b], band[-b:], band[:, :b], band[:, -b:] = True, True, True, True
+    x = lab[band]
+    mu = np.median(x, axis=0)
+    r = np.linalg.norm(x - mu, axis=1)
+    x = x[r <= np.quantile(r, 0.8)]  # trim what of the object (or a marker) touches the border
+    mu = x.mean(axis=0)
+    cov = np.cov(x.T) + np.eye(3) * cfg["color_noise"] ** 2
+    diff = lab.reshape(-1, 3) - mu
+    dist = np.sqrt(np.einsum("ij,jk,ik->i", diff, np.linalg.inv(cov), diff)).reshape(h, w)
+    return dist > cfg["color_threshold"]
+
+
+def segment_color(frame: Frame, cfg: dict[str, Any]) -> Segment:
+    """Segment the object of an RGB-only frame by colour; lift its pixels to shadow points on z = 0."""
+    cand = color_candidates(frame, cfg)
+    mask = _select_component(
+        cand, cfg["min_pixels"], cfg["open_px"], frame.name, "no pixel whose colour differs from the table's"
+    )
+    n, d = WORLD_PLANE
+    cam = frame.camera
+    if n @ cam.position + d <= 0.01:
+        raise BackboneError(
+            f"{frame.name}: RGB-only frame whose camera is not above the table (camera height "
+            f"{n @ cam.position + d:.3f} m); T_world_camera must put the table at z = 0 below the camera"
+        )
+    holes = fill_holes(mask) & ~mask
+    region = mask | holes
+    v, u = np.nonzero(region)
+    origin, dirs = cam.ray(np.stack([u, v], axis=1).astype(np.float64))
+    denom = dirs @ n
+    t = -(origin @ n + d) / np.where(np.abs(denom) < 1e-9, -1e-9, denom)
+    hit = t > 0
+    mask[v[~hit], u[~hit]] = False
+    holes[v[~hit], u[~hit]] = False
+    pts = np.full((frame.height, frame.width, 3), np.nan)
+    pts[v[hit], u[hit]] = origin + t[hit, None] * dirs[hit]
+    height = np.where(mask | holes, 0.0, np.nan)
+    if mask.sum() < cfg["min_pixels"]:
+        raise BackboneError(f"{frame.name}: the object's pixel rays do not meet the table plane z = 0")
+    return Segment(mask, pts, height, n.copy(), d, "world", False, holes)

@@ -158,7 +158,7 @@ def read_zip(content: bytes) -> dict[str, bytes]:
                         if inflated > MAX_UNCOMPRESSED_BYTES or len(chunk) > MAX_UPLOAD_BYTES:
                             raise UploadError("zip: inflates past the size limit; refusing (zip bomb?)")
                         chunks.append(chunk)
-            except (zipfile.BadZipFile, OSError, EOFError, RuntimeError, NotImplementedError) as e:
+            except (zipfile.BadZipFile, OSError, EOFError, RuntimeError, NotImplementedError, ValueError) as e:
                 raise UploadError(f"zip: member {_show(info.filename)!r} is corrupt or encrypted ({e})") from None
             out[canon] = b"".join(chunks)
     return out

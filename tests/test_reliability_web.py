@@ -95,6 +95,22 @@ def test_symlink_members_and_too_many_members_are_refused(tmp_path: Path) -> Non
         PendingFrame().add("f.zip", _zip({"..\\..\\color.png": files["color.png"]}))
 
 
+def test_zip_with_a_lying_directory_offset_is_an_upload_error() -> None:
+    """Found by the fuzz job: a central-directory offset past its real place made zipfile seek to -5."""
+    import struct
+
+    from app.web.uploads import PendingFrame
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        zf.writestr("color.png", b"\x89PNG\r\n\x1a\n" + b"x" * 100)
+    b = bytearray(buf.getvalue())
+    e = b.rfind(b"PK\x05\x06")
+    b[e + 16 : e + 20] = struct.pack("<I", struct.unpack("<I", b[e + 16 : e + 20])[0] + 5)
+    with pytest.raises(UploadError, match="corrupt"):
+        PendingFrame().add("frame.zip", bytes(b))
+
+
 @pytest.mark.parametrize(
     "label", ["../../../etc/cron.d/x", "/etc/passwd", "..", "a/../../b", "\x00\n\r<script>", "C:\\Windows"]
 )

@@ -866,6 +866,7 @@ def _meta(root: Path, cfg: EvalConfig, result: EvalResult) -> dict[str, Any]:
         "notes": result.notes,
         "seconds": result.seconds,
         "pairs": result.pairs,
+        "resumed": result.resumed,
     }
 
 
@@ -958,6 +959,8 @@ def summary_markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any] | None
         secs = meta.get("seconds") or {}
         if secs:
             lines.append("- wall time this run: " + ", ".join(f"{b} {s:.0f} s" for b, s in secs.items()))
+        if meta.get("resumed"):
+            lines.append(f"- pairs taken from an earlier run's partial results: {meta['resumed']}")
     n_pairs = len({(r["backbone"], r["reference"], r["target"]) for r in _sel(rows, experiment="main")})
     lines.append(f"- main pairs scored: {n_pairs} (over all backbones)")
     lines.append("")
@@ -1022,11 +1025,14 @@ def summary_markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any] | None
         lines += ["## Failed groundings", ""]
         counts: dict[tuple[str, str, str], int] = {}
         for r in failures:
-            k = (r["backbone"], r["class"], r["controller"])
+            k = (r["backbone"], f"{r.get('reference_class', r['class'])}->{r['class']}", r["controller"])
             counts[k] = counts.get(k, 0) + 1
         for (b, c, ctrl), n in sorted(counts.items()):
             example = next(
-                r["failure"] for r in failures if (r["backbone"], r["class"], r["controller"]) == (b, c, ctrl)
+                r["failure"]
+                for r in failures
+                if (r["backbone"], f"{r.get('reference_class', r['class'])}->{r['class']}", r["controller"])
+                == (b, c, ctrl)
             )
             lines.append(f"- `{b}` {c} {ctrl}: {n} failed, e.g. {example}")
         lines.append("")

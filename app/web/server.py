@@ -510,7 +510,8 @@ class ClientSession:
 
     def _set_reference(self, key: str) -> None:
         with self.lock:
-            self.autosave()
+            if self.ref is not None:  # keep the work on the reference we leave (not on a restored, unloaded one)
+                self.autosave()
             self.ref = self.app.catalog.get(key)
             self.state.reference = key
             mine = self.state.work.get(key)
@@ -1161,6 +1162,7 @@ class ClientSession:
             h = self.preview_handles.get(name)
             if h is not None:
                 T = np.asarray(poses[i])
+                self.tool_moved = max(getattr(self, "tool_moved", 0.0), float(np.linalg.norm(T[:3, 3])))
                 h.wxyz = scene_views.rot_to_wxyz(T[:3, :3])
                 h.position = tuple(float(x) for x in T[:3, 3])
         self.preview_frames = getattr(self, "preview_frames", 0) + 1
@@ -1186,6 +1188,8 @@ class ClientSession:
             "preview_time": self.state.preview_time,
             "preview_frames": getattr(self, "preview_frames", 0),
             "playing": self.state.playing,
+            "tool_moved": getattr(self, "tool_moved", 0.0),
+            "target": self.state.target,
         }
         if self.ref and self.ref.cloud is not None:
             pts = self.ref.cloud.points + self.ref_offset

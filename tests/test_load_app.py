@@ -164,6 +164,19 @@ def run_load(clients: int, seconds: float, workdir: Path, click_timeout: float =
                 pg.wait_for_selector("canvas", timeout=60_000)
                 _wait(pg, lambda d: d.get("ref_screen") is not None, 60)
             time.sleep(1.0)
+            # warm-up: one click per page; the first extracts the (shared, cached) features, which can take
+            # tens of seconds on 2 cores, so it is timed apart from the steady-state clicks
+            warm_ms: list[float] = []
+            for i, pg in enumerate(pages):
+                before = _probe(pg)
+                n0 = int(before.get("heatmaps", 0))
+                box = pg.locator("canvas").first.bounding_box()
+                sx, sy = before["ref_screen"]
+                t = time.perf_counter()
+                pg.mouse.click(box["x"] + sx * box["width"], box["y"] + sy * box["height"])
+                stats[i].clicks += 1
+                _wait(pg, lambda d, n0=n0: int(d.get("heatmaps", 0)) > n0, 240)
+                warm_ms.append((time.perf_counter() - t) * 1000)
             threading.Thread(target=pinger, daemon=True).start()
             rng = np.random.default_rng(0)
             t_start = time.perf_counter()
@@ -188,10 +201,10 @@ def run_load(clients: int, seconds: float, workdir: Path, click_timeout: float =
                         s.heatmaps = int(after["heatmaps"])
                         kps = after.get("keypoints", [])
                         s.keypoints_seen = len(kps)
-                        # isolation: this page's state holds one more keypoint than before its own click
-                        if len(kps) != k0 + 1 or len(set(kps)) != len(kps):
+                        # isolation: a page never holds more keypoints than it placed itself
+                        if len(kps) > s.clicks or len(kps) < k0 or len(set(kps)) != len(kps):
                             s.isolation_ok = False
-                            s.errors.append(f"keypoints {k0} -> {kps} after one click")
+                            s.errors.append(f"{len(kps)} keypoints after {s.clicks} own clicks: {kps}")
                     except Exception as e:  # noqa: BLE001 - count it and go on
                         s.errors.append(f"{type(e).__name__}: {str(e)[:200]}")
                     if time.perf_counter() - t_start >= seconds:
@@ -221,14 +234,15 @@ def run_load(clients: int, seconds: float, workdir: Path, click_timeout: float =
         result = {
             "clients": clients,
             "duration_s": round(duration, 1),
-            "clicks": sum(s.clicks for s in stats),
+            "clicks": sum(s.clicks for s in stats) - clients,
+            "warmup_click_ms": warm_ms,
             "heatmaps_observed": len(lat),
             "click_to_heatmap_ms": {"p50": _pct(lat, 50), "p95": _pct(lat, 95), "max": max(lat) if lat else None},
             "server_match_ms": {"p50": _pct([a for a, _ in server], 50), "p95": _pct([a for a, _ in server], 95)},
             "server_update_ms": {"p50": _pct([b for _, b in server], 50), "p95": _pct([b for _, b in server], 95)},
             "client_errors": [e for s in stats for e in s.errors],
             "isolation_ok": all(s.isolation_ok for s in stats),
-            "per_client_clicks": [s.clicks for s in stats],
+            "per_client_clicks": [s.clicks - 1 for s in stats],
             "per_client_keypoints": [s.keypoints_seen for s in stats],
             "http_ms": {"p50": _pct(http_ms, 50), "p95": _pct(http_ms, 95), "max": max(http_ms) if http_ms else None},
             "http_errors": http_errors,

@@ -74,7 +74,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "min_pixels": 150,  # smallest object region (pixels)
     "open_px": 1,  # morphological opening radius (pixels)
     "border_px": 12,  # RGB-only: width of the border band that models the table colour
-    "lightness_weight": 0.5,  # RGB-only: weight of L against a, b (shading changes L most)
+    "shadow_ratio": 0.45,  # RGB-only: darker than this fraction of the table's lightness is object, not shadow
     "color_noise": 2.0,  # RGB-only: Lab units added to the table colour spread
     "color_threshold": 6.0,  # RGB-only: Mahalanobis distance beyond which a pixel is object
     # canonical frame
@@ -212,7 +212,13 @@ def canonical_frame(
         if min(a_hi, a_lo) < cfg["end_ratio"] * max(a_hi, a_lo):
             sign_source = "thin-end"
             if a_hi > a_lo:
-                d2, skew = -d2, -skew
+                d2, skew, s = -d2, -skew, -s
+            # refine: e1 from the footprint centroid to the thin end's centroid (PCA of a round body with a
+            # short handle, as a mug, is poorly conditioned)
+            end = xy[s > s.max() - f]
+            v = end.mean(axis=0) - mu
+            if np.linalg.norm(v) > 1e-6:
+                d2 = v / np.linalg.norm(v)
         elif abs(skew) > cfg["min_skew"]:
             sign_source = "skew"
             if skew < 0:

@@ -217,9 +217,13 @@ def _lab(color: np.ndarray) -> np.ndarray:
 
 
 def color_candidates(frame: Frame, cfg: dict[str, Any]) -> np.ndarray:
-    """(H, W) bool pixels whose colour differs from the table model learnt on the border band."""
+    """(H, W) bool pixels whose colour differs from the table model learnt on the border band.
+
+    A pixel is a candidate when its chroma (Lab a, b) is far from the table's in Mahalanobis distance, when it
+    is clearly brighter than the table, or when it is darker than ``shadow_ratio`` times the table's lightness
+    (a cast shadow darkens the table less than that, so shadows are not taken for the object).
+    """
     lab = _lab(frame.color)
-    lab[..., 0] *= cfg["lightness_weight"]
     h, w = lab.shape[:2]
     b = int(cfg["border_px"])
     band = np.zeros((h, w), dtype=bool)
@@ -229,10 +233,16 @@ def color_candidates(frame: Frame, cfg: dict[str, Any]) -> np.ndarray:
     r = np.linalg.norm(x - mu, axis=1)
     x = x[r <= np.quantile(r, 0.8)]  # trim what of the object (or a marker) touches the border
     mu = x.mean(axis=0)
-    cov = np.cov(x.T) + np.eye(3) * cfg["color_noise"] ** 2
-    diff = lab.reshape(-1, 3) - mu
+    cov = np.cov(x[:, 1:].T) + np.eye(2) * cfg["color_noise"] ** 2
+    diff = lab[..., 1:].reshape(-1, 2) - mu[1:]
     dist = np.sqrt(np.einsum("ij,jk,ik->i", diff, np.linalg.inv(cov), diff)).reshape(h, w)
-    return dist > cfg["color_threshold"]
+    L = lab[..., 0]
+    l_sd = float(np.std(x[:, 0])) + cfg["color_noise"]
+    return (
+        (dist > cfg["color_threshold"])
+        | (L > mu[0] + cfg["color_threshold"] * l_sd)
+        | (L < cfg["shadow_ratio"] * mu[0])
+    )
 
 
 def segment_color(frame: Frame, cfg: dict[str, Any]) -> Segment:

@@ -1,0 +1,143 @@
+"""The weights-free ``geometry`` backbone: shapes, validity, determinism, RGB-only, errors, transfer quality."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+from conftest import SAMPLE_DATA
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gta_core.errors import BackboneError
+from gta_core.features.base import FeatureMap
+from gta_core.features.geometry import DEFAULT_CONFIG, GeometryBackbone, canonical_frame
+from gta_core.scene import Camera, Frame, load_frame
+
+
+def _sample(cls: str, name: str) -> tuple[Frame, dict]:
+    d = SAMPLE_DATA / cls / name
+    if not d.is_dir():
+        pytest.skip(f"{d} not present (run gta synth)")
+    return load_frame(d), json.loads((d / "gt.json").read_text())
+
+
+def _top_camera(height: float = 0.45) -> Camera:
+    K = np.array([[430.0, 0, 319.5], [0, 430.0, 239.5], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking straight down at the table
+    T[:3, 3] = [0.4, 0.0, height]
+    return Camera(640, 480, K, 0.001, T)
+
+
+def test_shapes_valid_and_config():
+    frame, _ = _sample("spatula", "target_v0_c0")
+    bb = GeometryBackbone()
+    fm = bb.extract(frame)
+    assert isinstance(fm, FeatureMap)
+    s = DEFAULT_CONFIG["stride"]
+    assert fm.grid_size == (-(-frame.height // s), -(-frame.width // s))
+    assert fm.image_size == (frame.height, frame.width)
+    assert fm.backbone == "geometry" and fm.config["stride"] == s
+    assert fm.valid is not None and fm.valid.shape == fm.grid_size
+    assert 50 < fm.valid.sum() < 0.5 * fm.valid.size
+    assert np.isfinite(fm.grid).all()
+    norms = np.linalg.norm(fm.grid, axis=0)
+    assert np.all(norms[~fm.valid] == 0)
+    assert np.all(norms[fm.valid] > 0.5)
+    # the grid maps onto the image exactly
+    assert np.allclose(fm.grid_to_pixel(np.array([[0.0, 0.0]])), [[(s - 1) / 2, (s - 1) / 2]])
+
+
+def test_deterministic_and_config_changes_output():
+    frame, _ = _sample("pan", "target_v0_c0")
+    a = GeometryBackbone().extract(frame)
+    b = GeometryBackbone().extract(frame)
+    assert np.array_equal(a.grid, b.grid)
+    c = GeometryBackbone(seed=1).extract(frame)
+    assert c.config != a.config and not np.array_equal(a.grid, c.grid)
+
+
+def test_rgb_only_frame_works():
+    ref, gt = _sample("spatula", "reference_1")
+    assert not ref.has_depth
+    fm = GeometryBackbone().extract(ref)
+    assert fm.valid.sum() > 50
+    tip = np.array(gt["keypoints"]["tip"]["pixel"])
+    assert np.linalg.norm(fm.sample(tip[None])) > 0.5
+
+
+def test_objectless_frame_raises_backbone_error():
+    cam = _top_camera()
+    color = np.full((480, 640, 3), 150, dtype=np.uint8)
+    depth = np.full((480, 640), 0.45, dtype=np.float32)  # the bare table z = 0
+    with pytest.raises(BackboneError, match="no object"):
+        GeometryBackbone().extract(Frame(color, cam, depth, name="bare"))
+    with pytest.raises(BackboneError, match="no object"):
+        GeometryBackbone().extract(Frame(color, cam, None, name="bare-rgb"))
+
+
+def test_unknown_option_is_refused():
+    with pytest.raises(BackboneError, match="unknown option"):
+        GeometryBackbone(strdie=2)
+
+
+def test_registry_builds_it():
+    from gta_core.features.registry import get_backbone
+
+    assert isinstance(get_backbone("geometry"), GeometryBackbone)
+
+
+def _tool_cloud(yaw: float, t: np.ndarray) -> np.ndarray:
+    """A flat 'spatula' footprint: a wide blade (x in [0, 0.08]) and a thin handle (x in [-0.18, 0])."""
+    g = np.mgrid[-0.18:0.08:0.002, -0.04:0.04:0.002].reshape(2, -1).T
+    keep = ((g[:, 0] >= 0) & (np.abs(g[:, 1]) < 0.035)) | ((g[:, 0] < 0) & (np.abs(g[:, 1]) < 0.008))
+    g = g[keep]
+    c, s = np.cos(yaw), np.sin(yaw)
+    xy = g @ np.array([[c, s], [-s, c]]) + t
+    return np.column_stack([xy, np.full(len(xy), 0.005)])
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.floats(-np.pi, np.pi), st.floats(0.2, 0.6), st.floats(-0.2, 0.2))
+def test_canonical_frame_follows_the_object(yaw, x, y):
+    """e1 points to the thin handle whatever the pose; the frame turns with the object."""
+    pts = _tool_cloud(yaw, np.array([x, y]))
+    cf = canonical_frame(pts, np.array([0.0, 0, 1]), 0.0, DEFAULT_CONFIG)
+    handle_dir = np.array([-np.cos(yaw), -np.sin(yaw), 0.0])
+    assert cf.R[:, 0] @ handle_dir > np.cos(np.radians(3))
+    assert np.allclose(cf.R[:, 2], [0, 0, 1])
+    assert np.allclose(cf.R.T @ cf.R, np.eye(3), atol=1e-9)
+    assert abs(cf.size - 0.26) < 0.01
+
+
+def test_transfer_between_instances_spatula():
+    """Nearest-descriptor transfer between different spatulas (one RGB-D, one RGB-only reference)."""
+    from gta_core.correspondence import match
+
+    bb = GeometryBackbone()
+    errs, times = [], []
+    for ref_name in ("reference_0", "reference_1"):
+        ref, rgt = _sample("spatula", ref_name)
+        kps = {k: np.array(v["pixel"]) for k, v in rgt["keypoints"].items()}
+        for tgt_name in ("target_v0_c0", "target_v1_c0"):
+            tgt, tgt_gt = _sample("spatula", tgt_name)
+            t0 = time.perf_counter()
+            rfm, tfm = bb.extract_pair(ref, tgt)
+            times.append(time.perf_counter() - t0)
+            m = match(rfm, kps, tfm, tgt, estimator="argmax")
+            for k in kps:
+                errs.append(np.linalg.norm(m[k].point - np.array(tgt_gt["keypoints"][k]["point"])))
+    assert np.median(errs) < 0.015, f"median error {np.median(errs) * 100:.2f} cm"
+    assert np.all(np.isfinite(errs))
+
+
+def test_real_frame_pan(realdata):
+    frame = load_frame(realdata / "pan_a")
+    bb = GeometryBackbone()
+    fm = bb.extract(frame)
+    assert fm.valid.sum() > 500
+    geo = bb.analyze(frame)
+    assert geo.frame.sign_source in ("thin-end", "skew", "world-x")

@@ -8,14 +8,15 @@ different poses:
    RGB-D frames; colour against the table for RGB-only frames, whose pixels are lifted to their *shadow
    points* (the pixel's ray meets the table plane z = 0).
 2. **Canonical frame** (:func:`canonical_frame`) from the object's *footprint* on the table: the object's
-   points are dropped onto the plane and rasterised into ``footprint_cell`` cells, so the statistics do not
-   depend on the camera's pixel density. The up axis is the table normal; ``e1`` is the footprint's major
-   principal axis, its sign chosen so that the footprint's skewness along it is positive, i.e. ``e1`` points
-   toward the *thin, long* part (a spatula's or pan's handle, a screwdriver's shaft, a mug's handle); ``e2 =
-   up x e1``. A footprint that is nearly isotropic (eigenvalue ratio below ``isotropy_ratio``: bowls) takes
-   ``e1`` from the world x axis instead. Coordinates are normalised per axis by the footprint's extent
-   (``u1, u2`` in [-1, 1]) and the height by the object's height (``uh`` in [0, 1]), so instances of
-   different size align.
+   points are dropped onto the plane, rasterised into ``footprint_cell`` cells and closed (``close_m``), so
+   the statistics do not depend on the camera's pixel density and a whisk's wires become one blob. The up
+   axis is the table normal; ``e1`` is the footprint's major principal axis, pointing to the *thin* end (the
+   end whose outer ``end_fraction`` of the length holds less area: a spatula's, pan's or mug's handle, a
+   screwdriver's shaft) and then refined to point from the footprint centroid to that end's centroid; when
+   both ends hold similar area the skewness decides, and failing that world +x. ``e2 = up x e1``. A nearly
+   isotropic footprint (eigenvalue ratio below ``isotropy_ratio``: bowls, square plates) takes ``e1`` =
+   world x. Coordinates are normalised per axis by the footprint's extent (``u1, u2`` in [-1, 1]) and the
+   height by the object's height (``uh`` in [0, 1]), so instances of different size align.
 3. **Descriptor**: each feature group is embedded so that a dot product is a kernel of the coordinate
    difference, then scaled by its weight; the groups are concatenated:
 
@@ -23,6 +24,8 @@ different poses:
      descriptors approximates ``exp(-|du|^2 / (2 sigma^2))``;
    - ``spatial`` (depth frames): the same for ``(u1, u2, uh) / sigma_spatial``;
    - ``normal`` (depth frames): the unit surface normal in the canonical frame;
+   - ``hole`` (all frames): for pixels in an interior hole of the silhouette (a plate's hole, a mug
+     handle's gap), the position relative to that hole's centre in hole radii; zero elsewhere;
    - ``color`` (all frames): normalised Lab chroma (off by default: instances differ in colour).
 
    Each group has unit norm before weighting, so every object cell of a depth frame has the same norm, and
@@ -39,7 +42,14 @@ reference is RGB-only and the target has depth: it computes the target's planar 
 shadows cast from a *virtual camera* placed relative to the target object as the reference camera was
 relative to the reference object, so both frames are described the same way.
 
-Where it fails: objects whose footprint is symmetric both ways (the sign of ``e1`` is a guess, a flip
+Measured (``gta synth`` seed 0, 3 variants x 3 configs x 6 references, different instances): see the
+project report; in short flat tools transfer at sub-centimetre medians at the tips and ends, and the
+failures are the ones below.
+
+Where it fails: keypoints in the air or hidden from the reference camera (the mug's opening ``center``,
+its inner ``bottom`` seen from the side), keypoints on rotationally symmetric objects that are defined in
+the object's own frame (a bowl's ``rim`` point, a square plate's ``corner``), objects whose footprint is
+symmetric both ways (the sign of ``e1`` is a guess, a flip
 moves every keypoint to its mirror image), mirror-symmetric parts with keypoints on one side only, classes
 whose keypoint positions vary in proportion between instances (the transfer is by normalised position,
 not by part), and RGB-only frames whose table is not one colour.

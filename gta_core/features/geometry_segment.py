@@ -6,15 +6,19 @@ Two paths, one result (:class:`Segment`):
   support plane is taken; pixels between ``min_height`` and ``max_height`` are object candidates; the best
   8-connected component is kept (largest area, discounted by distance from the image centre).
 - **RGB-only frames** (:func:`segment_color`): the table colour is modelled from a band along the image
-  border (robust mean and covariance in Lab); pixels far from it in Mahalanobis distance are object
-  candidates; the same component selection follows. Each object pixel's ray is then intersected with the
-  support plane, which gives its *shadow point*: where the pixel's ray meets the table.
+  border (robust mean, chroma covariance in Lab); a pixel is object when its chroma is far from the table's,
+  when it is clearly brighter, or when it is darker than ``shadow_ratio`` of the table (cast shadows are
+  lighter than that); the same component selection follows. Each object pixel's ray is then intersected
+  with the support plane, which gives its *shadow point*: where the pixel's ray meets the table.
+
+Thin structures next to the chosen component (wires, a shaft) are given back after the opening, and the
+interior holes of the silhouette are kept as :attr:`Segment.holes`.
 
 Support plane: the world convention puts the table top at ``z = 0`` (``T_world_camera`` is given). With
-``plane="auto"`` the world plane is used when at least ``plane_inlier_min`` of the valid depth points lie
-within ``plane_tolerance`` of it; otherwise (a camera without a usable world pose, a table that is not at
-z = 0) a plane is fitted with open3d RANSAC and oriented toward the camera. RGB-only frames always use the
-world plane z = 0: without depth there is nothing to fit.
+``plane="auto"`` a plane is fitted with open3d RANSAC (seeded) and replaced by the exact world plane when it
+is within ``plane_max_tilt_deg`` and ``plane_max_shift`` of z = 0; a fitted plane elsewhere (a camera
+without a world pose, a table not at z = 0) is used as it is, oriented toward the camera. RGB-only frames
+always use the world plane z = 0: without depth there is nothing to fit.
 
 Assumptions and failure modes (measured in the report of the backbone):
 

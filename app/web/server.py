@@ -492,7 +492,7 @@ class ClientSession:
         allp = np.concatenate(pts)
         lo, hi = scene_views.bounds(allp, np.zeros(3))
         c = (lo + hi) / 2
-        span = float(np.max(hi - lo)) + 0.25
+        span = 0.75 * (float(np.max(hi - lo)) + 0.25)
         # Position first: viser's position setter also translates look_at.
         self.client.camera.up_direction = (0.0, 0.0, 1.0)
         self.client.camera.position = (float(c[0]) + 0.8 * span, float(c[1]) + 0.3 * span, 0.85 * span)
@@ -1104,6 +1104,8 @@ class ClientSession:
                 continue
             cols = getattr(obj, "colors", None)
             cols = cols if cols is not None else np.full((len(cloud), 3), 200, np.uint8)
+            keep = _dense(np.asarray(cloud, np.float64))  # drop depth-noise speckles around the object
+            cloud, cols = np.asarray(cloud)[keep], np.asarray(cols)[keep]
             self.preview_handles[name] = self.client.scene.add_point_cloud(
                 f"/preview/{scene_views_safe(name)}",
                 np.asarray(cloud, np.float32),
@@ -1212,6 +1214,17 @@ def project_to_screen(camera: Any, p: np.ndarray) -> list[float] | None:
         return None
     t = np.tan(float(camera.fov) / 2)
     return [0.5 + pc[0] / pc[2] / (2 * t * float(camera.aspect)), 0.5 + pc[1] / pc[2] / (2 * t)]
+
+
+def _dense(points: np.ndarray, radius: float = 0.006, min_neighbours: int = 4) -> np.ndarray:
+    """(N,) bool: points with at least ``min_neighbours`` others within ``radius`` metres (display only)."""
+    if len(points) < 50:
+        return np.ones(len(points), dtype=bool)
+    from scipy.spatial import cKDTree
+
+    counts = cKDTree(points).query_ball_point(points, radius, return_length=True)
+    keep = np.asarray(counts) > min_neighbours
+    return keep if keep.sum() >= 0.3 * len(points) else np.ones(len(points), dtype=bool)
 
 
 def scene_views_safe(name: str) -> str:

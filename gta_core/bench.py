@@ -417,8 +417,9 @@ def bench_rollouts(task_dir: Path, quick: bool) -> list[Figure]:
             t0 = time.perf_counter()
             traj = run(gt)
             ms = (time.perf_counter() - t0) * 1e3
-            n = len(getattr(traj, "t", []) or [])
-            sim = float(traj.t[-1]) if n else float("nan")
+            tt = np.asarray(getattr(traj, "t", []), dtype=float).reshape(-1)
+            n = len(tt)
+            sim = float(tt[-1]) if n else float("nan")
             ok = getattr(traj, "success", None)
             out.append(
                 Figure(
@@ -499,7 +500,12 @@ def bench_features(quick: bool, repeats: int) -> list[Figure]:
         geo = get_backbone("geometry")
     except GTAError as e:
         return [Figure("geometry_extract_ms", float("nan"), "ms", "", f"geometry backbone unavailable: {e}")]
-    fns: dict[str, Callable[[], Any]] = {"geometry": lambda: geo.extract(frame)}
+
+    def geometry() -> Any:
+        getattr(geo, "_cache", {}).clear()  # the backbone memoises its per-frame analysis: time a fresh one
+        return geo.extract(frame)
+
+    fns: dict[str, Callable[[], Any]] = {"geometry": geometry}
     if not quick:
         try:
             from gta_core.features.dinov2 import DINOv2Backbone, random_model

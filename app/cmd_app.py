@@ -1,5 +1,8 @@
 """`gta app`: serve the web app (viser) on the bundled sample task.
 
+With no arguments it opens sample_data/tasks/scraping.yaml: the spatula reference
+(sample_data/spatula/reference_0), the task's spatula target, and the pan beside it.
+
 Binds to loopback (127.0.0.1) unless ``--host`` asks for another address. Uploads,
 autosaves and saved keypoints live in the workspace folder (``--workspace``).
 Environment: ``GTA_APP_MAX_POINTS`` caps the points per cloud (default 30000, at most

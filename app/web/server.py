@@ -952,6 +952,11 @@ class ClientSession:
                 write_json(path, {"keypoints": {k: {"pixel": [float(x) for x in kps[k]]} for k in spec.keypoint_names}})
                 objs[name] = dataclasses.replace(spec, reference_frame=self.ref.entry.path, reference_keypoints=path)
                 notes.append(f"{name}: grounding your annotation of {self.ref.entry.label}")
+        if self.tgt is not None and not targets:
+            notes.append(
+                f"target {self.tgt.entry.label} is not of a class in task '{task.name}' "
+                f"({', '.join(sorted({o.cls for o in task.objects.values()}))}): grounding on the task's own targets"
+            )
         return dataclasses.replace(task, objects=objs), targets, notes
 
     def _draw_grounding(self, data: GroundingViewData) -> None:

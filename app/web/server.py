@@ -828,7 +828,7 @@ class ClientSession:
                 finally:
                     note.remove()
                 log.info("features %s: %.2fs", hs.backbone, time.perf_counter() - t0)
-                self._refresh_heatmap()
+                self.guarded("Heatmap", self._refresh_heatmap)
 
             self.background("Extracting features", extract)
             return

@@ -36,13 +36,16 @@ with ``w_k = weight_ratio ** k``, under the same bounds.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
+import daqp
 import numpy as np
 import qpsolvers
+from scipy.linalg import lapack
 
 from gta_core.errors import NoSolutionFound, RobotError
 
@@ -159,90 +162,147 @@ def joint_velocity_bounds(
     return lb, np.maximum(ub, lb)
 
 
-def _solve(P: np.ndarray, c: np.ndarray, solver: str, G=None, h=None, lb=None, ub=None) -> np.ndarray:
-    scale = float(np.max(np.abs(np.diag(P))))
+_DAQP_EXIT = {
+    -1: "primal infeasible",
+    -2: "cycling",
+    -3: "unbounded",
+    -4: "iteration limit",
+    -5: "nonconvex problem",
+    -6: "initial point infeasible",
+}
+_EMPTY_ROWS: dict[int, np.ndarray] = {}
+
+
+def _solve(
+    P: np.ndarray, c: np.ndarray, solver: str, C: np.ndarray | None, lo: np.ndarray, hi: np.ndarray
+) -> np.ndarray:
+    """``argmin 0.5 x'Px + c'x`` s.t. ``lo <= C x <= hi`` (``C`` None: box bounds on ``x`` itself).
+
+    DAQP is called directly (its two-sided constraints and simple bounds need no stacking and no wrapper);
+    the other solvers go through qpsolvers with ``C`` stacked as ``[C; -C] x <= [hi; -lo]``.
+    """
+    if (lo > hi).any():
+        raise NoSolutionFound(f"QP bounds are empty: lower {lo.tolist()} above upper {hi.tolist()}")
+    scale = float(P.diagonal().max())
     if scale > 0:  # same minimiser; first-order solvers converge far better on a unit-scaled objective
         P, c = P / scale, c / scale
-    if solver == "osqp":
-        import scipy.sparse as sp
+    if solver == "daqp":
+        if C is None:
+            n = P.shape[0]
+            C = _EMPTY_ROWS.get(n)
+            if C is None:
+                C = _EMPTY_ROWS.setdefault(n, np.zeros((0, n)))
+        x, _, flag, _ = daqp.solve(P, c, C, hi, lo)
+        if flag < 1:
+            why = _DAQP_EXIT.get(int(flag), f"exit flag {flag}")
+            raise NoSolutionFound(f"QP solver daqp found no solution ({why})")
+    else:
+        G = h = lb = ub = None
+        if C is None:
+            lb, ub = lo, hi
+        else:
+            G, h = np.vstack([C, -C]), np.concatenate([hi, -lo])
+        if solver == "osqp":
+            import scipy.sparse as sp
 
-        P = sp.csc_matrix(P)
-        G = sp.csc_matrix(G) if G is not None else None
-    try:
-        x = qpsolvers.solve_qp(P, c, G=G, h=h, lb=lb, ub=ub, solver=solver, **_SOLVER_OPTS.get(solver, {}))
-    except Exception as e:  # solver-specific exceptions (ValueError from quadprog...)
-        raise NoSolutionFound(f"QP solver {solver} failed: {e}") from e
-    if x is None or not np.all(np.isfinite(x)):
-        raise NoSolutionFound(f"QP solver {solver} found no solution (infeasible bounds or numerical failure)")
-    return np.asarray(x, dtype=np.float64)
+            P = sp.csc_matrix(P)
+            G = sp.csc_matrix(G) if G is not None else None
+        try:
+            x = qpsolvers.solve_qp(P, c, G=G, h=h, lb=lb, ub=ub, solver=solver, **_SOLVER_OPTS.get(solver, {}))
+        except Exception as e:  # solver-specific exceptions (ValueError from quadprog...)
+            raise NoSolutionFound(f"QP solver {solver} failed: {e}") from e
+        if x is None:
+            raise NoSolutionFound(f"QP solver {solver} found no solution (infeasible bounds or numerical failure)")
+    x = np.asarray(x, dtype=np.float64)
+    if not np.isfinite(x).all():
+        raise NoSolutionFound(f"QP solver {solver} returned non-finite values {x.tolist()}")
+    return x
 
 
-def _level_damping(M: np.ndarray, cfg: QPConfig) -> float:
-    if M.size == 0:
-        return cfg.damping
-    s = np.linalg.svd(M, compute_uv=False)
-    smin = s[min(M.shape) - 1] if s.size else 0.0
+def _svd(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Singular values (descending) and the full (c, c) ``Vt`` of a small (k, c) matrix (LAPACK gesdd, no wrapper)."""
+    _, s, vt, info = lapack.dgesdd(A, compute_uv=1, full_matrices=1)
+    if info != 0:  # divide and conquer did not converge: the slower, robust driver
+        _, s, vt = np.linalg.svd(A, full_matrices=True)
+    return s, vt
+
+
+def _damping_from_smin(smin: float, cfg: QPConfig) -> float:
     ramp = max(0.0, 1.0 - (smin / cfg.singular_threshold) ** 2) if cfg.singular_threshold > 0 else 0.0
     return cfg.damping + cfg.singular_damping * ramp
 
 
 def solve_strict(levels: Sequence[QPLevel], lb: np.ndarray, ub: np.ndarray, cfg: QPConfig) -> QPResult:
-    """The strict cascade (module docstring); ``levels`` ordered highest priority first."""
+    """The strict cascade (module docstring); ``levels`` ordered highest priority first.
+
+    One SVD per level gives both the level's damping (its smallest singular value) and the null-space
+    basis handed to the levels below; the first level (nothing locked yet) is a plain box-bounded QP.
+    """
     n = lb.shape[0]
     qd = np.zeros(n)
-    N = np.eye(n)
+    N: np.ndarray | None = None  # None: identity (nothing locked yet)
     t_solve = 0.0
     for lvl in levels:
-        if N.shape[1] == 0:
-            break
-        if lvl.M.shape[1] != n:
-            raise RobotError(f"QP level {lvl.name!r}: M has {lvl.M.shape[1]} columns, expected {n}")
-        if lvl.M.shape[0] == 0:
+        M = lvl.M
+        if M.shape[1] != n:
+            raise RobotError(f"QP level {lvl.name!r}: M has {M.shape[1]} columns, expected {n}")
+        if M.shape[0] == 0:
             continue
-        MN = lvl.M @ N
-        if not np.any(np.abs(MN) > cfg.rank_tol):
+        MN = M if N is None else M @ N
+        s, Vt = _svd(MN)
+        if s[0] <= cfg.rank_tol:
             continue  # this level only acts on directions the higher levels already fixed
-        e = lvl.r - lvl.M @ qd
-        r = N.shape[1]
-        lam = _level_damping(MN, cfg)
-        P = MN.T @ MN + lam * np.eye(r)
-        c = -MN.T @ e
+        e = lvl.r - M @ qd
+        r = MN.shape[1]
+        P = MN.T @ MN
+        P.flat[:: r + 1] += _damping_from_smin(float(s[-1]), cfg)
+        c = -(MN.T @ e)
+        hi = ub - qd
+        lo = lb - qd
+        if N is not None:  # z = 0 (keep qd) must stay feasible despite rounding
+            np.maximum(hi, 0.0, out=hi)
+            np.minimum(lo, 0.0, out=lo)
         t0 = time.perf_counter()
-        if r == n:  # nothing locked yet: plain box bounds on z = qd - qd_prev
-            z = _solve(P, c, cfg.solver, lb=lb - qd, ub=ub - qd)
-        else:
-            G = np.vstack([N, -N])
-            h = np.maximum(np.concatenate([ub - qd, qd - lb]), 0.0)
-            z = _solve(P, c, cfg.solver, G=G, h=h)
+        z = _solve(P, c, cfg.solver, N, lo, hi)
         t_solve += time.perf_counter() - t0
-        qd = qd + N @ z
-        _, s, Vt = np.linalg.svd(MN, full_matrices=True)
-        rank = int(np.sum(s > cfg.rank_tol))
-        N = N @ Vt[rank:].T
-    qd = np.clip(qd, lb, ub)
-    return _result(qd, levels, t_solve)
+        qd = qd + (z if N is None else N @ z)
+        rank = int(np.count_nonzero(s > cfg.rank_tol))
+        if rank >= r:
+            break  # every direction is locked: the levels below cannot act
+        N = np.ascontiguousarray(Vt[rank:].T if N is None else N @ Vt[rank:].T)
+    return _result(np.minimum(np.maximum(qd, lb), ub), levels, t_solve)
 
 
 def solve_weighted(levels: Sequence[QPLevel], lb: np.ndarray, ub: np.ndarray, cfg: QPConfig) -> QPResult:
     """One weighted QP (module docstring). The last level is treated as the posture term."""
     n = lb.shape[0]
-    P = cfg.damping * np.eye(n)
-    c = np.zeros(n)
+    Ms, rs, ws = [], [], []
     for k, lvl in enumerate(levels):
         if lvl.M.shape[0] == 0:
             continue
-        w = cfg.posture_weight if lvl.name == "posture" else cfg.weight_ratio**k
-        P += w * lvl.M.T @ lvl.M
-        c -= w * lvl.M.T @ lvl.r
+        Ms.append(lvl.M)
+        rs.append(lvl.r)
+        ws.append(np.full(lvl.M.shape[0], cfg.posture_weight if lvl.name == "posture" else cfg.weight_ratio**k))
+    if Ms:  # all levels stacked: P = A' W A, c = -A' W r (one product instead of one per level)
+        A = np.concatenate(Ms)
+        WA = np.concatenate(ws)[:, None] * A
+        P = WA.T @ A
+        c = -(WA.T @ np.concatenate(rs))
+    else:
+        P, c = np.zeros((n, n)), np.zeros(n)
+    P.flat[:: n + 1] += cfg.damping
     t0 = time.perf_counter()
-    qd = _solve(P, c, cfg.solver, lb=lb, ub=ub)
+    qd = _solve(P, c, cfg.solver, None, lb, ub)
     t_solve = time.perf_counter() - t0
-    return _result(np.clip(qd, lb, ub), levels, t_solve)
+    return _result(np.minimum(np.maximum(qd, lb), ub), levels, t_solve)
 
 
 def _result(qd: np.ndarray, levels: Sequence[QPLevel], t_solve: float) -> QPResult:
     achieved = [lvl.M @ qd for lvl in levels]
-    residuals = [float(np.linalg.norm(a - lvl.r)) for a, lvl in zip(achieved, levels, strict=True)]
+    residuals = []
+    for a, lvl in zip(achieved, levels, strict=True):
+        d = a - lvl.r
+        residuals.append(math.sqrt(float(d @ d)))
     return QPResult(qd=qd, achieved=achieved, residuals=residuals, solve_time=t_solve)
 
 

@@ -307,6 +307,11 @@ class Match:
         estimator: which estimator produced it (:data:`ESTIMATORS`).
         spread: soft-argmax spread, metres (pixels without depth); see the module docstring.
         heatmap: (H, W) float32 cosine map, if asked for.
+        snapped_px: how far (pixels) the reference keypoint was moved because its own descriptor was all
+            zeros (the largest move over the references; 0 when none was moved). See :func:`snap_to_valid`.
+        lift: how the 3D point was obtained: ``"soft-argmax"``/``"argmax"`` (the estimator's own point),
+            ``"depth"`` (a 2-D estimate lifted at its pixel) or ``"surface-ring"`` (the pixel looks through an
+            opening; its ray was cut with the surrounding surface, see :func:`gta_core.grounding.lift_off_surface`).
     """
 
     name: str
@@ -317,6 +322,8 @@ class Match:
     estimator: str
     spread: float = 0.0
     heatmap: np.ndarray | None = None
+    snapped_px: float = 0.0
+    lift: str = ""
 
     def to_grounded(self) -> GroundedKeypoint:
         if self.point is None:
@@ -331,6 +338,8 @@ class Match:
             "low_confidence": bool(self.low_confidence),
             "estimator": self.estimator,
             "spread": float(self.spread),
+            "snapped_px": float(self.snapped_px),
+            "lift": self.lift,
         }
 
 
@@ -435,8 +444,15 @@ def _combined_heatmaps(
     names: list[str],
     combine: str,
     descriptor_window: int,
+    snap_px: float = 0.0,
+    snaps: dict[str, list[tuple[np.ndarray, np.ndarray, float]]] | None = None,
 ) -> np.ndarray:
-    """(K, H, W) cosine maps, one per name, combining the references that have it."""
+    """(K, H, W) cosine maps, one per name, combining the references that have it.
+
+    A reference keypoint whose descriptor is all zeros is moved to the nearest reference cell with a
+    descriptor within ``snap_px`` pixels (:func:`snap_to_valid`), recorded in ``snaps`` as
+    ``{name: [(original uv, snapped uv, distance px), ...]}``.
+    """
     shared = all(t is tgt_fms[0] for t in tgt_fms)
     per_ref: list[tuple[FeatureMap, list[str], np.ndarray]] = []  # (target map, names, unit descriptors)
     for fm, kps, tfm in zip(fms, kpss, tgt_fms, strict=True):
@@ -448,11 +464,22 @@ def _combined_heatmaps(
         uv = np.stack([np.asarray(kps[n], dtype=np.float64).reshape(2) for n in present])
         desc = reference_descriptors(fm, uv, descriptor_window).astype(np.float64)
         dn = np.linalg.norm(desc, axis=1)
-        for n, nn in zip(present, dn, strict=True):
-            if not nn > 0:
+        for i, (n, nn) in enumerate(zip(present, dn, strict=True)):
+            if nn > 0:
+                continue
+            snapped = snap_to_valid(fm, uv[i], snap_px)
+            if snapped is None:
                 raise GroundingError(
-                    f"reference keypoint '{n}' has an all-zero descriptor (a featureless pixel?); move it onto the object"
+                    f"reference keypoint '{n}' at {np.round(uv[i], 1).tolist()} has an all-zero descriptor and no "
+                    f"reference cell with a descriptor lies within {snap_px:g} px (a featureless pixel, off the "
+                    "object?); move it onto the object"
                 )
+            desc[i] = reference_descriptors(fm, snapped[None], descriptor_window)[0]
+            dn[i] = np.linalg.norm(desc[i])
+            if not dn[i] > 0:  # pragma: no cover - a valid cell has a non-zero descriptor
+                raise GroundingError(f"reference keypoint '{n}': snapped descriptor is still all zeros")
+            if snaps is not None:
+                snaps.setdefault(n, []).append((uv[i].copy(), snapped, float(np.linalg.norm(snapped - uv[i]))))
         per_ref.append((tfm, present, desc / dn[:, None]))
     if combine == "mean" and shared:
         descs = np.stack([np.mean([d[r.index(name)] for _, r, d in per_ref if name in r], axis=0) for name in names])
@@ -463,6 +490,35 @@ def _combined_heatmaps(
             acc[n].append(m)
     reduce = np.mean if combine == "mean" else np.max
     return np.stack([reduce(np.stack(acc[n]), axis=0).astype(np.float32) for n in names])
+
+
+#: How far (pixels) a reference keypoint with an all-zero descriptor is moved to the nearest cell with one.
+SNAP_PX = 8.0
+
+
+def snap_to_valid(fm: FeatureMap, uv: np.ndarray, max_px: float = SNAP_PX) -> np.ndarray | None:
+    """The centre pixel (2,) ``[u, v]`` of the reference cell nearest to ``uv`` whose descriptor is non-zero.
+
+    A cell counts when it is marked valid (``fm.valid``, when the map has one) and its feature is not all
+    zeros. Distances are measured in pixels from ``uv`` to the cell centres; ties go to the first cell in
+    row-major order. Returns None when no such cell lies within ``max_px`` pixels.
+    """
+    if not max_px > 0:
+        return None
+    g = np.asarray(fm.grid)
+    ok = np.any(g != 0, axis=0)
+    if fm.valid is not None and np.shape(fm.valid) == ok.shape:
+        ok &= np.asarray(fm.valid, dtype=bool)
+    gy, gx = np.nonzero(ok)
+    if not len(gy):
+        return None
+    centres = fm.grid_to_pixel(np.stack([gx, gy], axis=1).astype(np.float64))
+    d = np.linalg.norm(centres - np.asarray(uv, dtype=np.float64).reshape(1, 2), axis=1)
+    k = int(np.argmin(d))
+    if d[k] > max_px:
+        return None
+    h, w = fm.image_size
+    return np.array([np.clip(centres[k, 0], 0, w - 1), np.clip(centres[k, 1], 0, h - 1)])
 
 
 KeypointSet = Mapping[str, np.ndarray]
@@ -481,6 +537,7 @@ def match(
     descriptor_window: int = 3,
     min_score: float = LOW_CONFIDENCE_SCORE,
     max_spread: float = LOW_CONFIDENCE_SPREAD,
+    snap_px: float = SNAP_PX,
 ) -> dict[str, Match]:
     """Match many keypoints in one call (one batched descriptor-grid product).
 
@@ -502,6 +559,12 @@ def match(
             maximum of the references' cosine maps.
         descriptor_window: the reference averaging window in pixels (3 = 3x3).
         min_score, max_spread: low-confidence thresholds (cosine; metres).
+        snap_px: a reference keypoint whose descriptor is all zeros (just off the segmented object) is moved
+            to the nearest reference cell with a descriptor within this many pixels (recorded in
+            ``Match.snapped_px``); 0 disables the snap. Only when no such cell is near is it an error.
+
+    Raises:
+        GroundingError: a reference keypoint has an all-zero descriptor and nothing valid within ``snap_px``.
 
     Returns:
         ``{name: Match}`` in the order of first appearance.
@@ -535,7 +598,8 @@ def match(
     if not names:
         raise KeypointsError("no reference keypoints to match")
 
-    maps = _combined_heatmaps(fms, kpss, tgt_fms, names, combine, descriptor_window)
+    snaps: dict[str, list[tuple[np.ndarray, np.ndarray, float]]] = {}
+    maps = _combined_heatmaps(fms, kpss, tgt_fms, names, combine, descriptor_window, float(snap_px), snaps)
 
     searched = _searched_pixels(tgt_frame, tgt_fm)
     has_depth = searched.has_depth
@@ -559,7 +623,10 @@ def match(
             if mask is not None:
                 heat[~mask] = MASKED_VALUE
         low = score < min_score or (has_depth and not estimator.endswith("-2d") and spread > max_spread)
-        results[name] = Match(name, np.asarray(pix, dtype=np.float64), pt, score, bool(low), estimator, spread, heat)
+        moved = max((d for _, _, d in snaps.get(name, [])), default=0.0)
+        results[name] = Match(
+            name, np.asarray(pix, dtype=np.float64), pt, score, bool(low), estimator, spread, heat, moved
+        )
         if needs_lift is not None and has_depth:
             to_lift.append((name, needs_lift))
     if to_lift and tgt_frame is not None:
@@ -585,14 +652,14 @@ class Transfer:
 
 def resolve_backbone(backbone: str | Backbone, **options: Any) -> tuple[Backbone, str, str]:
     """A backbone instance, its registry name, and why it was chosen (``auto`` explains itself)."""
-    from gta_core.features import get_backbone, resolve_auto
+    from gta_core.features.registry import get_backbone_with_reason
 
     if not isinstance(backbone, str):
         return backbone, str(getattr(backbone, "name", type(backbone).__name__)), "given"
-    if backbone == "auto":
-        name, reason = resolve_auto(**options)
-        return get_backbone(name, **options), name, reason
-    return get_backbone(backbone, **options), backbone, "asked for"
+    # The registry drops the neural-only options (weights_dir, device, ...) when auto falls back to geometry.
+    bb, reason = get_backbone_with_reason(backbone, **options)
+    name = str(getattr(bb, "name", backbone)) if backbone == "auto" else backbone
+    return bb, name, reason if backbone == "auto" else "asked for"
 
 
 def transfer(
@@ -662,6 +729,7 @@ __all__ = [
     "prepare_target",
     "reference_descriptors",
     "resolve_backbone",
+    "snap_to_valid",
     "transfer",
     "transfer_keypoints",
 ]

@@ -105,10 +105,12 @@ def _select_component(
         )
     sel = (labels == best).astype(np.uint8)
     if attach_px > 0:
+        # Thin structures removed by the opening come back whole: every 8-connected component of the raw
+        # candidates that comes within attach_px of the chosen one (a whisk's wires, a screwdriver's shaft).
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * attach_px + 1, 2 * attach_px + 1))
-        near = cv2.dilate(sel, k).astype(bool) & cand
-        n2, lab2 = cv2.connectedComponents(near.astype(np.uint8), connectivity=8)
-        keep = np.unique(lab2[sel.astype(bool)])
+        near = cv2.dilate(sel, k).astype(bool)
+        n2, lab2 = cv2.connectedComponents(cand.astype(np.uint8), connectivity=8)
+        keep = np.unique(lab2[near & cand])
         sel = np.isin(lab2, keep[keep > 0]).astype(np.uint8) | sel
     return sel.astype(bool)
 
@@ -242,11 +244,32 @@ def color_candidates(frame: Frame, cfg: dict[str, Any]) -> np.ndarray:
     dist = np.sqrt(np.einsum("ij,jk,ik->i", diff, np.linalg.inv(cov), diff)).reshape(h, w)
     L = lab[..., 0]
     l_sd = float(np.std(x[:, 0])) + cfg["color_noise"]
-    return (
+    cand = (
         (dist > cfg["color_threshold"])
         | (L > mu[0] + cfg["color_threshold"] * l_sd)
         | (L < cfg["shadow_ratio"] * mu[0])
     )
+    return cand | thin_contrast(lab, band, cfg)
+
+
+def thin_contrast(lab: np.ndarray, band: np.ndarray, cfg: dict[str, Any]) -> np.ndarray:
+    """(H, W) bool thin structures (wires, a shaft) that stand out from a *smooth* local background.
+
+    The background at each pixel is the median lightness over a ``thin_window_px`` window (a median removes
+    structures narrower than half the window); a pixel is a candidate when it differs from it by more than
+    ``thin_contrast`` times the border band's robust spread of that difference (at least ``thin_min_delta``
+    Lab units). On a textured table the border spread is large and the test stays quiet. Off when
+    ``thin_window_px`` is 0.
+    """
+    win = int(cfg.get("thin_window_px", 0))
+    if win <= 1:
+        return np.zeros(lab.shape[:2], dtype=bool)
+    win += 1 - win % 2
+    L8 = np.clip(lab[..., 0], 0, 255).astype(np.uint8)
+    diff = np.abs(lab[..., 0] - cv2.medianBlur(L8, win).astype(np.float64))
+    db = diff[band]
+    spread = 1.4826 * float(np.median(np.abs(db - np.median(db)))) + float(np.median(db))
+    return diff > max(float(cfg["thin_min_delta"]), float(cfg["thin_contrast"]) * spread)
 
 
 def segment_color(frame: Frame, cfg: dict[str, Any]) -> Segment:

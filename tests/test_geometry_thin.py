@@ -1,0 +1,43 @@
+"""geometry segmentation of thin parts (wires, shafts) in RGB-D and RGB-only frames."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gta_core.features.geometry import DEFAULT_CONFIG
+from gta_core.features.geometry_segment import segment_color, segment_depth
+from gta_core.scene import Camera, Frame
+
+
+def _top_camera(height: float = 0.45) -> Camera:
+    K = np.array([[430.0, 0, 319.5], [0, 430.0, 239.5], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking straight down at the table
+    T[:3, 3] = [0.4, 0.0, height]
+    return Camera(640, 480, K, 0.001, T)
+
+
+def _tool(depth: bool) -> Frame:
+    """A 60x16 px handle (2 cm tall) with a 1 px wide wire (3 cm tall) running 120 px on from its end."""
+    h, w, H = 480, 640, 0.45
+    color = np.full((h, w, 3), 235, np.uint8)
+    z = np.full((h, w), H, np.float32)
+    color[232:248, 200:260] = (40, 160, 60)
+    z[232:248, 200:260] = H - 0.02
+    color[240, 260:380] = (120, 120, 125)  # grey steel, little chroma
+    z[240, 260:380] = H - 0.03
+    return Frame(color, _top_camera(H), z if depth else None, name="tool")
+
+
+def test_depth_wire_is_kept_whole():
+    seg = segment_depth(_tool(True), dict(DEFAULT_CONFIG))
+    assert seg.mask[240, 375], "the far end of the wire belongs to the object"
+    assert seg.mask[240, 210] and not seg.mask[200, 300]
+
+
+def test_rgb_only_thin_grey_wire_is_found_by_contrast():
+    seg = segment_color(_tool(False), dict(DEFAULT_CONFIG))
+    assert seg.mask[240, 375] and seg.mask[240, 210]
+    assert not seg.mask[200, 300]
+    off = segment_color(_tool(False), {**DEFAULT_CONFIG, "thin_window_px": 0})
+    assert not off.mask[240, 375]

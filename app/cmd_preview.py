@@ -41,6 +41,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--solver", default="daqp", help="QP solver: daqp (default), proxqp, osqp, quadprog")
     p.add_argument("--mode", default="strict", choices=["strict", "weighted"], help="priority mode (default strict)")
     p.add_argument("--dt", type=float, default=0.01, help="control period in seconds (default 0.01)")
+    p.add_argument(
+        "--contact",
+        default="plane",
+        choices=["plane", "cloud"],
+        help="contact surface: the grounded plane (default) or the target's local point cloud",
+    )
+    p.add_argument(
+        "--force-hold",
+        type=float,
+        default=0.5,
+        help="seconds a force step keeps holding once its force is reached (default 0.5; the hold is measured)",
+    )
     p.add_argument("--out", required=True, help="output folder")
 
 
@@ -83,7 +95,14 @@ def run(args: argparse.Namespace) -> int:
         raise GTAError(f"--task {task_path}: file not found")
     lifted = load_task(task_path)
     targets = parse_targets(list(args.target), list(lifted.objects), str(task_path))
-    cfg = RolloutConfig(dt=args.dt, qp=QPConfig(solver=args.solver, mode=args.mode))
+    if not (args.force_hold >= 0 and args.force_hold <= 10):
+        raise GTAError(f"--force-hold {args.force_hold}: expected 0 to 10 seconds")
+    cfg = RolloutConfig(
+        dt=args.dt,
+        qp=QPConfig(solver=args.solver, mode=args.mode),
+        contact_surface=args.contact,
+        force_hold=args.force_hold,
+    )
     out = Path(args.out)
 
     t0 = time.perf_counter()

@@ -48,7 +48,9 @@ def _task() -> GroundedTask:
         ),
         GroundedStep(
             "press",
-            [ForceAlign("world.down", 4.0, at="spatula.tip", priority=0), AxisAlign("gripper.z", "world.down", priority=1)],
+            # kp/ki: a well-damped admittance on a 2000 N/m contact (the defaults overshoot ~20% once the force is held)
+            [ForceAlign("world.down", 4.0, at="spatula.tip", kp=0.004, ki=0.002, priority=0),
+             AxisAlign("gripper.z", "world.down", priority=1)],
             contact={"tool_point": "spatula.tip", "point": [0.42, -0.06, 0.015], "normal": [0, 0, 1],
                      "stiffness": 2000.0, "damping": 30.0},
             termination={"force": {}, "timeout": 15},

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from gta_core.errors import RobotError, StepFailedError, UnreachableTargetError
-from gta_core.robot.contact import ContactSpec, PlaneContact, force_along
+from gta_core.robot.contact import CloudContact, ContactSpec, PlaneContact, force_along
 from gta_core.robot.model import RobotModel, load_robot
 from gta_core.robot.qp import QPConfig, joint_velocity_bounds, posture_level, solve_levels, task_levels
 from gta_core.skills.base import Controller, TaskRows, WorldState
@@ -98,6 +98,16 @@ class RolloutConfig:
     stall_motion: float = 0.005  # m of TCP motion over the stall window that counts as moving
     stall_progress: float = 0.01  # relative error decrease over the window that counts as progress
     force_tolerance: float = 0.15
+    force_hold: float = 0.5  # s a force step keeps running once it is done, so the hold is shown (and measured)
+    reset_force_integral_on_contact: bool = True  # contact onset resets the ForceAlign integral (no approach windup)
+    contact_surface: str = "plane"  # "plane" (the grounded plane) or "cloud" (the target's local point cloud)
+
+    def __post_init__(self) -> None:
+        if self.contact_surface not in ("plane", "cloud"):
+            raise RobotError(f"contact_surface {self.contact_surface!r} is not one of plane, cloud")
+        if not (self.force_hold >= 0 and math.isfinite(self.force_hold)):
+            raise RobotError(f"force_hold must be a non-negative number of seconds, got {self.force_hold}")
+
     grasp_width: float = 0.01  # m per finger when the object width cannot be measured
 
 
@@ -253,6 +263,40 @@ def _group_rows(controllers: Sequence[Controller], rows: Sequence[TaskRows]) -> 
     return [(np.vstack([r.A for r in levels[k]]), np.concatenate([r.b for r in levels[k]])) for k in sorted(levels)]
 
 
+def _tool_point(points: dict[str, np.ndarray], step: RolloutStep) -> np.ndarray:
+    assert step.contact is not None
+    if step.contact.tool_point not in points:
+        raise RobotError(
+            f"step {step.name!r}: contact tool_point {step.contact.tool_point!r} is not a known point; "
+            f"known: {', '.join(sorted(points))}"
+        )
+    return points[step.contact.tool_point]
+
+
+def _make_contact(step: RolloutStep, scene: _Scene, cfg: RolloutConfig) -> PlaneContact | None:
+    """The step's contact model: the grounded plane, or (``contact_surface="cloud"``) the target's cloud.
+
+    The cloud is taken at the target's pose at the start of the step (a target does not move while touched).
+    A target without a cloud falls back to the plane.
+    """
+    spec = step.contact
+    if spec is None:
+        return None
+    if cfg.contact_surface == "cloud" and spec.object is not None:
+        obj = scene.objects.get(spec.object)
+        if obj is not None and obj.cloud is not None and len(obj.cloud):
+            T = scene.pose[spec.object]
+            cloud = np.asarray(obj.cloud, dtype=np.float64).reshape(-1, 3) @ T[:3, :3].T + T[:3, 3]
+            return CloudContact(spec, cloud)
+    return PlaneContact(spec)
+
+
+def _reset(c: Controller) -> None:
+    reset = getattr(c, "reset", None)
+    if callable(reset):
+        reset()
+
+
 def _force_axis(controllers: Sequence[Controller]) -> tuple[Controller | None, float | None]:
     for c in controllers:
         if c.type == "ForceAlign":
@@ -346,12 +390,19 @@ def rollout(
     for step in steps:
         start = len(rec.t) - 1
         for c in step.controllers:
-            reset = getattr(c, "reset", None)
-            if callable(reset):
-                reset()
-        contact = PlaneContact(step.contact) if step.contact is not None else None
+            _reset(c)
+        contact = _make_contact(step, scene, cfg)
         fctl, ftarget = _force_axis(step.controllers)
+        hold = max(step.hold, cfg.force_hold) if fctl is not None else step.hold
         force = np.zeros(3)
+        tool_prev: np.ndarray | None = None
+        in_contact = False
+        if contact is not None:  # a step that starts in contact (scrape after press) sees that force at once
+            T = robot.fk(q)
+            scene.update_held(T)
+            tool_prev = _tool_point(scene.state(T, force, 0.0).points, step)
+            force = contact.force(tool_prev, np.zeros(3))
+            in_contact = bool(force @ force > 0.0)
         forces: list[float] = []
         t_step = 0.0
         qp_time = 0.0
@@ -363,7 +414,6 @@ def rollout(
         hist_p: list[np.ndarray] = []
         hist_e: list[list[float]] = []
         done_since: float | None = None
-        tool_prev: np.ndarray | None = None
         while True:
             T = robot.fk(q)
             scene.update_held(T)
@@ -373,7 +423,7 @@ def rollout(
             fmeas = _measured_force(fctl, state) if fctl is not None else 0.0
             if step.finished(state):
                 done_since = t_step if done_since is None else done_since
-                if t_step - done_since >= step.hold - 1e-9:
+                if t_step - done_since >= hold - 1e-9:
                     success = True
                     break
             else:
@@ -399,16 +449,14 @@ def rollout(
             T = robot.fk(q)
             scene.update_held(T)
             if contact is not None:
-                pts = scene.state(T, force, t_step).points
-                if step.contact.tool_point not in pts:
-                    raise RobotError(
-                        f"step {step.name!r}: contact tool_point {step.contact.tool_point!r} is not a known point; "
-                        f"known: {', '.join(sorted(pts))}"
-                    )
-                p_tool = pts[step.contact.tool_point]
+                p_tool = _tool_point(scene.state(T, force, t_step).points, step)
                 v_tool = (p_tool - tool_prev) / dt if tool_prev is not None else np.zeros(3)
                 tool_prev = p_tool
                 force = contact.force(p_tool, v_tool)
+                if not in_contact and float(force @ force) > 0.0:
+                    in_contact = True
+                    if cfg.reset_force_integral_on_contact and fctl is not None:
+                        _reset(fctl)  # the free-space approach wound the integral up: start the contact phase clean
             if fctl is not None:
                 fmeas = _measured_force(fctl, scene.state(T, force, t_step))
                 forces.append(fmeas)
@@ -570,12 +618,14 @@ def from_grounded(task: Any) -> tuple[list[RolloutStep], list[RolloutObject]]:
         contact = None
         if gs.contact:
             c = gs.contact
+            sp = c.get("surface_point")
             contact = ContactSpec(
                 str(c["tool_point"]),
-                np.asarray(c.get("point", c.get("surface_point")), dtype=np.float64),
+                np.asarray(c.get("point", sp), dtype=np.float64),
                 np.asarray(c.get("normal", c.get("surface_normal")), dtype=np.float64),
                 float(c.get("stiffness", 2000.0)),
                 float(c.get("damping", 20.0)),
+                object=sp.split(".", 1)[0] if isinstance(sp, str) and "." in sp else None,
             )
         steps.append(
             RolloutStep(

@@ -50,7 +50,7 @@ import numpy as np
 
 from gta_core.errors import BackboneError, GroundingError, KeypointsError
 from gta_core.features.base import Backbone, FeatureMap
-from gta_core.grounding import GroundedKeypoint, lift_pixels
+from gta_core.grounding import GroundedKeypoint, lift_off_surface, lift_pixels
 from gta_core.scene import Frame
 
 ESTIMATORS = ("argmax", "soft-argmax", "soft-argmax-2d", "windowed", "windowed-2d")
@@ -492,6 +492,12 @@ def _combined_heatmaps(
     return np.stack([reduce(np.stack(acc[n]), axis=0).astype(np.float32) for n in names])
 
 
+#: match(lift_openings=True): radius (m) of the surface ring around a pixel that looks through a hole ...
+OPENING_RADIUS = 0.02
+
+#: ... and the height (m) above the world table z = 0 below which the pixel's own point is the table.
+OPENING_SUPPORT_HEIGHT = 0.003
+
 #: How far (pixels) a reference keypoint with an all-zero descriptor is moved to the nearest cell with one.
 SNAP_PX = 8.0
 
@@ -538,6 +544,7 @@ def match(
     min_score: float = LOW_CONFIDENCE_SCORE,
     max_spread: float = LOW_CONFIDENCE_SPREAD,
     snap_px: float = SNAP_PX,
+    lift_openings: bool = True,
 ) -> dict[str, Match]:
     """Match many keypoints in one call (one batched descriptor-grid product).
 
@@ -562,6 +569,11 @@ def match(
         snap_px: a reference keypoint whose descriptor is all zeros (just off the segmented object) is moved
             to the nearest reference cell with a descriptor within this many pixels (recorded in
             ``Match.snapped_px``); 0 disables the snap. Only when no such cell is near is it an error.
+        lift_openings: a matched pixel whose own point lies on the table (z < :data:`OPENING_SUPPORT_HEIGHT`)
+            while a surface surrounds it nearer the camera looks *through a hole* of the object (a plate's
+            hole): its point becomes the pixel's ray cut with that surface's plane
+            (:func:`gta_core.grounding.lift_off_surface`, radius :data:`OPENING_RADIUS`) and ``Match.lift``
+            says ``"surface-ring"``. Openings whose inside is a surface (a mug's inner bottom) are kept.
 
     Raises:
         GroundingError: a reference keypoint has an all-zero descriptor and nothing valid within ``snap_px``.
@@ -627,12 +639,21 @@ def match(
         results[name] = Match(
             name, np.asarray(pix, dtype=np.float64), pt, score, bool(low), estimator, spread, heat, moved
         )
+        results[name].lift = estimator if pt is not None else ""
         if needs_lift is not None and has_depth:
             to_lift.append((name, needs_lift))
     if to_lift and tgt_frame is not None:
         pts, _ = lift_pixels(tgt_frame, np.stack([p for _, p in to_lift]))
         for (name, _), p in zip(to_lift, pts, strict=True):
             results[name].point = p
+            results[name].lift = "depth"
+    if lift_openings and has_depth and tgt_frame is not None:
+        for m in results.values():
+            if m.point is None:
+                continue
+            cut = lift_off_surface(tgt_frame, m.pixel, OPENING_RADIUS, support_height=OPENING_SUPPORT_HEIGHT)
+            if cut is not None:
+                m.point, m.lift = cut.point, "surface-ring"
     return results
 
 

@@ -14,6 +14,9 @@ an optional origin and a human-readable *provenance* saying how it was obtained:
   neighbourhood (or of its depth-edge pixels), with a deterministic sign;
 - ``project_onto_plane(axis, normal)``: the axis with its normal component removed.
 
+Points in the air (a hole's centre on a plate's top surface, the centre of a cup's opening) are lifted by
+:func:`lift_off_surface`: the pixel's ray is cut with the plane of the surface ring around the opening.
+
 All points and vectors are in the world frame (the robot base, z up), in metres.
 Failures raise :class:`~gta_core.errors.GroundingError` or its subclass
 :class:`~gta_core.errors.DegenerateAxisError`; nothing returns NaNs.
@@ -194,6 +197,152 @@ def lift_pixels(frame: Frame, pixels: np.ndarray, max_radius: int = 25) -> tuple
     except FrameError as e:
         raise GroundingError(f"cannot lift a match to 3D: {e}") from None
     return pts, filled
+
+
+#: lift_off_surface: the pixel's depth must lie this far (metres) behind the near surface ring to be an opening.
+OPENING_GAP = 0.005
+
+#: lift_off_surface: RANSAC inlier distance (metres) of the near surface's plane.
+RING_BAND = 0.004
+
+
+@dataclass
+class OffSurfaceLift:
+    """Result of :func:`lift_off_surface`.
+
+    Attributes:
+        point: (3,) world metres: the pixel's ray cut with the plane of the surrounding surface.
+        plane_normal: (3,) unit normal of that plane (toward the camera).
+        ring_points: how many points the plane was fitted to.
+        gap: how far (metres, along the ray) the pixel's own depth lies behind the plane.
+        provenance: e.g. ``"surface-ring (r=0.02 m, 143 pts, gap 15.2 mm)"``.
+    """
+
+    point: np.ndarray
+    plane_normal: np.ndarray
+    ring_points: int
+    gap: float
+    provenance: str
+
+
+def lift_off_surface(
+    frame: Frame,
+    pixel: np.ndarray,
+    radius: float = 0.02,
+    gap: float = OPENING_GAP,
+    band: float = RING_BAND,
+    min_sectors: int = 6,
+    support_height: float | None = None,
+) -> OffSurfaceLift | None:
+    """Lift a pixel that looks *through an opening* (a plate's hole, a cup's mouth) onto the opening's plane.
+
+    A keypoint such as a hole's centre on the top surface, or the centre of a cup's opening, is a point in
+    the air: its pixel's depth is the table through the hole, or the cup's inside. Method:
+
+    1. take the target's 3D points within ``radius`` metres (measured across the ray) of the pixel's ray;
+    2. their *near surface*: of the points more than ``gap`` nearer (along the ray) than the pixel's own
+       point, the largest plane (seeded RANSAC, inliers within ``band`` metres) -- the top surface or the
+       rim around the opening;
+    3. it must surround the pixel: its points fall in at least ``min_sectors`` of 8 angular sectors around
+       the ray, and the pixel's own depth lies more than ``gap`` behind the plane fitted (least squares, SVD)
+       to the near cluster;
+    4. the result is the pixel's ray cut with that plane.
+
+    With ``support_height`` set, the pixel's own point must also lie within that height of the world table
+    plane z = 0 (it sees the support *through* the object): that is the automatic test of
+    :func:`gta_core.correspondence.match`, which must not lift a genuine inner surface (a mug's inner bottom).
+
+    Returns:
+        The lift, or None when the pixel does not look through an opening (then lift it as usual).
+
+    Raises:
+        GroundingError: the frame has no depth, or the pixel is not finite.
+    """
+    d = frame.depth
+    if d is None:
+        raise GroundingError(f"{frame.name}: no depth, so an opening cannot be measured")
+    uv = _vec(pixel, 2, "lift_off_surface pixel")
+    cam = frame.camera
+    ui = int(np.clip(round(uv[0]), 0, frame.width - 1))
+    vi = int(np.clip(round(uv[1]), 0, frame.height - 1))
+    z0 = float(d[vi, ui])
+    if z0 <= 0:
+        return None
+    p0 = cam.pixel_to_world(np.array([[ui, vi]]), np.array([z0]))[0]
+    if support_height is not None and p0[2] > support_height:
+        return None
+    half = int(min(MAX_WINDOW_PX, math.ceil(1.2 * radius * max(cam.fx, cam.fy) / max(z0 * 0.5, 1e-3)) + 2))
+    u0, u1 = max(0, ui - half), min(frame.width, ui + half + 1)
+    v0, v1 = max(0, vi - half), min(frame.height, vi + half + 1)
+    vv, uu = np.nonzero(d[v0:v1, u0:u1] > 0)
+    if len(vv) < MIN_PCA_POINTS:
+        return None
+    uu, vv = uu + u0, vv + v0
+    zz = d[vv, uu].astype(np.float64)
+    pts = cam.pixel_to_world(np.stack([uu, vv], axis=1), zz)
+    origin, direction = cam.ray(uv.reshape(1, 2))
+    o, r = origin.reshape(3), direction.reshape(3) / np.linalg.norm(direction)
+    rel = pts - o
+    along = rel @ r
+    across = rel - along[:, None] * r
+    dist = np.linalg.norm(across, axis=1)
+    keep = (dist <= radius) & (dist > 1e-4)
+    if keep.sum() < MIN_PCA_POINTS:
+        return None
+    along0 = float((p0 - o) @ r)
+    cand = np.nonzero(keep & (along < along0 - gap))[0]
+    if len(cand) < MIN_PCA_POINTS:
+        return None
+    ring = np.zeros(len(pts), dtype=bool)
+    ring[cand[_ransac_plane(pts[cand], band)]] = True
+    if ring.sum() < MIN_PCA_POINTS:
+        return None
+    # the near cluster must surround the ray (an opening), not lie to one side of it (an edge)
+    t1 = np.cross(r, [0.0, 0.0, 1.0] if abs(r[2]) < 0.9 else [1.0, 0.0, 0.0])
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(r, t1)
+    ang = np.arctan2(across[ring] @ t2, across[ring] @ t1)
+    sectors = np.unique(np.floor((ang + np.pi) / (2 * np.pi) * 8).astype(int) % 8)
+    if len(sectors) < min_sectors:
+        return None
+    q = pts[ring]
+    c = q.mean(axis=0)
+    _, _, vt = np.linalg.svd(q - c, full_matrices=False)
+    n = vt[2]
+    if n @ (cam.position - c) < 0:
+        n = -n
+    denom = float(n @ r)
+    if abs(denom) < 0.1:  # the plane is seen edge-on: the cut is ill-conditioned
+        return None
+    t = float(n @ (c - o)) / denom
+    hit = o + t * r
+    behind = float((p0 - o) @ r) - t
+    if not (t > 0 and behind > gap):
+        return None
+    return OffSurfaceLift(
+        hit,
+        n,
+        int(ring.sum()),
+        behind,
+        f"surface-ring (r={radius:g} m, {int(ring.sum())} pts, gap {behind * 1000:.1f} mm)",
+    )
+
+
+def _ransac_plane(pts: np.ndarray, tol: float, iters: int = 64, seed: int = 0) -> np.ndarray:
+    """Indices of the inliers (within ``tol`` metres) of the best plane through ``pts`` (M, 3); seeded."""
+    rng = np.random.default_rng(seed)
+    best = np.zeros(0, dtype=np.int64)
+    m = len(pts)
+    for _ in range(iters):
+        a, b, c = pts[rng.choice(m, 3, replace=False)]
+        n = np.cross(b - a, c - a)
+        ln = float(np.linalg.norm(n))
+        if ln < 1e-9:
+            continue
+        inl = np.nonzero(np.abs((pts - a) @ (n / ln)) <= tol)[0]
+        if len(inl) > len(best):
+            best = inl
+    return best
 
 
 def ground_keypoints(
@@ -442,7 +591,9 @@ __all__ = [
     "axis_global",
     "edge_direction",
     "ground_keypoints",
+    "lift_off_surface",
     "lift_pixels",
+    "OffSurfaceLift",
     "neighbourhood",
     "principal_direction",
     "project_onto_plane",

@@ -11,8 +11,12 @@ Two paths, one result (:class:`Segment`):
   lighter than that); the same component selection follows. Each object pixel's ray is then intersected
   with the support plane, which gives its *shadow point*: where the pixel's ray meets the table.
 
-Thin structures next to the chosen component (wires, a shaft) are given back after the opening, and the
-interior holes of the silhouette are kept as :attr:`Segment.holes`.
+Thin structures (wires, a shaft) are removed by the opening that picks the component, then given back
+whole: every connected component of the raw candidates that comes within ``attach_px`` of the chosen one
+(a whisk's wires in a depth frame, where each wire has depth but is 1-2 px wide). RGB-only frames also take
+*thin-contrast* candidates (:func:`thin_contrast`): pixels that differ from a median-filtered local
+background, for steel wires and shafts whose colour is close to a white or grey backdrop. The interior
+holes of the silhouette are kept as :attr:`Segment.holes`.
 
 Support plane: the world convention puts the table top at ``z = 0`` (``T_world_camera`` is given). With
 ``plane="auto"`` a plane is fitted with open3d RANSAC (seeded) and replaced by the exact world plane when it

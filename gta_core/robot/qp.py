@@ -42,12 +42,16 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
-import daqp
 import numpy as np
 import qpsolvers
 from scipy.linalg import lapack
 
 from gta_core.errors import NoSolutionFound, RobotError
+
+try:  # called directly for the default solver (no qpsolvers wrapper on the hot path)
+    import daqp
+except ImportError:  # pragma: no cover - then daqp goes through qpsolvers, if it has it
+    daqp = None
 
 Mode = Literal["strict", "weighted"]
 SOLVERS: tuple[str, ...] = ("daqp", "proxqp", "osqp", "quadprog")
@@ -186,7 +190,7 @@ def _solve(
     scale = float(P.diagonal().max())
     if scale > 0:  # same minimiser; first-order solvers converge far better on a unit-scaled objective
         P, c = P / scale, c / scale
-    if solver == "daqp":
+    if solver == "daqp" and daqp is not None:
         if C is None:
             n = P.shape[0]
             C = _EMPTY_ROWS.get(n)

@@ -470,6 +470,7 @@ def principal_direction(
     name: str = "principal_dir",
     at: str | None = None,
     toward: np.ndarray | None = None,
+    min_height: float | None = None,
 ) -> GroundedAxis:
     """Principal direction at ``point``: the largest-variance PCA direction of the 3D neighbourhood.
 
@@ -477,12 +478,16 @@ def principal_direction(
     positive dot product with it; otherwise its largest-magnitude world component is positive
     (ties resolved x, then y, then z).
 
+    ``min_height`` (metres), when given, ignores neighbourhood points less than that far above the
+    world plane z = 0 (the table in the robot's world frame), so a thin object lying on the table
+    (a screw, a shaft) is measured without the table around it.
+
     Raises:
         GroundingError: too few points near ``point``.
         DegenerateAxisError: no dominant line (the two largest variances within :data:`DIRECTION_AMBIGUITY`).
     """
     p, label = _point(point, f"axis '{name}': point"), _label(point, at)
-    pts, _ = _neighbourhood_checked(frame, p, radius, name, label)
+    pts, _ = _neighbourhood_checked(frame, p, radius, name, label, min_height)
     return _principal(pts, p, name, label, radius, toward, "principal")
 
 
@@ -557,11 +562,14 @@ def _label(point: Any, at: str | None) -> str:
 
 
 def _neighbourhood_checked(
-    frame: Frame, p: np.ndarray, radius: float, name: str, label: str
+    frame: Frame, p: np.ndarray, radius: float, name: str, label: str, min_height: float | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     if not (math.isfinite(radius) and radius > 0):
         raise GroundingError(f"axis '{name}': radius must be a positive number of metres, got {radius}")
     pts, pix = neighbourhood(frame, p, radius)
+    if min_height is not None:
+        keep = pts[:, 2] >= min_height
+        pts, pix = pts[keep], pix[keep]
     if len(pts) < MIN_PCA_POINTS:
         raise GroundingError(
             f"axis '{name}': only {len(pts)} target points within {radius:g} m of {label}; need {MIN_PCA_POINTS} "

@@ -1,15 +1,21 @@
 """Under load: several Playwright pages (one headless Chromium) clicking a real ``gta app`` at once.
 
-Each page is its own browser context (its own viser client). It clicks the reference cloud at the
-screen point the app publishes (``GTA_APP_TEST_HOOKS=1``), and times click -> the page's probe showing
-one more heatmap (a client-observable change); the server's own per-heatmap timing comes from its log
-(``heatmap NAME: match X ms, update Y ms (server)``). Meanwhile a side thread checks that the server
-still answers HTTP. Isolation: each page's probe lists exactly the keypoints it placed itself. At the
-end the app is killed with SIGKILL and its autosave must still parse.
+The app runs on its default scene (the bundled scraping task: the spatula reference_0 and its
+target, the pan as context). Each page is its own browser context, hence its own viser client
+and session. Each page clicks the reference cloud at the screen point the app publishes
+(``GTA_APP_TEST_HOOKS=1``); one round clicks every page at once, so the server has one heatmap
+per page in flight, and a click's latency is click -> that page's probe showing one more heatmap
+(a client-observable change). The server's own per-heatmap timing comes from its log
+(``heatmap NAME: match X ms, update Y ms (server)``). A side thread checks that the server still
+answers HTTP GETs. Isolation: each page's probe shows exactly as many keypoints and heatmaps as
+that page's own clicks made. A failure the app reports to a page (a ``... failed`` notification,
+also in its log) ends the run at once with that message instead of a timeout. At the end the app
+is killed with SIGKILL and its autosave must still parse.
 
-CI size: ``pytest tests/test_load_app.py`` (3 clients, ~20 s of clicking). The figures for the docs:
+CI size: ``pytest tests/test_load_app.py`` (3 clients, 15 s of clicking, ~60 s in all). The
+figures for docs/reliability.md:
 
-    python tests/test_load_app.py --clients 4 --seconds 120 [--out test-artifacts/load.json]
+    python tests/test_load_app.py --clients 4 --seconds 90 [--out test-artifacts/load.json]
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ import tempfile
 import threading
 import time
 import urllib.request
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,11 +41,8 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:  # run as a script
-    sys.path.insert(0, str(ROOT))
-
-from tests.test_app_util import make_frame_dir  # noqa: E402
-
+SAMPLE_TASK = ROOT / "sample_data" / "tasks" / "scraping.yaml"
+DEFAULT_REFERENCE = "sample:spatula/reference_0"  # the catalog key of the default scene's reference
 CHROMIUM = "/usr/bin/chromium"
 FLAGS = [
     "--headless",
@@ -53,10 +57,18 @@ FLAGS = [
     "--disable-sync",
 ]
 _HEAT_RE = re.compile(r"heatmap (\S+): match ([\d.]+) ms, update ([\d.]+) ms \(server\)")
+# ClientSession.notify logs every notification as "client N: TITLE: BODY"; failures are "... failed".
+_FAIL_RE = re.compile(r"client (\d+): ([^:\n]* failed): ([^\n]*)")
+
+
+class LoadRunError(RuntimeError):
+    """The load run could not go on (the app reported a failure, or a page never updated)."""
 
 
 @dataclass
 class ClientStats:
+    """One page's counts; ``clicks`` includes its warm-up click."""
+
     clicks: int = 0
     heatmaps: int = 0
     latencies_ms: list[float] = field(default_factory=list)
@@ -73,9 +85,9 @@ def _free_port() -> int:
 
 def _probe(pg) -> dict:  # noqa: ANN001 - a Playwright page
     loc = pg.get_by_text("PROBE ", exact=False)
-    if not loc.count():
-        return {}
     try:
+        if not loc.count():
+            return {}
         return json.loads(loc.first.inner_text(timeout=2000).split("PROBE ", 1)[1])
     except (ValueError, IndexError):
         return {}
@@ -83,39 +95,70 @@ def _probe(pg) -> dict:  # noqa: ANN001 - a Playwright page
         return {}
 
 
-def _wait(pg, cond, timeout: float) -> dict:  # noqa: ANN001
+def _app_failures(log_path: Path) -> list[str]:
+    """Failure notifications the app sent to any page, from its log ("client N: X failed: why")."""
+    try:
+        text = log_path.read_text(errors="replace")
+    except OSError:
+        return []
+    return [f"client {m[1]}: {m[2]}: {m[3]}" for m in _FAIL_RE.finditer(text)]
+
+
+def _wait(pg, cond: Callable[[dict], bool], timeout: float, log_path: Path | None = None) -> dict:  # noqa: ANN001
+    """Poll the page's probe until ``cond`` holds; stop early if the app logged a failure."""
     t0 = time.perf_counter()
     last: dict = {}
     while time.perf_counter() - t0 < timeout:
         last = _probe(pg)
         if last and cond(last):
             return last
+        if log_path is not None and (fails := _app_failures(log_path)):
+            raise LoadRunError(f"the app reported a failure: {fails[0]}; last probe {last}")
         time.sleep(0.02)
-    raise TimeoutError(f"probe condition not met in {timeout:.0f} s; last probe {last}")
+    raise LoadRunError(f"probe condition not met in {timeout:.0f} s; last probe {last}")
 
 
 def _pct(xs: list[float], q: float) -> float | None:
     return float(np.percentile(xs, q)) if xs else None
 
 
+def _click_ref(pg, probe: dict, rng: np.random.Generator | None = None) -> None:  # noqa: ANN001
+    """Click the page's canvas at the reference-cloud point the probe publishes (jittered by <= 2 px)."""
+    box = pg.locator("canvas").first.bounding_box()
+    if box is None or probe.get("ref_screen") is None:
+        raise LoadRunError(f"no canvas or no ref_screen to click (probe {probe})")
+    sx, sy = probe["ref_screen"]
+    dx, dy = rng.uniform(-2, 2, size=2) if rng is not None else (0.0, 0.0)
+    pg.mouse.click(box["x"] + sx * box["width"] + dx, box["y"] + sy * box["height"] + dy)
+
+
+def _check_isolation(s: ClientStats, probe: dict) -> None:
+    """A page holds exactly the keypoints and heatmaps its own clicks made (none of another page's)."""
+    kps = probe.get("keypoints", [])
+    heat = int(probe.get("heatmaps", 0))
+    s.keypoints_seen, s.heatmaps = len(kps), heat
+    if len(kps) != s.clicks or heat != s.clicks or len(set(kps)) != len(kps):
+        s.isolation_ok = False
+        s.errors.append(f"after {s.clicks} own clicks: {heat} heatmaps, {len(kps)} keypoints {kps}")
+
+
 def run_load(clients: int, seconds: float, workdir: Path, click_timeout: float = 30.0) -> dict:
-    """Start ``gta app``, drive it with ``clients`` pages for ``seconds``, return the figures."""
+    """Start ``gta app`` on its default scene, drive it with ``clients`` pages for ``seconds``, return the figures."""
     from playwright.sync_api import sync_playwright
 
-    ref = make_frame_dir(workdir / "ref", centre=(0.40, 0.18), seed=0)
-    tgt = make_frame_dir(workdir / "tgt", centre=(0.42, 0.16), yaw=0.5, seed=1)
     port = _free_port()
     ws = workdir / "ws"
     env = dict(os.environ, GTA_APP_TEST_HOOKS="1", GTA_APP_MAX_POINTS="4000", PYTHONUNBUFFERED="1", GTA_LOG="INFO")
     gta = shutil.which("gta") or str(Path(sys.executable).parent / "gta")
     log_path = workdir / "app.log"
     log = open(log_path, "w")  # noqa: SIM115 - closed below
+    t_all = time.perf_counter()
     proc = subprocess.Popen(
-        [gta, "app", "--port", str(port), "--reference", str(ref), "--target", str(tgt), "--workspace", str(ws)],
+        [gta, "app", "--port", str(port), "--workspace", str(ws)],
         stdout=log,
         stderr=subprocess.STDOUT,
         env=env,
-        cwd=workdir,
+        cwd=ROOT,
     )
     url = f"http://127.0.0.1:{port}"
     stats = [ClientStats() for _ in range(clients)]
@@ -127,7 +170,7 @@ def run_load(clients: int, seconds: float, workdir: Path, click_timeout: float =
         t0 = time.time()
         while True:
             if proc.poll() is not None:
-                raise RuntimeError(f"gta app exited: {log_path.read_text()[-2000:]}")
+                raise LoadRunError(f"gta app exited: {log_path.read_text()[-2000:]}")
             try:  # a real HTTP request (a bare TCP probe makes the websocket layer log a handshake error)
                 with urllib.request.urlopen(url, timeout=2) as r:
                     r.read()
@@ -162,60 +205,60 @@ def run_load(clients: int, seconds: float, workdir: Path, click_timeout: float =
                 pages.append(pg)
             for pg in pages:
                 pg.wait_for_selector("canvas", timeout=60_000)
-                _wait(pg, lambda d: d.get("ref_screen") is not None, 60)
-            time.sleep(1.0)
-            # warm-up: one click per page; the first extracts the (shared, cached) features, which can take
-            # tens of seconds on 2 cores, so it is timed apart from the steady-state clicks
+                _wait(pg, lambda d: d.get("ref_screen") is not None, 60, log_path)
+            time.sleep(1.0)  # the default camera lands; ref_screen follows the client's camera
+            # Warm-up: one click per page, timed apart. The first extracts the shared, cached features
+            # (seconds on 2 cores); the others then compute their first heatmap from the cache.
             warm_ms: list[float] = []
             for i, pg in enumerate(pages):
-                before = _probe(pg)
-                n0 = int(before.get("heatmaps", 0))
-                box = pg.locator("canvas").first.bounding_box()
-                sx, sy = before["ref_screen"]
+                before = _wait(pg, lambda d: d.get("ref_screen") is not None, 30, log_path)
                 t = time.perf_counter()
-                pg.mouse.click(box["x"] + sx * box["width"], box["y"] + sy * box["height"])
+                _click_ref(pg, before)
                 stats[i].clicks += 1
-                _wait(pg, lambda d, n0=n0: int(d.get("heatmaps", 0)) > n0, 240)
+                after = _wait(pg, lambda d: int(d.get("heatmaps", 0)) >= 1, 120, log_path)
                 warm_ms.append((time.perf_counter() - t) * 1000)
+                _check_isolation(stats[i], after)
             threading.Thread(target=pinger, daemon=True).start()
             rng = np.random.default_rng(0)
+            rounds = 0
             t_start = time.perf_counter()
-            # Round-robin: Playwright's sync API is single-threaded, so pages take turns; each click's
-            # latency is measured on its own page while the other pages' work is still in flight.
+            # Rounds: click every page at once (the server has one heatmap per page in flight), then
+            # poll the pages in turn and time each page's click -> its own probe showing the heatmap.
             while time.perf_counter() - t_start < seconds:
+                rounds += 1
+                clicked: dict[int, float] = {}
                 for i, pg in enumerate(pages):
-                    s = stats[i]
                     try:
                         before = _probe(pg)
-                        n0 = int(before.get("heatmaps", 0))
-                        k0 = len(before.get("keypoints", []))
-                        box = pg.locator("canvas").first.bounding_box()
-                        sx, sy = before["ref_screen"]
-                        x = box["x"] + sx * box["width"] + rng.uniform(-2, 2)
-                        y = box["y"] + sy * box["height"] + rng.uniform(-2, 2)
-                        t = time.perf_counter()
-                        pg.mouse.click(x, y)
-                        s.clicks += 1
-                        after = _wait(pg, lambda d, n0=n0: int(d.get("heatmaps", 0)) > n0, click_timeout)
-                        s.latencies_ms.append((time.perf_counter() - t) * 1000)
-                        s.heatmaps = int(after["heatmaps"])
-                        kps = after.get("keypoints", [])
-                        s.keypoints_seen = len(kps)
-                        # isolation: a page never holds more keypoints than it placed itself
-                        if len(kps) > s.clicks or len(kps) < k0 or len(set(kps)) != len(kps):
-                            s.isolation_ok = False
-                            s.errors.append(f"{len(kps)} keypoints after {s.clicks} own clicks: {kps}")
+                        _click_ref(pg, before, rng)
+                        clicked[i] = time.perf_counter()
+                        stats[i].clicks += 1
                     except Exception as e:  # noqa: BLE001 - count it and go on
-                        s.errors.append(f"{type(e).__name__}: {str(e)[:200]}")
-                    if time.perf_counter() - t_start >= seconds:
-                        break
+                        stats[i].errors.append(f"click: {type(e).__name__}: {str(e)[:200]}")
+                pending = dict(clicked)
+                while pending:
+                    for i in list(pending):
+                        s = stats[i]
+                        d = _probe(pages[i])
+                        if d and int(d.get("heatmaps", 0)) >= s.clicks:
+                            s.latencies_ms.append((time.perf_counter() - pending.pop(i)) * 1000)
+                            _check_isolation(s, d)
+                        elif time.perf_counter() - pending[i] > click_timeout:
+                            pending.pop(i)
+                            s.errors.append(f"no heatmap {click_timeout:.0f} s after click {s.clicks}: probe {d}")
+                    if fails := _app_failures(log_path):
+                        raise LoadRunError(f"the app reported a failure: {fails[0]}")
+                    if any(len(s.errors) > 3 for s in stats):
+                        break  # one broken page: stop early, the errors are reported
+                if any(len(s.errors) > 3 for s in stats):
+                    break
             duration = time.perf_counter() - t_start
             stop.set()
             # the app survives the load: a fresh page still renders
             fresh = browser.new_context().new_page()
             fresh.goto(url)
             fresh.wait_for_selector("canvas", timeout=60_000)
-            fresh_probe = _wait(fresh, lambda d: d.get("ref_screen") is not None, 60)
+            fresh_probe = _wait(fresh, lambda d: d.get("ref_screen") is not None, 60, log_path)
             fresh_ok = bool(fresh_probe)
             # the app restores the reference's autosave on connect: a new tab starts from the work in
             # progress on that reference, whoever made it (recorded, see docs/reliability.md)
@@ -227,28 +270,33 @@ def run_load(clients: int, seconds: float, workdir: Path, click_timeout: float =
         proc.wait(10)
         from app.web.state import StateStore
 
-        restored = StateStore(ws).restore("cli:reference")
+        restored = StateStore(ws).restore(DEFAULT_REFERENCE)
         lat = [x for s in stats for x in s.latencies_ms]
-        server = [(float(m[2]), float(m[3])) for m in _HEAT_RE.finditer(log_path.read_text())]
-        tracebacks = log_path.read_text().count("Traceback")
+        text = log_path.read_text(errors="replace")
+        server = [(float(m[2]), float(m[3])) for m in _HEAT_RE.finditer(text)]
         result = {
             "clients": clients,
+            "rounds": rounds,
             "duration_s": round(duration, 1),
+            "total_s": round(time.perf_counter() - t_all, 1),
             "clicks": sum(s.clicks for s in stats) - clients,
             "warmup_click_ms": warm_ms,
             "heatmaps_observed": len(lat),
             "click_to_heatmap_ms": {"p50": _pct(lat, 50), "p95": _pct(lat, 95), "max": max(lat) if lat else None},
             "server_match_ms": {"p50": _pct([a for a, _ in server], 50), "p95": _pct([a for a, _ in server], 95)},
             "server_update_ms": {"p50": _pct([b for _, b in server], 50), "p95": _pct([b for _, b in server], 95)},
-            "client_errors": [e for s in stats for e in s.errors],
+            "client_errors": [f"page {i}: {e}" for i, s in enumerate(stats) for e in s.errors],
+            "app_failures": _app_failures(log_path),
             "isolation_ok": all(s.isolation_ok for s in stats),
             "per_client_clicks": [s.clicks - 1 for s in stats],
+            "per_client_heatmaps": [s.heatmaps for s in stats],
             "per_client_keypoints": [s.keypoints_seen for s in stats],
+            "http_requests": len(http_ms) + len(http_errors),
             "http_ms": {"p50": _pct(http_ms, 50), "p95": _pct(http_ms, 95), "max": max(http_ms) if http_ms else None},
             "http_errors": http_errors,
             "server_alive_after": alive,
             "fresh_page_ok": fresh_ok,
-            "server_tracebacks": tracebacks,
+            "server_tracebacks": text.count("Traceback"),
             "fresh_page_restored_keypoints": fresh_restored,
             "autosave_after_sigkill": None if restored is None else len(restored),
         }
@@ -263,29 +311,47 @@ def run_load(clients: int, seconds: float, workdir: Path, click_timeout: float =
     return result
 
 
+def summary(r: dict) -> str:
+    """One line of the figures (printed by the test and the script)."""
+    c = r["click_to_heatmap_ms"]
+    return (
+        f"load: {r['clients']} clients, {r['duration_s']} s ({r['total_s']} s in all), {r['clicks']} clicks, "
+        f"click->heatmap p50 {c['p50']:.0f} ms p95 {c['p95']:.0f} ms max {c['max']:.0f} ms, "
+        f"warm-up {[round(x) for x in r['warmup_click_ms']]} ms, errors {len(r['client_errors'])}, "
+        f"HTTP {r['http_requests']} GETs p95 {r['http_ms']['p95'] or 0:.0f} ms, heatmaps per page "
+        f"{r['per_client_heatmaps']}, isolation {'ok' if r['isolation_ok'] else 'BROKEN'}"
+    )
+
+
 @pytest.mark.browser
 def test_concurrent_clients_get_their_own_heatmaps_fast(tmp_path: Path) -> None:
     if not Path(CHROMIUM).exists():
         pytest.skip("Debian chromium is not installed")
     pytest.importorskip("playwright")
-    r = run_load(clients=3, seconds=float(os.environ.get("GTA_LOAD_SECONDS", "20")), workdir=tmp_path)
+    if not SAMPLE_TASK.is_file():
+        pytest.skip("sample_data is missing (the app's default scene)")
+    r = run_load(clients=3, seconds=float(os.environ.get("GTA_LOAD_SECONDS", "15")), workdir=tmp_path)
     (ROOT / "test-artifacts").mkdir(exist_ok=True)
-    (ROOT / "test-artifacts" / "load-ci.json").write_text(json.dumps(r, indent=2))
+    (ROOT / "test-artifacts" / "load-ci.json").write_text(json.dumps(r, indent=2) + "\n")
+    print(summary(r))
     assert r["server_alive_after"] and r["fresh_page_ok"], r
+    assert not r["client_errors"] and not r["app_failures"], r
     assert r["isolation_ok"], r["client_errors"]
-    assert not r["client_errors"] and not r["http_errors"], r
-    assert r["server_tracebacks"] == 0
-    assert all(c >= 2 for c in r["per_client_clicks"]), r
-    assert r["heatmaps_observed"] == r["clicks"]
-    assert r["click_to_heatmap_ms"]["p95"] < 10_000, r  # generous: 2 shared cores, software WebGL
+    assert r["server_tracebacks"] == 0, "tracebacks in test-artifacts/load-app.log"
+    assert all(h >= 2 for h in r["per_client_heatmaps"]), r  # warm-up + at least one concurrent round
+    assert r["heatmaps_observed"] == r["clicks"], r
+    # generous: 2 shared cores, software WebGL, maybe other tests running
+    assert r["click_to_heatmap_ms"]["p95"] < 5_000, r
+    # the server stayed responsive: GETs during the run answered, none slow
+    assert r["http_requests"] >= 1 and not r["http_errors"], r
     assert r["http_ms"]["max"] < 5_000, r
-    assert r["autosave_after_sigkill"] is not None and r["autosave_after_sigkill"] >= 1
+    assert r["autosave_after_sigkill"] is not None and r["autosave_after_sigkill"] >= 1, r
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="Drive a real gta app with concurrent Playwright pages.")
     ap.add_argument("--clients", type=int, default=4)
-    ap.add_argument("--seconds", type=float, default=120)
+    ap.add_argument("--seconds", type=float, default=90)
     ap.add_argument("--out", type=Path, default=ROOT / "test-artifacts" / "load.json")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="gta-load-") as d:
@@ -293,7 +359,9 @@ def main(argv: list[str] | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(r, indent=2) + "\n")
     print(json.dumps(r, indent=2))
-    return 0 if r["isolation_ok"] and not r["client_errors"] and r["server_alive_after"] else 1
+    print(summary(r))
+    ok = r["isolation_ok"] and not r["client_errors"] and not r["app_failures"] and r["server_alive_after"]
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":

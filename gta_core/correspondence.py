@@ -143,37 +143,63 @@ def _pad_grid(grid: np.ndarray) -> np.ndarray:
     return grid
 
 
+#: _prepare: channels per block are chosen so one float64 block is about this many bytes.
+_PREP_BLOCK_BYTES = 1 << 20
+
+#: _prepare: image rows of the (H, W) norm map computed per float64 block.
+_PREP_ROWS = 64
+
+
 def _prepare(fm: FeatureMap) -> PreparedTarget:
+    """Gram terms and the (H, W) inverse norm map, in channel and row blocks.
+
+    Peak memory stays small next to the grid itself: each channel block is converted to float64 on
+    its own (about :data:`_PREP_BLOCK_BYTES`) and its corner dot products are accumulated into the
+    (Hg, Wg) float64 terms, so the sums are as exact as a full float64 copy without holding one; the
+    norm map is then built :data:`_PREP_ROWS` image rows at a time.
+    """
     if fm.grid.ndim != 3 or fm.grid.size == 0:
         raise BackboneError(f"feature map from '{fm.backbone}' must be a non-empty (C, Hg, Wg) grid")
-    if not np.isfinite(fm.grid).all():
-        raise BackboneError(f"feature map from '{fm.backbone}' contains NaN or inf")
     h, w = fm.image_size
     hg0, wg0 = fm.grid_size
     grid = _pad_grid(np.asarray(fm.grid, dtype=np.float32))
-    _, hg, wg = grid.shape
+    c, hg, wg = grid.shape
     ax = _axis(w, fm.offset[0], fm.scale[0], wg0)
     ay = _axis(h, fm.offset[1], fm.scale[1], hg0)
-    g = grid.astype(np.float64)
     # Corner dot products on the grid: self, right, down, diagonal (down-right), anti-diagonal (right . down).
-    a = np.einsum("cyx,cyx->yx", g, g)  # (hg, wg)
-    bx = np.einsum("cyx,cyx->yx", g[:, :, :-1], g[:, :, 1:])  # (hg, wg-1)
-    by = np.einsum("cyx,cyx->yx", g[:, :-1, :], g[:, 1:, :])  # (hg-1, wg)
-    cd = np.einsum("cyx,cyx->yx", g[:, :-1, :-1], g[:, 1:, 1:])  # (hg-1, wg-1)
-    ca = np.einsum("cyx,cyx->yx", g[:, :-1, 1:], g[:, 1:, :-1])  # (hg-1, wg-1)
+    a = np.zeros((hg, wg))
+    bx = np.zeros((hg, wg - 1))
+    by = np.zeros((hg - 1, wg))
+    cd = np.zeros((hg - 1, wg - 1))
+    ca = np.zeros((hg - 1, wg - 1))
+    step = max(1, _PREP_BLOCK_BYTES // (8 * hg * wg))
+    for c0 in range(0, c, step):
+        g = grid[c0 : c0 + step].astype(np.float64)
+        if not np.isfinite(g).all():
+            raise BackboneError(f"feature map from '{fm.backbone}' contains NaN or inf")
+        a += np.einsum("cyx,cyx->yx", g, g)
+        bx += np.einsum("cyx,cyx->yx", g[:, :, :-1], g[:, :, 1:])
+        by += np.einsum("cyx,cyx->yx", g[:, :-1, :], g[:, 1:, :])
+        cd += np.einsum("cyx,cyx->yx", g[:, :-1, :-1], g[:, 1:, 1:])
+        ca += np.einsum("cyx,cyx->yx", g[:, :-1, 1:], g[:, 1:, :-1])
+        del g
     x0, tx = ax.i0, ax.t
     sx = 1.0 - tx
     # Interpolate along u first: R = |row interpolation|^2 per grid row, S = cross terms of rows y, y+1.
     r = sx**2 * a[:, x0] + tx**2 * a[:, x0 + 1] + 2 * sx * tx * bx[:, x0]  # (hg, W)
     s = sx**2 * by[:, x0] + tx**2 * by[:, x0 + 1] + sx * tx * (cd[:, x0] + ca[:, x0])  # (hg-1, W)
-    y0, ty = ay.i0, ay.t
-    sy = (1.0 - ty)[:, None]
-    tyc = ty[:, None]
-    n2 = sy**2 * r[y0] + tyc**2 * r[y0 + 1] + 2 * sy * tyc * s[y0]  # (H, W)
-    n = np.sqrt(np.maximum(n2, 0.0))
     scale = float(np.sqrt(a.max())) if a.size else 0.0
-    inv = np.where(n > 1e-6 * max(scale, 1e-30), 1.0 / np.maximum(n, 1e-300), 0.0).astype(np.float32)
-    return PreparedTarget(grid.reshape(grid.shape[0], -1), (hg, wg), ax, ay, inv)
+    floor = 1e-6 * max(scale, 1e-30)
+    inv = np.empty((h, w), dtype=np.float32)
+    y0_all, ty_all = ay.i0, ay.t
+    for v0 in range(0, h, _PREP_ROWS):
+        y0 = y0_all[v0 : v0 + _PREP_ROWS]
+        tyc = ty_all[v0 : v0 + _PREP_ROWS, None]
+        sy = 1.0 - tyc
+        n2 = sy**2 * r[y0] + tyc**2 * r[y0 + 1] + 2 * sy * tyc * s[y0]  # (rows, W)
+        n = np.sqrt(np.maximum(n2, 0.0))
+        inv[v0 : v0 + _PREP_ROWS] = np.where(n > floor, 1.0 / np.maximum(n, 1e-300), 0.0)
+    return PreparedTarget(grid.reshape(c, -1), (hg, wg), ax, ay, inv)
 
 
 _CACHE: dict[int, tuple[weakref.ref[FeatureMap], int, PreparedTarget]] = {}

@@ -41,6 +41,7 @@ interpolated feature is zero has cosine 0.
 
 from __future__ import annotations
 
+import threading
 import weakref
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -224,8 +225,10 @@ def prepare_target(fm: FeatureMap) -> PreparedTarget:
 
 
 def clear_cache() -> None:
-    """Forget every cached target precomputation."""
+    """Forget every cached target precomputation (:func:`prepare_target` and :func:`prepare_search`)."""
     _CACHE.clear()
+    with _SEARCH_LOCK:
+        _SEARCH_CACHE.clear()
 
 
 def _upsample(prep: PreparedTarget, d: np.ndarray) -> np.ndarray:
@@ -381,29 +384,48 @@ def _softmax(s: np.ndarray, temperature: float) -> np.ndarray:
 
 
 @dataclass
-class _Searched:
-    """The searched pixels of one target: flat indices (P,), pixels (P, 2) int, depths (P,) or None.
+class SearchSpace:
+    """The searched pixels of one target (cached per target by :func:`prepare_search`).
+
+    Attributes:
+        idx: (P,) int32 flat indices ``v * W + u`` of the searched pixels, row-major.
+        uv: (P, 2) int32 pixels ``[u, v]``.
+        z: (P,) float32 depths (metres) of the searched pixels, or None when the target has no depth
+            (then every pixel is searched).
+        frame: the target frame, or None.
+        outside: (H, W) bool, True at pixels outside the search (no valid depth: heatmaps show
+            :data:`MASKED_VALUE` there), or None when every pixel is searched.
+        image_size: (H, W).
 
     3D points are computed only for the pixels an estimator actually weighs (:meth:`points`).
+    The arrays are shared by every caller: treat them as read-only.
     """
 
     idx: np.ndarray
     uv: np.ndarray
     z: np.ndarray | None
     frame: Frame | None
+    outside: np.ndarray | None = None
+    image_size: tuple[int, int] = (0, 0)
 
     @property
     def has_depth(self) -> bool:
         return self.z is not None
 
     def points(self, sel: np.ndarray) -> np.ndarray:
-        assert self.z is not None and self.frame is not None  # internal: callers check has_depth
+        """(len(sel), 3) world points (metres) of the searched pixels ``sel`` (indices into ``idx``)."""
+        if self.z is None or self.frame is None:
+            raise GroundingError("this target has no depth, so its searched pixels have no 3D points")
         return self.frame.camera.pixel_to_world(self.uv[sel], self.z[sel])
+
+
+#: Former private name of :class:`SearchSpace`.
+_Searched = SearchSpace
 
 
 def estimate(
     heatmap: np.ndarray,
-    searched: _Searched,
+    searched: SearchSpace,
     estimator: str,
     temperature: float,
     window_px: tuple[float, float],
@@ -447,17 +469,59 @@ def estimate(
     return peak_uv.astype(np.float64), point, score, spread, None
 
 
-def _searched_pixels(frame: Frame | None, fm: FeatureMap) -> _Searched:
+def _searched_pixels(frame: Frame | None, fm: FeatureMap) -> SearchSpace:
+    """Build (uncached) the search space of ``frame``; see :func:`prepare_search`."""
     h, w = fm.image_size
     if frame is not None and frame.depth is not None:
         mask = frame.valid
         if not mask.any():
             raise GroundingError(f"{frame.name}: the target has no valid depth pixel to match against")
         v, u = np.nonzero(mask)
-        return _Searched(v * w + u, np.stack([u, v], axis=1), frame.depth[v, u], frame)
-    v, u = np.mgrid[0:h, 0:w]
+        v, u = v.astype(np.int32), u.astype(np.int32)
+        np.logical_not(mask, out=mask)
+        return SearchSpace(v * np.int32(w) + u, np.stack([u, v], axis=1), frame.depth[v, u], frame, mask, (h, w))
+    v, u = np.mgrid[0:h, 0:w].astype(np.int32)
     uv = np.stack([u.ravel(), v.ravel()], axis=1)
-    return _Searched(np.arange(h * w), uv, None, None)
+    return SearchSpace(np.arange(h * w, dtype=np.int32), uv, None, None, None, (h, w))
+
+
+_SEARCH_CACHE: dict[tuple[int, int, int, int], tuple[Frame | None, np.ndarray | None, SearchSpace]] = {}
+_SEARCH_CACHE_SIZE = 8
+_SEARCH_LOCK = threading.Lock()
+
+
+def prepare_search(frame: Frame | None, fm: FeatureMap) -> SearchSpace:
+    """The cached search space of a target: its valid-depth pixels, their depths and the outside mask.
+
+    Args:
+        frame: the target frame (its valid depth is the search), or None (every pixel is searched).
+        fm: the target feature map (only its image size is used).
+
+    The cache holds the last few targets, keyed by identity (the frame object and its depth array)
+    and the image size, so repeated :func:`match` calls on one target skip the per-target work. A
+    frame whose depth is changed *in place* must be re-prepared with :func:`clear_cache`.
+
+    Raises:
+        GroundingError: the frame has depth but no valid depth pixel; the frame and map sizes differ.
+    """
+    h, w = fm.image_size
+    if frame is not None and (frame.height, frame.width) != (h, w):
+        raise GroundingError(
+            f"target feature map is for a {w}x{h} image but the target frame is {frame.width}x{frame.height}"
+        )
+    depth = None if frame is None else frame.depth
+    key = (id(frame), id(depth), h, w)
+    with _SEARCH_LOCK:
+        hit = _SEARCH_CACHE.get(key)
+        if hit is not None and hit[0] is frame and hit[1] is depth:
+            return hit[2]
+    space = _searched_pixels(frame, fm)
+    with _SEARCH_LOCK:
+        _SEARCH_CACHE.pop(key, None)
+        while len(_SEARCH_CACHE) >= _SEARCH_CACHE_SIZE:
+            _SEARCH_CACHE.pop(next(iter(_SEARCH_CACHE)))
+        _SEARCH_CACHE[key] = (frame, depth, space)
+    return space
 
 
 # --------------------------------------------------------------------------- matching
@@ -639,13 +703,8 @@ def match(
     snaps: dict[str, list[tuple[np.ndarray, np.ndarray, float]]] = {}
     maps = _combined_heatmaps(fms, kpss, tgt_fms, names, combine, descriptor_window, float(snap_px), snaps)
 
-    searched = _searched_pixels(tgt_frame, tgt_fm)
+    searched = prepare_search(tgt_frame, tgt_fm)
     has_depth = searched.has_depth
-    mask = None
-    if has_depth:
-        mask = np.zeros(tgt_fm.image_size, dtype=bool).reshape(-1)
-        mask[searched.idx] = True
-        mask = mask.reshape(tgt_fm.image_size)
     win_px = (window * tgt_fm.scale[0] + 0.5, window * tgt_fm.scale[1] + 0.5)
     results: dict[str, Match] = {}
     to_lift: list[tuple[str, np.ndarray]] = []
@@ -657,9 +716,9 @@ def match(
                 pix = proj[0]
         heat = None
         if return_heatmaps:
-            heat = maps[i].copy()
-            if mask is not None:
-                heat[~mask] = MASKED_VALUE
+            heat = maps[i]  # a fresh map of this call: masked in place, after the estimator read it
+            if searched.outside is not None:
+                heat[searched.outside] = MASKED_VALUE
         low = score < min_score or (has_depth and not estimator.endswith("-2d") and spread > max_spread)
         moved = max((d for _, _, d in snaps.get(name, [])), default=0.0)
         results[name] = Match(
@@ -768,11 +827,14 @@ __all__ = [
     "ESTIMATORS",
     "MASKED_VALUE",
     "Match",
+    "SearchSpace",
     "Transfer",
     "clear_cache",
     "cosine_heatmap",
+    "estimate",
     "match",
     "naive_cosine_heatmap",
+    "prepare_search",
     "prepare_target",
     "reference_descriptors",
     "resolve_backbone",

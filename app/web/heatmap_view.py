@@ -140,51 +140,17 @@ class HeatmapResult:
     ms: float
 
 
-@dataclass
-class TargetSearch:
-    """Per-target work a click does not need to redo (cached by :func:`target_search`).
+def target_search(target: Frame, fm: Any) -> Any:
+    """The target's cached search space (:func:`gta_core.correspondence.prepare_search`), or None if unavailable.
 
-    Attributes:
-        searched: the matcher's searched pixels (valid-depth pixels with their depths).
-        outside: (H, W) bool, pixels outside the search mask (painted MASKED_VALUE), or None.
-        has_depth: whether the target has depth.
-    """
-
-    searched: Any
-    outside: np.ndarray | None
-    has_depth: bool
-
-
-_SEARCH_CACHE: dict[int, tuple[Frame, Any, TargetSearch]] = {}
-_SEARCH_LOCK = threading.Lock()
-
-
-def target_search(target: Frame, fm: Any) -> TargetSearch | None:
-    """The cached searched pixels and mask of ``target`` (None if the matcher's internals are unavailable).
-
-    Keyed by the frame object and its depth array, so a frame changed in place is re-prepared.
+    It holds the searched pixels with their depths and ``outside`` (the pixels painted MASKED_VALUE);
+    cached by the matcher, keyed by the frame object and its depth array.
     """
     try:
-        from gta_core.correspondence import _searched_pixels
+        from gta_core.correspondence import prepare_search
     except ImportError:
         return None
-    key = id(target)
-    with _SEARCH_LOCK:
-        hit = _SEARCH_CACHE.get(key)
-        if hit is not None and hit[0] is target and hit[1] is target.depth:
-            return hit[2]
-    searched = _searched_pixels(target, fm)
-    outside = None
-    if searched.has_depth:
-        inside = np.zeros(target.height * target.width, dtype=bool)
-        inside[searched.idx] = True
-        outside = ~inside.reshape(target.height, target.width)
-    ts = TargetSearch(searched, outside, bool(searched.has_depth))
-    with _SEARCH_LOCK:
-        if len(_SEARCH_CACHE) >= 16:
-            _SEARCH_CACHE.pop(next(iter(_SEARCH_CACHE)))
-        _SEARCH_CACHE[key] = (target, target.depth, ts)
-    return ts
+    return prepare_search(target, fm)
 
 
 def _fast_match(
@@ -194,7 +160,7 @@ def _fast_match(
     target: Frame,
     estimator: str,
     temperature: float,
-    search: TargetSearch,
+    search: Any,
 ) -> Any:
     """One keypoint through the matcher's public pieces, reusing the cached per-target work.
 
@@ -212,7 +178,7 @@ def _fast_match(
     heat = corr.cosine_heatmap(pair.tgt, desc)[0]
     fm = pair.tgt
     win_px = (5 * fm.scale[0] + 0.5, 5 * fm.scale[1] + 0.5)
-    pix, pt, score, spread, _ = corr.estimate(heat, search.searched, estimator, temperature, win_px)
+    pix, pt, score, spread, _ = corr.estimate(heat, search, estimator, temperature, win_px)
     if pt is not None and estimator != "argmax":
         proj, z = target.camera.project(np.asarray(pt).reshape(1, 3))
         if np.isfinite(proj).all() and z[0] > 0:

@@ -39,7 +39,13 @@ import numpy as np
 
 from gta_core.errors import BackboneError, GroundingError, GTAError, KeypointsError, WeightsNotFoundError
 from gta_core.features.base import Backbone, BaseBackbone, FeatureMap
-from gta_core.grounding import GroundedAxis, axis_from_keypoints, project_onto_plane, surface_normal
+from gta_core.grounding import (
+    GroundedAxis,
+    axis_from_keypoints,
+    principal_direction,
+    project_onto_plane,
+    surface_normal,
+)
 from gta_core.io import atomic_write_bytes, atomic_write_text, write_json
 from gta_core.scene import Frame, load_frame
 
@@ -101,28 +107,44 @@ def _finite3(x: Any, what: str) -> np.ndarray:
 # --------------------------------------------------------------------------- canonical controllers
 
 
+RecipeKind = Literal["keypoints", "normal", "on_plane", "cross", "principal"]
+NormalSource = Literal["surface", "support"]
+
+
 @dataclass(frozen=True)
 class AxisRecipe:
     """How a rotational controller's axis is grounded from transferred keypoints.
 
     Attributes:
         kind: ``"keypoints"``: ``unit(b - a)`` (``args = (a, b)``);
-            ``"normal"``: the target's surface normal at keypoint ``args[0]`` (PCA within ``radius`` m,
-            oriented to the camera);
-            ``"on_plane"``: ``unit(b - a)`` projected onto the plane normal to the surface normal at
-            ``args[2]`` (``args = (a, b, at)``);
-            ``"cross"``: ``unit(normal(at) x unit(b - a))`` (``args = (at, a, b)``).
+            ``"normal"``: a normal at keypoint ``args[0]`` (see ``normal``), oriented to the camera;
+            ``"on_plane"``: ``unit(b - a)`` projected onto the plane normal to the normal at ``args[2]``
+            (``args = (a, b, at)``);
+            ``"cross"``: ``unit(normal(at) x unit(b - a))`` (``args = (at, a, b)``);
+            ``"principal"``: the principal (largest-variance) direction of the target's points within
+            ``radius`` m of a centre, signed toward ``unit(b - a)``: ``args = (a, b)`` centres it on the
+            midpoint of ``a`` and ``b``, ``args = (at, a, b)`` on keypoint ``at``
+            (:func:`gta_core.grounding.principal_direction`).
         args: keypoint names, as above.
         radius: neighbourhood radius (metres) of the local-geometry kinds.
+        normal: where the normal of ``"normal"``/``"on_plane"``/``"cross"`` comes from: ``"surface"``, the
+            PCA normal of the target's surface within ``radius`` of the keypoint
+            (:func:`gta_core.grounding.surface_normal`); ``"support"``, the normal of the dominant plane
+            (RANSAC) among the target's points within ``radius`` of the keypoint, i.e. the table or shelf the
+            object stands on when ``radius`` reaches past the object (:func:`support_normal`).
+        min_height: for ``"principal"``: ignore points lower than this (metres) above the table plane z = 0,
+            so a thin object lying on the table is measured without the table.
     """
 
-    kind: Literal["keypoints", "normal", "on_plane", "cross"]
+    kind: RecipeKind
     args: tuple[str, ...]
     radius: float = 0.015
+    normal: NormalSource = "surface"
+    min_height: float | None = None
 
     @property
     def keypoints(self) -> tuple[str, ...]:
-        return self.args
+        return tuple(dict.fromkeys(self.args))
 
 
 @dataclass(frozen=True)
@@ -151,12 +173,38 @@ def _pos(kp: str) -> ControllerSpec:
     return ControllerSpec(f"PosAlign({kp})", "position", kp)
 
 
-def _rot(axis: str, kind: Literal["keypoints", "normal", "on_plane", "cross"], *args: str, radius: float = 0.015):
-    return ControllerSpec(f"AxisAlign({axis})", "rotation", axis, AxisRecipe(kind, tuple(args), radius))
+def _rot(axis: str, kind: RecipeKind, *args: str, **options: Any) -> ControllerSpec:
+    return ControllerSpec(f"AxisAlign({axis})", "rotation", axis, AxisRecipe(kind, tuple(args), **options))
 
+
+#: Height (m) above the table below which points are ignored when a thin object's principal direction is
+#: measured: the table's depth noise stays out, the upper half of a 5 mm shaft stays in.
+THIN_MIN_HEIGHT = 0.003
 
 #: The canonical controllers per class: what each class's skills align (the paper's Figure B rows).
-#: Positional ones sit on a keypoint; rotational ones on an axis from keypoints or from local geometry.
+#: Positional ones sit on a keypoint; rotational ones on an axis from keypoints or from the target's local
+#: geometry (the paper's "axes from local geometry": surface normals and principal directions).
+#:
+#: The recipe of each axis is what one would write for a new object of the class, not a fit to the numbers;
+#: the grounded axis is compared with the object's true axis (``gt.json`` ``axes``):
+#:
+#: - spatula, whisk ``tip_dir``: ``unit(tip - neck)``, two keypoints on the blade/wires' centre line.
+#: - pan ``surface_normal``: the surface normal at the scrape point ``center`` (the flat inner bottom);
+#:   ``scrape_dir``: ``unit(center - handle)`` projected onto that bottom plane.
+#: - mug ``up``: the normal of the support plane around the mug (RANSAC over the points within 15 cm of the
+#:   ``rim`` keypoint: the table ring around the base dominates). The mug's own inner bottom is hidden from
+#:   most viewpoints (the ``bottom`` keypoint is often not annotated), its walls are curved and the rim is a
+#:   5 mm band, so a mug standing on a table is best measured by what it stands on. ``pour_axis``:
+#:   ``cross(up, unit(rim - handle))``; the rim point is opposite the handle, so within the plane normal to
+#:   ``up`` this is the direction of ``rim - center`` (the definition of the truth) from two *surface*
+#:   keypoints (``center``, the centre of the opening, is a point in the air that depth cannot lift).
+#: - bowl ``up``: the surface normal at the inner bottom centre ``center``.
+#: - screw ``screw_axis``: the principal direction of the screw's points within 3 cm of the midpoint of
+#:   ``head`` and ``tip`` (the 6-8 cm shank), above :data:`THIN_MIN_HEIGHT`, signed head -> tip. A keypoint
+#:   pair 6 cm apart turns a 5 mm transfer error into ~5 degrees; the shank's line is measured directly.
+#: - screwdriver ``shaft_dir``: the principal direction of the points within 3 cm of ``tip`` (the metal
+#:   shaft, 7-15 cm long, ahead of the handle), above :data:`THIN_MIN_HEIGHT`, signed handle -> tip.
+#: - plate_hole ``hole_axis``: the surface normal of the plate's top around the ``hole`` (3 cm).
 CANONICAL: dict[str, tuple[ControllerSpec, ...]] = {
     "spatula": (_pos("tip"), _rot("tip_dir", "keypoints", "neck", "tip")),
     "whisk": (_pos("tip"), _rot("tip_dir", "keypoints", "neck", "tip")),
@@ -168,12 +216,19 @@ CANONICAL: dict[str, tuple[ControllerSpec, ...]] = {
     "mug": (
         _pos("rim"),
         _pos("handle"),
-        _rot("up", "normal", "bottom"),
-        _rot("pour_axis", "cross", "bottom", "center", "rim"),
+        _rot("up", "normal", "rim", radius=0.15, normal="support"),
+        _rot("pour_axis", "cross", "rim", "handle", "rim", radius=0.15, normal="support"),
     ),
     "bowl": (_pos("center"), _rot("up", "normal", "center")),
-    "screw": (_pos("tip"), _pos("head"), _rot("screw_axis", "keypoints", "head", "tip")),
-    "screwdriver": (_pos("tip"), _rot("shaft_dir", "keypoints", "handle", "tip")),
+    "screw": (
+        _pos("tip"),
+        _pos("head"),
+        _rot("screw_axis", "principal", "head", "tip", radius=0.03, min_height=THIN_MIN_HEIGHT),
+    ),
+    "screwdriver": (
+        _pos("tip"),
+        _rot("shaft_dir", "principal", "tip", "handle", "tip", radius=0.03, min_height=THIN_MIN_HEIGHT),
+    ),
     "plate_hole": (_pos("hole"), _rot("hole_axis", "normal", "hole", radius=0.03)),
 }
 
@@ -197,6 +252,73 @@ def required_keypoints(specs: Iterable[ControllerSpec]) -> list[str]:
     return out
 
 
+#: RANSAC settings of :func:`support_normal`: inlier distance (m), hypotheses, and the fewest inliers.
+SUPPORT_TOLERANCE = 0.003
+SUPPORT_ITERATIONS = 100
+#: Points the RANSAC hypotheses are scored on (a fixed-seed subsample; the refit uses every inlier).
+SUPPORT_SAMPLE = 2000
+SUPPORT_MIN_INLIERS = 50
+
+
+def support_normal(
+    frame: Frame, point: np.ndarray, radius: float = 0.15, name: str = "up", at: str = "point"
+) -> GroundedAxis:
+    """Normal of the dominant plane among the target's points within ``radius`` m of ``point``.
+
+    With ``radius`` reaching past the object, the dominant plane is the support it stands on (the table).
+    The plane is found by RANSAC (:data:`SUPPORT_ITERATIONS` three-point hypotheses scored on a subsample of
+    :data:`SUPPORT_SAMPLE` points, all from a fixed seed, so it is deterministic; inliers within
+    :data:`SUPPORT_TOLERANCE` m), refined by PCA on its inliers and
+    oriented toward the camera.
+
+    Raises:
+        GroundingError: fewer than :data:`SUPPORT_MIN_INLIERS` points, or no plane with that many inliers.
+    """
+    from gta_core.grounding import neighbourhood
+
+    p = _finite3(point, f"axis '{name}': point at {at}")
+    if not (math.isfinite(radius) and radius > 0):
+        raise GroundingError(f"axis '{name}': radius must be a positive number of metres, got {radius}")
+    pts, _ = neighbourhood(frame, p, radius)
+    if len(pts) < SUPPORT_MIN_INLIERS:
+        raise GroundingError(
+            f"axis '{name}': only {len(pts)} target points within {radius:g} m of {at}; the support plane needs "
+            f"{SUPPORT_MIN_INLIERS} (a depth hole, or a radius too small)"
+        )
+    rng = np.random.default_rng(0)
+    sample = pts if len(pts) <= SUPPORT_SAMPLE else pts[rng.choice(len(pts), SUPPORT_SAMPLE, replace=False)]
+    best_n, best_count = None, 0
+    for _ in range(SUPPORT_ITERATIONS):
+        a, b, c = sample[rng.choice(len(sample), 3, replace=False)]
+        n = np.cross(b - a, c - a)
+        nn = float(np.linalg.norm(n))
+        if nn < 1e-9:
+            continue
+        n = n / nn
+        count = int((np.abs((sample - a) @ n) <= SUPPORT_TOLERANCE).sum())
+        if count > best_count:
+            best_n, best_count, best_a = n, count, a
+    if best_n is None or best_count < SUPPORT_MIN_INLIERS:
+        raise GroundingError(
+            f"axis '{name}': no plane with {SUPPORT_MIN_INLIERS} points within {radius:g} m of {at} "
+            f"(best {best_count} of {len(sample)}); is the support in view?"
+        )
+    inl = pts[np.abs((pts - best_a) @ best_n) <= SUPPORT_TOLERANCE]
+    if len(inl) < SUPPORT_MIN_INLIERS:  # pragma: no cover - the subsample's inliers are among them
+        raise GroundingError(f"axis '{name}': the support plane near {at} has only {len(inl)} inliers")
+    c = inl - inl.mean(axis=0)
+    _, v = np.linalg.eigh(c.T @ c)
+    n = v[:, 0]
+    n = n if n @ (frame.camera.position - p) >= 0 else -n
+    return GroundedAxis(name, n, p.copy(), f"support@{at} (RANSAC plane, r={radius:g} m, {len(inl)} pts)")
+
+
+def _normal(recipe: AxisRecipe, frame: Frame, points: dict[str, np.ndarray], at: str, name: str) -> GroundedAxis:
+    if recipe.normal == "support":
+        return support_normal(frame, points[at], recipe.radius, name=name, at=at)
+    return surface_normal(frame, points[at], recipe.radius, name=name, at=at)
+
+
 def ground_axis(recipe: AxisRecipe, points: dict[str, np.ndarray], frame: Frame, name: str) -> GroundedAxis:
     """Ground one axis recipe from world ``points`` ``{keypoint: (3,)}`` on the target ``frame``.
 
@@ -211,16 +333,29 @@ def ground_axis(recipe: AxisRecipe, points: dict[str, np.ndarray], frame: Frame,
         return axis_from_keypoints(name, a, points[a], b, points[b])
     if recipe.kind == "normal":
         (at,) = recipe.args
-        return surface_normal(frame, points[at], recipe.radius, name=name, at=at)
+        return _normal(recipe, frame, points, at, name)
     if recipe.kind == "on_plane":
         a, b, at = recipe.args
-        n = surface_normal(frame, points[at], recipe.radius, name=f"{name}.normal", at=at)
+        n = _normal(recipe, frame, points, at, f"{name}.normal")
         return project_onto_plane(axis_from_keypoints(name, a, points[a], b, points[b]), n, name)
     if recipe.kind == "cross":
         at, a, b = recipe.args
-        n = surface_normal(frame, points[at], recipe.radius, name=f"{name}.normal", at=at)
+        n = _normal(recipe, frame, points, at, f"{name}.normal")
         d = axis_from_keypoints(name, a, points[a], b, points[b])
         return GroundedAxis(name, np.cross(n.vector, d.vector), points[a], f"cross({n.provenance}, {d.provenance})")
+    if recipe.kind == "principal":
+        if len(recipe.args) == 2:
+            a, b = recipe.args
+            centre, label = 0.5 * (points[a] + points[b]), f"mid({a},{b})"
+        elif len(recipe.args) == 3:
+            at, a, b = recipe.args
+            centre, label = points[at], at
+        else:
+            raise GroundingError(f"axis '{name}': a 'principal' recipe takes (a, b) or (at, a, b), got {recipe.args}")
+        sign = axis_from_keypoints(f"{name}.sign", a, points[a], b, points[b]).vector
+        return principal_direction(
+            frame, centre, recipe.radius, name=name, at=label, toward=sign, min_height=recipe.min_height
+        )
     raise GroundingError(f"axis '{name}': unknown recipe kind '{recipe.kind}'")  # pragma: no cover
 
 
@@ -397,41 +532,73 @@ class FeatureStore:
                 m.clear()
 
 
-def memoize_frame_work(backbone: Backbone) -> None:
+def _describe_method(backbone: Backbone) -> tuple[str, Callable[..., FeatureMap]] | None:
+    """The backbone's per-frame describe step, public name first, if it has the expected signature
+    ``(frame, analysis, planar_local=None, fill_px=0)``; None otherwise."""
+    import inspect
+
+    for attr in ("describe", "_describe"):
+        fn = getattr(backbone, attr, None)
+        if not callable(fn):
+            continue
+        try:
+            params = inspect.signature(fn).parameters
+        except (TypeError, ValueError):
+            continue
+        positional = [p for p in params.values() if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+        if len(positional) >= 2 and "planar_local" in params and "fill_px" in params:
+            return attr, fn
+    return None
+
+
+def memoize_frame_work(backbone: Backbone) -> bool:
     """Memoise a pair-building backbone's per-frame steps on this instance, keyed by the frame object.
 
     The ``geometry`` backbone builds pair features from ``analyze(frame)`` (segmentation and canonical
-    frame) and ``_describe(frame, analysis, planar_local=None, fill_px=0)``; only ``_describe`` with
-    replacement planar coordinates (an RGB-only reference's virtual view) depends on the pair. So
-    ``analyze`` runs once per frame and ``_describe`` once per frame and role; the pair's own work is
-    all that repeats. Frames must stay alive while memoised (:meth:`FeatureStore.clear` forgets them).
+    frame) and its describe step ``(frame, analysis, planar_local=None, fill_px=0)`` (public ``describe``
+    if it has one, else ``_describe``); only a describe with replacement planar coordinates (an RGB-only
+    reference's virtual view) depends on the pair. So ``analyze`` runs once per frame and describe once
+    per frame and role; the pair's own work is all that repeats. Frames must stay alive while memoised
+    (:meth:`FeatureStore.clear` forgets them).
+
+    This relies on the backbone's internals, so it is guarded: a step that is missing or has another
+    signature is left alone (the backbone's own ``extract_pair`` then does that work per pair: slower,
+    same rows), and a call the memo does not recognise (other keywords) goes straight through.
+
+    Returns:
+        whether anything was memoised.
     """
     if getattr(backbone, "_gta_eval_memo", None) is not None:
-        return
+        return True
     memo_a: dict[int, Any] = {}
     memo_d: dict[tuple[Any, ...], FeatureMap] = {}
-    an, de = getattr(backbone, "analyze", None), getattr(backbone, "_describe", None)
-    if callable(an):
+    an = getattr(backbone, "analyze", None)
+    found = _describe_method(backbone)
+    if not callable(an) or found is None:
+        return False
 
-        def analyze(frame: Frame) -> Any:
-            k = id(frame)
-            if k not in memo_a:
-                memo_a[k] = an(frame)
-            return memo_a[k]
+    def analyze(frame: Frame, *args: Any, **kw: Any) -> Any:
+        if args or kw:
+            return an(frame, *args, **kw)
+        k = id(frame)
+        if k not in memo_a:
+            memo_a[k] = an(frame)
+        return memo_a[k]
 
-        backbone.analyze = analyze  # type: ignore[attr-defined]
-    if callable(de):
+    attr, de = found
 
-        def describe(frame: Frame, geo: Any, planar_local: Any = None, fill_px: int = 0) -> FeatureMap:
-            if planar_local is not None:
-                return de(frame, geo, planar_local=planar_local, fill_px=fill_px)
-            k = (id(frame), id(geo), fill_px)
-            if k not in memo_d:
-                memo_d[k] = de(frame, geo, fill_px=fill_px)
-            return memo_d[k]
+    def describe(frame: Frame, geo: Any, planar_local: Any = None, fill_px: int = 0, **kw: Any) -> FeatureMap:
+        if planar_local is not None or kw:
+            return de(frame, geo, planar_local=planar_local, fill_px=fill_px, **kw)
+        k = (id(frame), id(geo), fill_px)
+        if k not in memo_d:
+            memo_d[k] = de(frame, geo, fill_px=fill_px)
+        return memo_d[k]
 
-        backbone._describe = describe  # type: ignore[attr-defined]
+    backbone.analyze = analyze  # type: ignore[attr-defined]
+    setattr(backbone, attr, describe)
     backbone._gta_eval_memo = (memo_a, memo_d)  # type: ignore[attr-defined]
+    return True
 
 
 def per_frame_features(backbone: Backbone) -> bool:
@@ -1129,6 +1296,7 @@ __all__ = [
     "rotation_error_deg",
     "run_eval",
     "stat",
+    "support_normal",
     "summary_markdown",
     "truth_controllers",
     "write_plot",

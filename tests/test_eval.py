@@ -138,7 +138,11 @@ def _write_frame(root: Path, rel: str, cls: str, shift: tuple[float, float], dep
     if cls == "screw":
         d = np.asarray(kps["tip"]["point"]) - np.asarray(kps["head"]["point"])
         axes = {"screw_axis": (d / np.linalg.norm(d)).tolist()}
-    frame = Frame(color, cam, np.full((H, W), CAM_Z, np.float32) if depth else None, name=rel)
+    dmap = np.full((H, W), CAM_Z, np.float32)
+    if cls == "screw":  # the shank: a 7 px wide strip 1 cm above the table from head to tip (a principal direction)
+        (hu, hv), (tu, _) = kps["head"]["pixel"], kps["tip"]["pixel"]
+        dmap[(abs(vv - hv) <= 3) & (uu >= hu) & (uu <= tu)] = CAM_Z - 0.01
+    frame = Frame(color, cam, dmap if depth else None, name=rel)
     save_frame(frame, root / rel)
     write_json(root / rel / "gt.json", {"class": cls, "keypoints": kps, "axes": axes})
     if role == "reference":

@@ -739,6 +739,68 @@ def evaluate_pair(
     return rows
 
 
+def recipe_text(recipe: AxisRecipe) -> str:
+    """A short human-readable form of an axis recipe, e.g. ``principal(mid(head,tip), r=3 cm, z>3 mm), head->tip``."""
+    a = recipe.args
+    r = f"r={100 * recipe.radius:g} cm"
+    nrm = "support" if recipe.normal == "support" else "normal"
+    if recipe.kind == "keypoints":
+        return f"unit({a[1]} - {a[0]})"
+    if recipe.kind == "normal":
+        return f"{nrm}({a[0]}, {r})"
+    if recipe.kind == "on_plane":
+        return f"unit({a[1]} - {a[0]}) on the plane normal to {nrm}({a[2]}, {r})"
+    if recipe.kind == "cross":
+        return f"{nrm}({a[0]}, {r}) x unit({a[2]} - {a[1]})"
+    centre = f"mid({a[0]},{a[1]})" if len(a) == 2 else a[0]
+    ab = a[-2:]
+    z = f", z>{1000 * recipe.min_height:g} mm" if recipe.min_height is not None else ""
+    return f"principal({centre}, {r}{z}), {ab[0]}->{ab[1]}"
+
+
+def recipe_floor(
+    data: str | os.PathLike[str], index: Sequence[FrameEntry], classes: Sequence[str] | None = None
+) -> list[dict[str, Any]]:
+    """Each rotational recipe applied to the targets' *true* keypoints (``gt.json`` points), against the true axes.
+
+    This is the error a recipe has with a perfect keypoint transfer: the floor under the protocol's rotation
+    errors (0 for a keypoint-pair recipe that defines its axis; the measurement error of the local-geometry
+    ones). One row per target and rotational controller, ``rotation_error_deg`` None with a ``failure``
+    when the recipe cannot be grounded even there.
+    """
+    root = Path(data)
+    out: list[dict[str, Any]] = []
+    for e in sorted(index, key=lambda e: e.path):
+        if e.role != "target" or (classes is not None and e.cls not in classes) or e.cls not in CANONICAL:
+            continue
+        specs = [s for s in CANONICAL[e.cls] if s.type == "rotation" and s.recipe is not None]
+        gt = _gt(root / e.path)
+        frame = load_frame(root / e.path)
+        truth = truth_controllers(specs, gt, str(root / e.path))
+        pts = {
+            n: np.asarray(v["point"], dtype=np.float64)
+            for n, v in gt["keypoints"].items()
+            if isinstance(v, dict) and "point" in v
+        }
+        for s in specs:
+            assert s.recipe is not None
+            row: dict[str, Any] = {
+                "class": e.cls,
+                "target": e.path,
+                "controller": s.name,
+                "controller_type": "rotation",
+                "recipe": recipe_text(s.recipe),
+            }
+            try:
+                axis = ground_axis(s.recipe, pts, frame, s.target)
+                row["rotation_error_deg"] = round(rotation_error_deg(axis.vector, truth[s.name]), 4)
+            except GroundingError as ex:
+                row["rotation_error_deg"] = None
+                row["failure"] = " ".join(str(ex).split())
+            out.append(row)
+    return out
+
+
 # --------------------------------------------------------------------------- the run
 
 
@@ -753,6 +815,7 @@ class EvalResult:
         seconds: wall time per backbone (this run only: resumed pairs cost nothing).
         pairs: number of pairs per backbone.
         paths: the files written.
+        floor: :func:`recipe_floor` rows (each axis recipe on the targets' true keypoints).
     """
 
     rows: list[dict[str, Any]]
@@ -762,6 +825,7 @@ class EvalResult:
     pairs: int = 0
     resumed: int = 0
     paths: dict[str, str] = field(default_factory=dict)
+    floor: list[dict[str, Any]] = field(default_factory=list)
 
 
 # Process-pool worker state (set by _init_worker).
@@ -949,8 +1013,10 @@ def run_eval(
         result.rows.extend(r for p in pairs for r in done.get(p.key(name), []))
 
     result.rows.sort(key=_row_sort_key)
+    result.floor = recipe_floor(root, index, sorted({p.cls for p in pairs}))
     outdir.mkdir(parents=True, exist_ok=True)
     result.paths["results"] = str(write_json(outdir / "results.json", result.rows))
+    result.paths["floor"] = str(write_json(outdir / "recipe_floor.json", result.floor))
     result.paths["summary"] = str(write_summary(result.rows, outdir / "eval_summary.md", _meta(root, cfg, result)))
     if result.rows:
         result.paths["plot"] = str(write_plot(result.rows, outdir / "eval.png"))
@@ -1034,6 +1100,7 @@ def _meta(root: Path, cfg: EvalConfig, result: EvalResult) -> dict[str, Any]:
         "seconds": result.seconds,
         "pairs": result.pairs,
         "resumed": result.resumed,
+        "floor": result.floor,
     }
 
 
@@ -1187,6 +1254,24 @@ def summary_markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any] | None
                     unit = "cm" if cs[0]["controller_type"] == "position" else "deg"
                     lines.append(f"| {label} | {npairs} | {ctrl} | {stat(cs).cell()} {unit} |")
         lines.append("")
+    floor = meta.get("floor") or []
+    if floor:
+        lines += [
+            "## Axis recipes on the targets' true keypoints",
+            "",
+            "Each rotational controller's recipe applied to the targets' ground-truth keypoints, against the true "
+            "axes: the error left with a perfect keypoint transfer (the floor under the rotation errors above). "
+            "Recipes from local geometry measure the target's depth, so their floor is the measurement's error.",
+            "",
+            "| class | controller | recipe | targets | error (deg) |",
+            "|---|---|---|---|---|",
+        ]
+        for c in _classes(floor):
+            sub = _sel(floor, **{"class": c})
+            for ctrl in dict.fromkeys(r["controller"] for r in sub):
+                cs = _sel(sub, controller=ctrl)
+                lines.append(f"| {c} | {ctrl} | `{cs[0]['recipe']}` | {len(cs)} | {stat(cs).cell()} |")
+        lines.append("")
     failures = [r for r in rows if r.get("failure")]
     if failures:
         lines += ["## Failed groundings", ""]
@@ -1293,6 +1378,8 @@ __all__ = [
     "make_pairs",
     "position_error_cm",
     "reference_keypoints",
+    "recipe_floor",
+    "recipe_text",
     "rotation_error_deg",
     "run_eval",
     "stat",

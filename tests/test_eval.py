@@ -360,3 +360,20 @@ def test_a_failing_pair_becomes_failed_rows(tiny, tmp_path, monkeypatch):
     good = [r for r in res.rows if r["target"] != "bowl/target_v1_c0"]
     assert good and not any(r.get("failure") for r in good)
     assert "Failed groundings" in (tmp_path / "o" / "eval_summary.md").read_text()
+
+
+def test_recipe_floor_grounds_each_recipe_on_the_true_keypoints(tiny, tmp_path, fake_backbones):
+    idx = ev.load_index(tiny)
+    floor = ev.recipe_floor(tiny, idx)
+    assert len(floor) == 2 * 1 + 2 * 1  # 2 screw targets (screw_axis), 2 bowl targets (up)
+    for r in floor:
+        assert r["rotation_error_deg"] is not None and r["rotation_error_deg"] < 1.0, r
+    assert {r["recipe"] for r in floor} == {
+        "principal(mid(head,tip), r=3 cm, z>3 mm), head->tip",
+        "normal(center, r=1.5 cm)",
+    }
+    res = ev.run_eval(tiny, tmp_path / "o", backbones=["color-test"], progress=False, log=lambda s: None)
+    assert res.floor == floor
+    text = (tmp_path / "o" / "eval_summary.md").read_text()
+    assert "## Axis recipes on the targets' true keypoints" in text and "`normal(center, r=1.5 cm)`" in text
+    assert json.loads((tmp_path / "o" / "recipe_floor.json").read_text()) == floor

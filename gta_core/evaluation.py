@@ -1299,24 +1299,29 @@ def write_summary(
 
 
 def write_plot(rows: Sequence[dict[str, Any]], path: str | os.PathLike[str]) -> Path:
-    """Figure-B-like plot: per class, the distributions of position (cm) and rotation (deg) errors, a box per backbone."""
+    """Figure-B-like plot: per class, the distributions of position (cm) and rotation (deg) errors, a box per
+    backbone, on a scale linear up to the goal and logarithmic above it; the goals are dashed lines, and each
+    class label carries its number of scored and failed rows."""
     import io
 
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FixedLocator, NullLocator
 
     main = _sel(rows, experiment="main")
     classes = _classes(main)
     backbones = list(dict.fromkeys(r["backbone"] for r in main))
     colors = ["#4C72B0", "#DD8452", "#55A868", "#C44E52"]
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), dpi=90)
-    for ax, ctype, unit, goal in (
-        (axes[0], "position", "position error (cm)", GOAL_POSITION_CM),
-        (axes[1], "rotation", "rotation error (deg)", GOAL_ROTATION_DEG),
-    ):
+    fig, axes = plt.subplots(1, 2, figsize=(14, 5.6), dpi=100)
+    panels = (
+        (axes[0], "position", "position error (cm)", GOAL_POSITION_CM, "cm", (0, 0.5, 1, 2, 5, 10, 20, 50)),
+        (axes[1], "rotation", "rotation error (degrees)", GOAL_ROTATION_DEG, "deg", (0, 1, 3, 10, 30, 90, 180)),
+    )
+    for ax, ctype, ylabel, goal, unit, ticks in panels:
         width = 0.8 / max(len(backbones), 1)
+        top = goal * 2
         for bi, b in enumerate(backbones):
             data, pos = [], []
             for ci, c in enumerate(classes):
@@ -1328,6 +1333,7 @@ def write_plot(rows: Sequence[dict[str, Any]], path: str | os.PathLike[str]) -> 
                 if vals:
                     data.append(vals)
                     pos.append(ci + (bi - (len(backbones) - 1) / 2) * width)
+                    top = max(top, max(vals))
             if not data:
                 continue
             bp = ax.boxplot(
@@ -1342,17 +1348,46 @@ def write_plot(rows: Sequence[dict[str, Any]], path: str | os.PathLike[str]) -> 
             for patch in bp["boxes"]:
                 patch.set_facecolor(colors[bi % len(colors)])
                 patch.set_alpha(0.75)
-            ax.plot([], [], "s", color=colors[bi % len(colors)], label=b)
-        ax.axhline(goal, color="grey", ls="--", lw=1)
+            ax.plot([], [], "s", color=colors[bi % len(colors)], label=f"backbone: {b}")
+        ax.axhline(goal, color="crimson", ls="--", lw=1.2, label=f"goal: median <= {goal:g} {unit}")
+        labels = []
+        for c in classes:
+            sub = _sel(main, controller_type=ctype, **{"class": c})
+            failed = sum(1 for r in sub if _err(r) is None)
+            labels.append(f"{c}\nn={len(sub) - failed}" + (f"\n{failed} failed" if failed else ""))
         ax.set_xticks(range(len(classes)))
-        ax.set_xticklabels(classes, rotation=30, ha="right", fontsize=8)
-        ax.set_ylabel(unit)
-        ax.set_yscale("symlog", linthresh=goal)
+        ax.set_xticklabels(labels, fontsize=8)
+        ax.set_xlim(-0.6, len(classes) - 0.4)
+        ax.set_ylabel(ylabel, fontsize=10)
+        ax.set_yscale("symlog", linthresh=goal, linscale=1.0)
+        ax.set_ylim(0, top * 1.6)
+        ax.yaxis.set_major_locator(FixedLocator([t for t in ticks if t <= top * 1.6]))
+        ax.yaxis.set_minor_locator(NullLocator())
+        ax.yaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
         ax.grid(axis="y", alpha=0.3)
-        ax.set_title(f"{ctype} controllers (dashed: goal {goal:g})", fontsize=9)
-        if backbones:
-            ax.legend(fontsize=7, loc="upper right")
-    fig.tight_layout()
+        ax.set_title(
+            "position controllers (PosAlign): keypoint distance"
+            if ctype == "position"
+            else "rotation controllers (AxisAlign): angle between axes",
+            fontsize=10,
+        )
+    handles, names = axes[0].get_legend_handles_labels()
+    h2, n2 = axes[1].get_legend_handles_labels()
+    fig.legend(
+        handles + h2[-1:],
+        names + n2[-1:],
+        loc="upper center",
+        ncol=len(names) + 1,
+        fontsize=9,
+        bbox_to_anchor=(0.5, 0.94),
+        frameon=False,
+    )
+    n_pairs = len({(r["backbone"], r["reference"], r["target"]) for r in main})
+    fig.suptitle(
+        f"Grounded vs ground-truth controllers per class ({n_pairs} pairs; linear scale up to the goal, log above)",
+        fontsize=11,
+    )
+    fig.tight_layout(rect=(0, 0, 1, 0.91))
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     plt.close(fig)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 
 from gta_core.errors import GTAError
 
@@ -45,7 +46,12 @@ def run(args: argparse.Namespace) -> int:
         write_json(args.out, [f.to_json() for f in figs])
         print(f"wrote {args.out}")
     if args.markdown:
-        head = f"Measured with `gta bench` on {where}{' (quick)' if args.quick else ''}.\n\n"
+        when = time.strftime("%Y-%m-%d")
+        head = (
+            f"Measured with `gta bench` on {where}{' (quick: tiny sizes)' if args.quick else ''}, {when}. "
+            "Ratios compare timings interleaved in one process (medians), so they hold on a loaded machine; "
+            "absolute times depend on it.\n\n"
+        )
         atomic_write_text(args.markdown, head + table + "\n")
         print(f"wrote {args.markdown}")
     return 0

@@ -72,9 +72,17 @@ def machine() -> str:
         threads = f", torch {torch.__version__} with {torch.get_num_threads()} threads"
     except ImportError:  # pragma: no cover
         threads = ""
-    return (
-        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {platform.system()} (CPU only){threads}"
-    )
+    cpu = platform.processor() or platform.machine()
+    mem = ""
+    try:  # Linux: the CPU model and the memory size
+        info = Path("/proc/cpuinfo").read_text(encoding="utf-8", errors="replace")
+        model = next((ln.split(":", 1)[1].strip() for ln in info.splitlines() if ln.startswith("model name")), "")
+        cpu = f"{model} ({platform.machine()})" if model else cpu
+        kb = next(ln.split()[1] for ln in Path("/proc/meminfo").read_text().splitlines() if ln.startswith("MemTotal"))
+        mem = f", {int(kb) / 1024**2:.0f} GiB RAM"
+    except (OSError, StopIteration, ValueError, IndexError):
+        pass
+    return f"{cpu}, {os.cpu_count()} cores{mem}, {platform.system()} (CPU only, no GPU used){threads}"
 
 
 # --------------------------------------------------------------------------- measuring

@@ -8,8 +8,8 @@ Example::
 Writes ``results.json`` (one row per pair and controller), ``eval_summary.md`` (median and IQR per
 class x controller type x backbone, overall, depth vs RGB-only references, the cross-object table),
 ``eval.png`` (error distributions per class) and ``recipe_floor.json`` (each axis recipe applied to the
-targets' true keypoints: the rotation error left with a perfect transfer). Finished pairs and per-frame features are kept in
-``OUT/.eval_state/``, so an interrupted run resumes where it stopped.
+targets' true keypoints: the rotation error left with a perfect transfer). Finished pairs and per-frame
+features are kept in ``OUT/.eval_state/``, so an interrupted run resumes where it stopped.
 """
 
 from __future__ import annotations

@@ -398,7 +398,7 @@ class SearchSpace:
         image_size: (H, W).
 
     3D points are computed only for the pixels an estimator actually weighs (:meth:`points`).
-    The arrays are shared by every caller: treat them as read-only.
+    The arrays are shared by every caller of the cache and are read-only.
     """
 
     idx: np.ndarray
@@ -516,6 +516,9 @@ def prepare_search(frame: Frame | None, fm: FeatureMap) -> SearchSpace:
         if hit is not None and hit[0] is frame and hit[1] is depth:
             return hit[2]
     space = _searched_pixels(frame, fm)
+    for arr in (space.idx, space.uv, space.z, space.outside):
+        if arr is not None:
+            arr.setflags(write=False)  # shared by every caller of this target
     with _SEARCH_LOCK:
         _SEARCH_CACHE.pop(key, None)
         while len(_SEARCH_CACHE) >= _SEARCH_CACHE_SIZE:

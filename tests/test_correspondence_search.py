@@ -37,6 +37,7 @@ def test_prepare_search_is_cached_and_matches_valid_depth():
     s = prepare_search(f, fm)
     assert isinstance(s, SearchSpace) and s.has_depth and s.image_size == (h, w)
     assert prepare_search(f, fm) is s  # repeated calls reuse the work
+    assert not s.idx.flags.writeable and not s.outside.flags.writeable  # shared: read-only
     assert s.outside is not None and np.array_equal(s.outside, ~f.valid)
     v, u = np.nonzero(f.valid)
     assert np.array_equal(s.idx, v * w + u)

@@ -340,8 +340,9 @@ def test_concurrent_clients_get_their_own_heatmaps_fast(tmp_path: Path) -> None:
     assert r["server_tracebacks"] == 0, "tracebacks in test-artifacts/load-app.log"
     assert all(h >= 2 for h in r["per_client_heatmaps"]), r  # warm-up + at least one concurrent round
     assert r["heatmaps_observed"] == r["clicks"], r
-    # generous: 2 shared cores, software WebGL, maybe other tests running
-    assert r["click_to_heatmap_ms"]["p95"] < 5_000, r
+    # generous: 2 shared cores, 3 software-rendered pages; p95 was 2-4 s idle, 7.7 s with other jobs on the cores
+    assert r["click_to_heatmap_ms"]["p50"] < 3_000, r
+    assert r["click_to_heatmap_ms"]["p95"] < 10_000, r
     # the server stayed responsive: GETs during the run answered, none slow
     assert r["http_requests"] >= 1 and not r["http_errors"], r
     assert r["http_ms"]["max"] < 5_000, r

@@ -19,8 +19,8 @@ Keypoint names and axes per class (``KEYPOINT_NAMES``, ``AXIS_NAMES``):
 - pan: center, handle, rim; surface_normal (up), scrape_dir = unit(center - handle) in the bottom plane
 - mug: handle, rim, center, bottom; up, pour_axis = unit(cross(up, rim - center))
 - bowl: center, rim; up
-- screw: head, tip; screw_axis = unit(tip - head)
-- screwdriver: handle, tip; shaft_dir = unit(tip - handle)
+- screw: head, tip; screw_axis = the shaft centreline's direction, head to tip
+- screwdriver: handle, tip; shaft_dir = the centreline's direction, handle to tip
 - plate_hole: hole, corner; hole_axis (up)
 """
 
@@ -88,6 +88,10 @@ class SynthObject:
         on_surface: name -> whether the keypoint lies on the mesh surface (False only for
             the mug ``center`` and the plate ``hole``, which are centres of openings).
         params: the shape and colour parameters drawn for this instance (JSON-friendly).
+        anchors: name -> (3,) object-frame anchor of each keypoint before it was snapped onto the
+            surface. For the screw and the screwdriver these lie on the shaft's centreline, so the
+            true shaft axes come from them (the snapped keypoints sit on the top surface, and a
+            thick head or handle would tilt an axis through them by a few degrees).
     """
 
     cls: str
@@ -96,6 +100,7 @@ class SynthObject:
     keypoints: dict[str, np.ndarray]
     on_surface: dict[str, bool]
     params: dict[str, Any] = field(default_factory=dict)
+    anchors: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def vertices(self) -> np.ndarray:
@@ -116,7 +121,8 @@ class SynthObject:
         """Ground-truth axes (unit (3,) vectors) from the keypoints, in the world frame of ``T_world_object``."""
         T = np.eye(4) if T_world_object is None else np.asarray(T_world_object, dtype=np.float64)
         kp = {n: T[:3, :3] @ p + T[:3, 3] for n, p in self.keypoints.items()}
-        return axes_from_keypoints(self.cls, kp, up=T[:3, :3] @ np.array([0.0, 0.0, 1.0]))
+        centre = {n: T[:3, :3] @ p + T[:3, 3] for n, p in self.anchors.items()} or None
+        return axes_from_keypoints(self.cls, kp, up=T[:3, :3] @ np.array([0.0, 0.0, 1.0]), centreline=centre)
 
     def keypoints_world(self, T_world_object: np.ndarray) -> dict[str, np.ndarray]:
         T = np.asarray(T_world_object, dtype=np.float64)
@@ -135,9 +141,21 @@ def _unit(v: np.ndarray, what: str) -> np.ndarray:
     return v / n
 
 
-def axes_from_keypoints(cls: str, kp: dict[str, np.ndarray], up: np.ndarray | None = None) -> dict[str, np.ndarray]:
-    """The class's ground-truth axes from its (world or object frame) keypoints; ``up`` is the object's up."""
+def axes_from_keypoints(
+    cls: str,
+    kp: dict[str, np.ndarray],
+    up: np.ndarray | None = None,
+    centreline: dict[str, np.ndarray] | None = None,
+) -> dict[str, np.ndarray]:
+    """The class's ground-truth axes from its (world or object frame) keypoints; ``up`` is the object's up.
+
+    ``centreline``: the keypoints' anchors on the shaft's centreline (:attr:`SynthObject.anchors`); when
+    given, the screw's and the screwdriver's shaft axes are the centreline's direction (the physical
+    axis), not the direction between the top-surface keypoints.
+    """
     up = np.array([0.0, 0.0, 1.0]) if up is None else _unit(np.asarray(up, dtype=np.float64), "up")
+    if centreline is not None and cls in ("screw", "screwdriver"):
+        kp = {**kp, **centreline}
     if cls in ("spatula", "whisk"):
         return {
             "tip_dir": _unit(kp["tip"] - kp["neck"], "tip_dir"),
@@ -285,7 +303,15 @@ def _finish(
             keypoints[name] = a
             on_surface[name] = False
     order = KEYPOINT_NAMES[cls]
-    return SynthObject(cls, seed, parts, {k: keypoints[k] for k in order}, {k: on_surface[k] for k in order}, params)
+    return SynthObject(
+        cls,
+        seed,
+        parts,
+        {k: keypoints[k] for k in order},
+        {k: on_surface[k] for k in order},
+        params,
+        {k: pts[k] for k in order},
+    )
 
 
 def _P(v: np.ndarray, f: np.ndarray, m: Material, name: str, R: np.ndarray | None = None) -> Part:

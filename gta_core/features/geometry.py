@@ -95,7 +95,10 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "isotropy_ratio": 1.1,  # major/minor eigenvalue ratio below which e1 = world x
     "close_m": 0.005,  # m: closing radius of the footprint raster (bridges a whisk's wires)
     "end_fraction": 0.2,  # sign of e1: footprint area in this outer fraction of the length at each end ...
-    "end_ratio": 0.75,  # ... e1 points to the end with less area when the smaller/larger ratio is below this
+    "end_ratio": 0.75,
+    "body_circle": True,  # thin-end frames: e1 from a round body's inscribed disc to its protrusion ...
+    "body_fraction": 0.6,  # ... when the disc holds this fraction of the footprint ...
+    "protrusion_min": 0.02,  # ... and this fraction lies beyond 1.15 disc radii  # ... e1 points to the end with less area when the smaller/larger ratio is below this
     "min_skew": 0.15,  # otherwise the footprint skewness decides when larger than this, else world x
     "min_height_scale": 0.02,  # m: heights are divided by max(object height, this)
     "extent_quantile": 0.005,  # robust footprint extent: this quantile and its complement
@@ -111,6 +114,14 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "w_hole": 1.0,  # interior holes: position relative to the hole's centre, in hole radii
     "sigma_hole": 0.35,
     "hole_min_pixels": 20,
+    "w_opening": 2.0,  # an opening in a flat top (a plate's hole): radial distance from its centre, in its radii
+    "sigma_opening": 0.35,
+    "opening_min_pixels": 40,  # an opening holds at least this many pixels ...
+    "opening_max_fraction": 0.1,  # an opening holds at most this fraction of the object's filled outline ...
+    "opening_roundness": 0.35,  # ... covers at least this fraction of its enclosing circle ...
+    "opening_margin": 2.5,  # ... and its centre lies this many of its radii inside the outline
+    "opening_top_tol": 0.003,  # m: depth frames: the flat top is within max(this, 0.15 top height) of the top
+    "opening_dark": 0.7,  # RGB-only: an opening's pixels are darker than this fraction of the object's lightness
     "ref_fill_px": 6,  # extract_pair: reference descriptors reach this many pixels off the object
     "virtual_view": True,  # extract_pair: virtual-camera shadows for RGB-only references
 }
@@ -317,6 +328,43 @@ def _hole_coords(seg: Segment, local: np.ndarray, min_pixels: int) -> np.ndarray
     return out
 
 
+def _opening_radial(frame: Frame, seg: Segment, box: tuple[int, int, int, int], min_pixels: int) -> np.ndarray:
+    """(h, w) distance of each region pixel from the centre of the segment's opening, in opening radii.
+
+    Every pixel's ray is cut with the plane of the surface around the opening (``seg.opening_height`` above
+    the support plane; the support plane itself for RGB-only frames, whose points are shadows). The opening's
+    pixels then cover its outline on that plane, so their mean is its centre and their RMS distance from the
+    centre is ``radius / sqrt(2)``, whatever the camera's viewpoint and whether the pixels have depth. NaN
+    everywhere when there is no opening.
+    """
+    out = np.full(seg.region.shape, np.nan)
+    if seg.opening is None or int(seg.opening.sum()) < min_pixels:
+        return out
+    y0, _, x0, _ = box
+    cam = frame.camera
+    n, d0 = seg.normal, seg.offset - float(seg.opening_height)
+    sel = seg.opening | seg.region
+    v, u = np.nonzero(sel)
+    o, dirs = cam.ray(np.stack([u + x0, v + y0], axis=1).astype(np.float64))
+    o = np.asarray(o, dtype=np.float64).reshape(3)
+    denom = dirs @ n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = -(o @ n + d0) / denom
+    ok = np.isfinite(t) & (t > 0)
+    q = np.full((len(v), 3), np.nan)
+    q[ok] = o + t[ok, None] * dirs[ok]
+    inside = seg.opening[v, u] & ok
+    if inside.sum() < min_pixels:
+        return out
+    c = q[inside].mean(axis=0)
+    r = float(np.sqrt(2 * np.mean(np.sum((q[inside] - c) ** 2, axis=1))))
+    if not r > 1e-4:
+        return out
+    reg = seg.region[v, u] & ok
+    out[v[reg], u[reg]] = np.linalg.norm(q[reg] - c, axis=1) / r
+    return out
+
+
 @dataclass
 class ObjectGeometry:
     """What the backbone learnt about a frame's object (diagnostics and pair handling).
@@ -423,6 +471,9 @@ class GeometryBackbone(BaseBackbone):
             channels.append(
                 _hole_coords(seg, planar_local if planar_local is not None else geo.local, int(cfg["hole_min_pixels"]))
             )
+        use_opening = cfg["w_opening"] > 0
+        if use_opening:
+            channels.append(_opening_radial(frame, seg, geo.box, int(cfg["hole_min_pixels"]))[..., None])
         if cfg["w_color"] > 0:
             import cv2
 
@@ -455,6 +506,12 @@ class GeometryBackbone(BaseBackbone):
             ok = np.isfinite(hc).all(axis=1)
             hb = _fourier(np.nan_to_num(hc), np.full(2, float(cfg["sigma_hole"])), nf, seed, 3)
             blocks.append(float(cfg["w_hole"]) * hb * ok[:, None])
+        if use_opening:
+            rd = x[:, c : c + 1]
+            c += 1
+            ok = np.isfinite(rd[:, 0])
+            ob = _fourier(np.nan_to_num(rd), np.full(1, float(cfg["sigma_opening"])), nf, seed, 4)
+            blocks.append(float(cfg["w_opening"]) * ob * ok[:, None])
         if cfg["w_color"] > 0:
             ab = np.nan_to_num(x[:, c : c + 2])
             ab = ab / np.maximum(np.linalg.norm(ab, axis=1, keepdims=True), 8.0)

@@ -61,6 +61,11 @@ class Segment:
         has_depth: whether the points are measured (True) or shadow points (False).
         holes: (H, W) bool interior holes of the object's silhouette (a plate's hole, the gap of a mug's
             handle, between a whisk's wires); their pixels also have points and heights.
+        opening: (H, W) bool the pixels that look into the object's one *opening* (a hole or depression in a
+            flat top, see :func:`find_opening`), or None when there is none; a subset of the image, not
+            necessarily of ``region`` (pixels without depth belong to it too).
+        opening_height: height of the top surface around the opening above the support plane (metres; 0 for
+            RGB-only frames, whose opening is described by its shadow on the support plane).
     """
 
     mask: np.ndarray
@@ -71,6 +76,8 @@ class Segment:
     plane_source: str
     has_depth: bool
     holes: np.ndarray
+    opening: np.ndarray | None = None
+    opening_height: float = 0.0
 
     @property
     def region(self) -> np.ndarray:
@@ -199,6 +206,8 @@ def crop(seg: Segment, box: tuple[int, int, int, int]) -> Segment:
         seg.plane_source,
         seg.has_depth,
         seg.holes[y0:y1, x0:x1],
+        None if seg.opening is None else seg.opening[y0:y1, x0:x1],
+        seg.opening_height,
     )
 
 
@@ -219,7 +228,9 @@ def segment_depth(frame: Frame, cfg: dict[str, Any]) -> Segment:
     holes = fill_holes(mask) & ~mask & np.isfinite(h)
     region = mask | holes
     pts = np.where(region[..., None], points, np.nan).astype(np.float64)
-    return Segment(mask, pts, np.where(region, h, np.nan).astype(np.float64), n, d, src, True, holes)
+    hh = np.where(region, h, np.nan).astype(np.float64)
+    opening, top_h = depth_opening(mask, hh, cfg)
+    return Segment(mask, pts, hh, n, d, src, True, holes, opening, top_h)
 
 
 def _lab(color: np.ndarray) -> np.ndarray:
@@ -303,4 +314,81 @@ def segment_color(frame: Frame, cfg: dict[str, Any]) -> Segment:
     height = np.where(mask | holes, 0.0, np.nan)
     if mask.sum() < cfg["min_pixels"]:
         raise BackboneError(f"{frame.name}: the object's pixel rays do not meet the table plane z = 0")
-    return Segment(mask, pts, height, n.copy(), d, "world", False, holes)
+    opening = color_opening(frame, mask, cfg)
+    return Segment(mask, pts, height, n.copy(), d, "world", False, holes, opening, 0.0)
+
+
+def find_opening(surround: np.ndarray, outline: np.ndarray, cfg: dict[str, Any]) -> np.ndarray | None:
+    """The one opening enclosed by a ``surround`` mask (a flat top's pixels), or None.
+
+    Candidates are the regions enclosed by ``surround`` (not connected to the image border). One counts
+    as an opening (a plate's hole, a drilled depression) when it is
+
+    - at least ``opening_min_pixels`` pixels and at most ``opening_max_fraction`` of the filled outline;
+    - round: its area is at least ``opening_roundness`` of its enclosing circle's (slots, the gaps between a
+      whisk's wires and the gap of a mug's handle are elongated or crescent-shaped);
+    - well inside the object: the distance from its centroid to the outside of ``outline`` is at least
+      ``opening_margin`` times its equivalent radius (a mug handle's gap touches the outline).
+
+    The largest such region is returned.
+    """
+    if not surround.any():
+        return None
+    filled = fill_holes(outline)
+    enclosed = (fill_holes(surround) & ~surround).astype(np.uint8)
+    n, lab, stats, cent = cv2.connectedComponentsWithStats(enclosed, connectivity=8)
+    if n <= 1:
+        return None
+    total = float(filled.sum())
+    dist = None
+    best, best_area = -1, 0
+    for i in range(1, n):
+        area = int(stats[i, cv2.CC_STAT_AREA])
+        if area < int(cfg["opening_min_pixels"]) or area > float(cfg["opening_max_fraction"]) * total:
+            continue
+        x, y, w, h = (int(stats[i, k]) for k in (0, 1, 2, 3))
+        sub = (lab[y : y + h, x : x + w] == i).astype(np.uint8)
+        cnts, _ = cv2.findContours(sub, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        _, r_enc = cv2.minEnclosingCircle(np.concatenate(cnts))
+        if area < float(cfg["opening_roundness"]) * np.pi * max(r_enc, 0.5) ** 2:
+            continue
+        if dist is None:
+            dist = cv2.distanceTransform(filled.astype(np.uint8), cv2.DIST_L2, 3)
+        cx, cy = (int(round(c)) for c in cent[i])
+        r_eq = float(np.sqrt(area / np.pi))
+        if dist[min(max(cy, 0), dist.shape[0] - 1), min(max(cx, 0), dist.shape[1] - 1)] < cfg["opening_margin"] * r_eq:
+            continue
+        if area > best_area:
+            best, best_area = i, area
+    return None if best < 0 else lab == best
+
+
+def depth_opening(mask: np.ndarray, height: np.ndarray, cfg: dict[str, Any]) -> tuple[np.ndarray | None, float]:
+    """An RGB-D frame's opening in a flat top (:func:`find_opening`) and the top's height (metres).
+
+    The *top* is the object pixels within ``max(opening_top_tol, 0.15 top)`` of the top height (the 75th
+    percentile of the object's heights); it must hold at least half of the object's pixels (a plate, a
+    board: not a mug, a pan or a bowl, whose insides are their larger part). The opening is a region the
+    top encloses whose pixels lie lower (the inner wall of a hole, the table through it) or have no depth.
+    """
+    hm = height[mask]
+    if hm.size < int(cfg["min_pixels"]):
+        return None, 0.0
+    top_h = float(np.quantile(hm, 0.75))
+    tol = max(float(cfg["opening_top_tol"]), 0.15 * top_h)
+    with np.errstate(invalid="ignore"):
+        top = mask & (height > top_h - tol)
+    if top.sum() < 0.5 * mask.sum():
+        return None, top_h
+    return find_opening(top, mask, cfg), top_h
+
+
+def color_opening(frame: Frame, mask: np.ndarray, cfg: dict[str, Any]) -> np.ndarray | None:
+    """An RGB-only frame's opening (:func:`find_opening`): a round region, enclosed by the object, that is
+    much darker or lighter than the object (beyond ``opening_dark`` of its median lightness, or its inverse:
+    the shaded inner wall of a hole, a bright table seen through it) or not object at all."""
+    L = _lab(frame.color)[..., 0]
+    lm = float(np.median(L[mask]))
+    k = float(cfg["opening_dark"])
+    surround = mask & (L > k * lm) & (L < lm / k)
+    return find_opening(surround, mask, cfg)

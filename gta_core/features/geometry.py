@@ -26,6 +26,11 @@ different poses:
    - ``normal`` (depth frames): the unit surface normal in the canonical frame;
    - ``hole`` (all frames): for pixels in an interior hole of the silhouette (a plate's hole, a mug
      handle's gap), the position relative to that hole's centre in hole radii; zero elsewhere;
+   - ``opening`` (all frames): for an object with one round opening in a flat top (a plate's hole, found by
+     :func:`~gta_core.features.geometry_segment.find_opening`), every pixel's distance from the opening's
+     centre, in opening radii, measured where the pixel's ray crosses the top's plane (the support plane for
+     RGB-only frames); weight ``w_opening`` = 2 makes the centre of the opening the best match of a keypoint
+     there whatever the opening's place on the object. A zero block for objects without one;
    - ``color`` (all frames): normalised Lab chroma (off by default: instances differ in colour).
 
    Each group has unit norm before weighting, so every object cell of a depth frame has the same norm, and

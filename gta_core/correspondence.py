@@ -588,8 +588,12 @@ def _combined_heatmaps(
 #: match(lift_openings=True): radius (m) of the surface ring around a pixel that looks through a hole ...
 OPENING_RADIUS = 0.02
 
-#: ... and the height (m) above the world table z = 0 below which the pixel's own point is the table.
+#: ... and the height (m) above the world table z = 0 below which the pixel's own point is the table ...
 OPENING_SUPPORT_HEIGHT = 0.003
+
+#: ... or how far (m, along the ray) behind the surrounding surface a point above the table may lie and
+#: still be lifted: the wall of a shallow through-hole (a plate is 1-2 cm thick), never a container's inside.
+OPENING_WALL_GAP = 0.025
 
 #: How far (pixels) a reference keypoint with an all-zero descriptor is moved to the nearest cell with one.
 SNAP_PX = 8.0
@@ -662,8 +666,9 @@ def match(
         snap_px: a reference keypoint whose descriptor is all zeros (just off the segmented object) is moved
             to the nearest reference cell with a descriptor within this many pixels (recorded in
             ``Match.snapped_px``); 0 disables the snap. Only when no such cell is near is it an error.
-        lift_openings: a matched pixel whose own point lies on the table (z < :data:`OPENING_SUPPORT_HEIGHT`)
-            while a surface surrounds it nearer the camera looks *through a hole* of the object (a plate's
+        lift_openings: a matched pixel whose own point lies on the table (z < :data:`OPENING_SUPPORT_HEIGHT`),
+            or on a hole's wall at most :data:`OPENING_WALL_GAP` behind the surrounding surface, while that
+            surface surrounds it nearer the camera, looks *through a hole* of the object (a plate's
             hole): its point becomes the pixel's ray cut with that surface's plane
             (:func:`gta_core.grounding.lift_off_surface`, radius :data:`OPENING_RADIUS`) and ``Match.lift``
             says ``"surface-ring"``. Openings whose inside is a surface (a mug's inner bottom) are kept.
@@ -739,7 +744,13 @@ def match(
         for m in results.values():
             if m.point is None:
                 continue
-            cut = lift_off_surface(tgt_frame, m.pixel, OPENING_RADIUS, support_height=OPENING_SUPPORT_HEIGHT)
+            cut = lift_off_surface(
+                tgt_frame,
+                m.pixel,
+                OPENING_RADIUS,
+                support_height=OPENING_SUPPORT_HEIGHT,
+                max_wall_gap=OPENING_WALL_GAP,
+            )
             if cut is not None:
                 m.point, m.lift = cut.point, "surface-ring"
     return results

@@ -233,6 +233,7 @@ def lift_off_surface(
     band: float = RING_BAND,
     min_sectors: int = 6,
     support_height: float | None = None,
+    max_wall_gap: float | None = None,
 ) -> OffSurfaceLift | None:
     """Lift a pixel that looks *through an opening* (a plate's hole, a cup's mouth) onto the opening's plane.
 
@@ -251,6 +252,9 @@ def lift_off_surface(
     With ``support_height`` set, the pixel's own point must also lie within that height of the world table
     plane z = 0 (it sees the support *through* the object): that is the automatic test of
     :func:`gta_core.correspondence.match`, which must not lift a genuine inner surface (a mug's inner bottom).
+    With ``max_wall_gap`` set as well, a pixel above the table is still lifted when it lies at most that far
+    (metres, along the ray) behind the surrounding surface: it sees the *wall* of a shallow through-hole (a
+    plate's hole), not the inside of a deep container, whose bottom lies far behind its rim.
 
     Returns:
         The lift, or None when the pixel does not look through an opening (then lift it as usual).
@@ -269,7 +273,8 @@ def lift_off_surface(
     if z0 <= 0:
         return None
     p0 = cam.pixel_to_world(np.array([[ui, vi]]), np.array([z0]))[0]
-    if support_height is not None and p0[2] > support_height:
+    above_support = support_height is not None and p0[2] > support_height
+    if above_support and max_wall_gap is None:
         return None
     half = int(min(MAX_WINDOW_PX, math.ceil(1.2 * radius * max(cam.fx, cam.fy) / max(z0 * 0.5, 1e-3)) + 2))
     u0, u1 = max(0, ui - half), min(frame.width, ui + half + 1)
@@ -318,6 +323,8 @@ def lift_off_surface(
     hit = o + t * r
     behind = float((p0 - o) @ r) - t
     if not (t > 0 and behind > gap):
+        return None
+    if above_support and behind > float(max_wall_gap):  # type: ignore[arg-type]
         return None
     return OffSurfaceLift(
         hit,

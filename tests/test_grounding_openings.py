@@ -95,3 +95,24 @@ def test_match_lifts_a_hole_centre_automatically():
     assert m.lift == "surface-ring" and np.linalg.norm(m.point - truth) < 0.003
     raw = match(fm, {"hole": uv}, fm, frame, estimator="argmax", descriptor_window=1, lift_openings=False)["hole"]
     assert raw.lift == "argmax" and raw.point[2] < 0.002  # the table seen through the hole
+
+
+def test_a_pixel_on_the_holes_wall_is_lifted_but_a_cups_inside_is_not():
+    # A steep view into a wide hole of a thick plate: pixels near the hole's centre see its far wall.
+    def thick_plate(p):
+        return _plate(p, c=(0.41, 0.01), r=0.012, T=0.02)
+
+    cam = _camera(35.0)
+    frame = _render(cam, thick_plate, 0.02)
+    truth = np.array([0.41, 0.01, 0.02])
+    uv, _ = cam.project(truth[None])
+    ui, vi = int(round(uv[0, 0])), int(round(uv[0, 1]))
+    p0 = frame.lift(np.array([[ui, vi]]))[0]
+    assert p0[2] > 0.003, "the test needs a pixel that sees the wall, not the table"
+    assert lift_off_surface(frame, uv[0], radius=0.02, support_height=0.003) is None  # the table-only rule
+    got = lift_off_surface(frame, uv[0], radius=0.02, support_height=0.003, max_wall_gap=0.025)
+    assert got is not None and np.linalg.norm(got.point - truth) < 0.003
+    # a deep container's inner bottom lies far behind its rim: never lifted, with or without the wall rule
+    cup = _render(_camera(0.0), _cup, 0.08)
+    uvc, _ = cup.camera.project(np.array([[0.4, 0.0, 0.08]]))
+    assert lift_off_surface(cup, uvc[0], radius=0.05, support_height=0.003, max_wall_gap=0.025) is None

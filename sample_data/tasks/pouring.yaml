@@ -1,5 +1,5 @@
 # Pouring: grasp the mug by its handle, carry it over the bowl with its rim facing +x, tilt it
-# 90 deg about its pour axis (the rim tangent), put it down beside the bowl, then grasp the
+# 75 deg about its pour axis (the rim tangent), put it down beside the bowl, then grasp the
 # whisk and stir a circle in the bowl.
 name: pouring
 description: Grasp the mug, pour into the bowl about the rim's edge axis, then grasp the whisk and stir.
@@ -19,11 +19,14 @@ objects:
     role: tool
     reference: {frame: ../whisk/reference_0, keypoints: ../whisk/reference_0/keypoints.json}
     target: ../whisk/target_v1_c0
+# The mug stands upright on the table, so its up axis is the support's up (gravity). Its rim direction
+# uses the two surface keypoints handle -> rim (the pour point is opposite the handle); the opening's
+# centre and the inner bottom are often hidden or in the air, so no axis depends on them.
 axes:
-  mug.up: {from_keypoints: [bottom, center]}
-  mug.rim_dir: {from_keypoints: [center, rim], project_onto: up}
+  mug.up: {global: [0, 0, 1]}
+  mug.rim_dir: {from_keypoints: [handle, rim], project_onto: up}
   mug.pour_axis: {cross: [up, rim_dir]}                     # rim tangent at the pour point
-  mug.grasp_dir: {from_keypoints: [center, handle], project_onto: world.up}
+  mug.grasp_dir: {from_keypoints: [rim, handle], project_onto: world.up}
   bowl.up: {normal_at: center, radius: 0.03}
   whisk.tip_dir: {from_keypoints: [neck, tip]}
   whisk.grasp_dir: {from_keypoints: [handle, neck], project_onto: world.up}
@@ -49,10 +52,11 @@ steps:
     termination: {converged: {position: 0.003, rotation: 1.5}, timeout: 20}
   - name: pour
     controllers:
-      - AxisAlign: {a1: mug.up, a2: world.up, theta: [0, 0, 90], ref: world.x}   # rotate about the pour axis
+      # tilt 75 deg about the pour axis (90 deg puts joint_5_b past its 123 deg limit with this grasp)
+      - AxisAlign: {a1: mug.up, a2: world.up, theta: [0, 0, 75], ref: world.x}
       - AxisAlign: {a1: mug.pour_axis, a2: world.y}
       - PosAlign: {g1: mug.rim, g2: bowl.center, theta: 0.10, alpha: world.up}
-    termination: {converged: {position: 0.004, rotation: 2}, timeout: 20}
+    termination: {converged: {position: 0.004, rotation: 1.5}, timeout: 20}
   - name: unpour
     controllers:
       - AxisAlign: {a1: mug.up, a2: world.up}
@@ -62,9 +66,10 @@ steps:
   - name: mug_place
     controllers:
       - AxisAlign: {a1: mug.up, a2: world.up}
-      # beside the bowl, 13 cm toward the robot: frame (up, world.x, up x world.x) offsets in metres
-      - PosWaypoint: {g1: mug.bottom, g2: bowl.center, alpha: world.up, ref: world.x,
-                      theta: [[0.08, -0.13, 0.0], [0.004, -0.13, 0.0]]}
+      # beside the bowl, 13 cm toward the robot: frame (up, world.x, up x world.x) offsets in metres;
+      # the rim is about one mug height (~9 cm) above the mug's bottom
+      - PosWaypoint: {g1: mug.rim, g2: bowl.center, alpha: world.up, ref: world.x,
+                      theta: [[0.17, -0.13, 0.0], [0.095, -0.13, 0.0]]}
     release: true
     termination: {waypoints: true, converged: {rotation: 2}, timeout: 20}
   - name: whisk_pregrasp

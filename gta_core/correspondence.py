@@ -778,7 +778,7 @@ def resolve_backbone(backbone: str | Backbone, **options: Any) -> tuple[Backbone
         return backbone, str(getattr(backbone, "name", type(backbone).__name__)), "given"
     # The registry drops the neural-only options (weights_dir, device, ...) when auto falls back to geometry.
     bb, reason = get_backbone_with_reason(backbone, **options)
-    name = str(getattr(bb, "name", backbone)) if backbone == "auto" else backbone
+    name = str(getattr(bb, "registry_name", getattr(bb, "name", backbone))) if backbone == "auto" else backbone
     return bb, name, reason if backbone == "auto" else "asked for"
 
 

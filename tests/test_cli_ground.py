@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import gta_core.features as features
+import gta_core.features.registry as registry
 from app.cli import main
 from gta_core.features.base import BaseBackbone, FeatureMap
 from gta_core.scene import Camera, Frame, save_frame, save_keypoints
@@ -48,12 +48,8 @@ RED, BLUE = (255, 0, 0), (0, 0, 255)
 
 @pytest.fixture
 def pair(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> dict[str, Path]:
-    real = features.get_backbone
-
-    def fake_get(name: str, **opts):
-        return ColourBackbone() if name == "geometry" else real(name, **opts)
-
-    monkeypatch.setattr(features, "get_backbone", fake_get)
+    # Through the registry itself, so every way of building a backbone gets the replacement.
+    monkeypatch.setitem(registry.BACKBONES, "geometry", f"{__name__}:ColourBackbone")
     ref = _scene(tmp_path, "ref", {RED: (12, 12), BLUE: (40, 30)}, depth=False)
     tgt = _scene(tmp_path, "tgt", {RED: (48, 36), BLUE: (20, 16)})
     kp = save_keypoints(tmp_path / "kp.json", {"tip": [12.0, 12.0], "handle": [40.0, 30.0]})
@@ -81,9 +77,6 @@ def test_ground_writes_the_contract(pair, capsys):
 
 
 def test_ground_soft_argmax_and_auto_warning(pair, capsys, monkeypatch):
-    import gta_core.features.registry as registry
-
-    monkeypatch.setattr(features, "resolve_auto", lambda **_: ("geometry", "no weights found (test)"))
     monkeypatch.setattr(registry, "resolve_auto", lambda **_: ("geometry", "no weights found (test)"))
     out = pair["tmp"] / "g.json"
     rc = main(

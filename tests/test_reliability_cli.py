@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 import pytest
 
-import gta_core.features as features
+import gta_core.features.registry as registry
 from app.cli import main
 from gta_core.errors import BackboneError, GTAError, NoSolutionFound, RobotError, UnreachableTargetError
 from gta_core.features.base import BaseBackbone, FeatureMap
@@ -80,7 +80,9 @@ def fake_backbone(monkeypatch: pytest.MonkeyPatch) -> Callable[[type], None]:
     """Replace the 'geometry' backbone (the one the tests ask for) by a given class."""
 
     def use(cls: type) -> None:
-        monkeypatch.setattr(features, "get_backbone", lambda name, **opts: cls())
+        # Through the registry itself, so every way of building a backbone (get_backbone,
+        # get_backbone_with_reason, auto) gets the replacement.
+        monkeypatch.setitem(registry.BACKBONES, "geometry", f"{cls.__module__}:{cls.__name__}")
 
     return use
 

@@ -61,6 +61,7 @@ def get_backbone_with_reason(name: str, **options: Any) -> tuple[Backbone, str]:
         raise BackboneError(f"backbone '{name}': bad option: {e}") from None
     try:
         backbone.auto_reason = reason
+        backbone.registry_name = name  # what ``auto`` resolved to, whatever the class calls itself
     except AttributeError:  # pragma: no cover - a backbone with __slots__
         pass
     return backbone, reason

@@ -14,9 +14,7 @@ import io
 import json
 import os
 import shutil
-import socket
 import subprocess
-import sys
 import time
 import zipfile
 from collections.abc import Iterator
@@ -24,43 +22,14 @@ from pathlib import Path
 
 import pytest
 
+from tests.browser_util import CHROMIUM, FLAGS, gta_executable
+from tests.browser_util import free_port as _free_port
+from tests.browser_util import wait_port as _wait_port
 from tests.conftest import ROOT, SAMPLE_DATA
 
 pytestmark = pytest.mark.browser
 
-CHROMIUM = "/usr/bin/chromium"
 ARTIFACTS = ROOT / "test-artifacts"
-FLAGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _wait_port(port: int, proc: subprocess.Popen, timeout: float = 60.0) -> None:
-    t0 = time.time()
-    while time.time() - t0 < timeout:
-        if proc.poll() is not None:
-            raise RuntimeError(f"gta app exited early with code {proc.returncode}")
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
-                return
-        except OSError:
-            time.sleep(0.3)
-    raise TimeoutError(f"gta app did not listen on port {port}")
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +42,7 @@ def app_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     tmp = tmp_path_factory.mktemp("app")
     port = _free_port()
     env = dict(os.environ, GTA_APP_TEST_HOOKS="1", GTA_APP_MAX_POINTS="8000", PYTHONUNBUFFERED="1")
-    gta = shutil.which("gta") or str(Path(sys.executable).parent / "gta")
+    gta = gta_executable()
     log = open(tmp / "app.log", "w")  # noqa: SIM115 - closed below
     proc = subprocess.Popen(
         [

@@ -26,7 +26,6 @@ import os
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -41,21 +40,14 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+if __package__:  # under pytest
+    from tests.browser_util import CHROMIUM, FLAGS
+    from tests.browser_util import free_port as _free_port
+else:  # python tests/test_load_app.py
+    from browser_util import CHROMIUM, FLAGS  # type: ignore[no-redef]
+    from browser_util import free_port as _free_port  # type: ignore[no-redef]
 SAMPLE_TASK = ROOT / "sample_data" / "tasks" / "scraping.yaml"
 DEFAULT_REFERENCE = "sample:spatula/reference_0"  # the catalog key of the default scene's reference
-CHROMIUM = "/usr/bin/chromium"
-FLAGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 _HEAT_RE = re.compile(r"heatmap (\S+): match ([\d.]+) ms, update ([\d.]+) ms \(server\)")
 # ClientSession.notify logs every notification as "client N: TITLE: BODY"; failures are "... failed".
 _FAIL_RE = re.compile(r"client (\d+): ([^:\n]* failed): ([^\n]*)")
@@ -75,12 +67,6 @@ class ClientStats:
     errors: list[str] = field(default_factory=list)
     isolation_ok: bool = True
     keypoints_seen: int = 0
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _probe(pg) -> dict:  # noqa: ANN001 - a Playwright page

@@ -11,10 +11,8 @@ from __future__ import annotations
 import ast
 import io
 import os
-import shutil
 import socket
 import subprocess
-import sys
 import time
 import zipfile
 from pathlib import Path
@@ -25,6 +23,8 @@ import numpy as np
 import pytest
 
 from gta_core.errors import FrameError, UploadError
+from tests.browser_util import free_port as _free_port
+from tests.browser_util import gta_executable
 from tests.conftest import ROOT
 from tests.test_app_util import make_frame_dir
 
@@ -260,12 +260,6 @@ def test_unexpected_exception_in_a_handler_is_notified_not_raised(tmp_path: Path
 # --------------------------------------------------------------------------- loopback
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _non_loopback_ip() -> str | None:
     try:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -285,7 +279,7 @@ def test_cli_default_host_is_loopback() -> None:
 def test_gta_app_listens_on_loopback_only(tmp_path: Path) -> None:
     psutil = pytest.importorskip("psutil")
     port = _free_port()
-    gta = shutil.which("gta") or str(Path(sys.executable).parent / "gta")
+    gta = gta_executable()
     env = dict(os.environ, GTA_APP_MAX_POINTS="2000", PYTHONUNBUFFERED="1")
     ref = make_frame_dir(tmp_path / "ref")
     log = open(tmp_path / "app.log", "w")  # noqa: SIM115 - closed below

@@ -1,0 +1,56 @@
+"""Shared pieces of the tests that drive a real ``gta app`` (browser, load and web-surface tests).
+
+Importable both as ``tests.browser_util`` (pytest) and as ``browser_util`` (``python tests/test_load_app.py``).
+"""
+
+from __future__ import annotations
+
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+#: Debian's Chromium; Playwright never downloads a browser of its own here.
+CHROMIUM = "/usr/bin/chromium"
+
+#: Headless software-WebGL flags; without the networking ones the closed network refuses Chromium's connections.
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that is free now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_port(port: int, proc: subprocess.Popen, timeout: float = 60.0) -> None:
+    """Wait until ``proc`` listens on 127.0.0.1:``port``; raise if it exits or the timeout passes."""
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if proc.poll() is not None:
+            raise RuntimeError(f"gta app exited early with code {proc.returncode}")
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.3)
+    raise TimeoutError(f"gta app did not listen on port {port}")
+
+
+def gta_executable() -> str:
+    """The ``gta`` console script of the running interpreter's environment."""
+    return shutil.which("gta") or str(Path(sys.executable).parent / "gta")

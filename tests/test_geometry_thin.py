@@ -41,3 +41,25 @@ def test_rgb_only_thin_grey_wire_is_found_by_contrast():
     assert not seg.mask[200, 300]
     off = segment_color(_tool(False), {**DEFAULT_CONFIG, "thin_window_px": 0})
     assert not off.mask[240, 375]
+
+
+def test_depth_holes_are_lifted_onto_the_object_for_the_frame():
+    """Pixels seen through a cage (a hole of the silhouette) count at the cage's height, not the table's."""
+    from gta_core.features.geometry import GeometryBackbone, _relift_holes
+
+    h, w, H = 480, 640, 0.45
+    color = np.full((h, w, 3), 235, np.uint8)
+    z = np.full((h, w), H, np.float32)
+    z[200:280, 250:390] = H - 0.03  # a 3 cm tall frame ...
+    z[210:270, 260:380] = H  # ... with the table seen through its middle
+    color[200:280, 250:390] = (40, 160, 60)
+    frame = Frame(color, _top_camera(H), z, name="cage")
+    geo = GeometryBackbone().analyze(frame)
+    seg = geo.segment
+    assert seg.holes.any()
+    pts, heights = _relift_holes(frame, seg, geo.box)
+    n_mask = int(seg.mask.sum())
+    assert len(pts) == n_mask + int(seg.holes.sum())
+    assert np.allclose(heights[n_mask:], 0.03, atol=2e-3)
+    assert np.allclose(pts[n_mask:, 2], 0.03, atol=2e-3)
+    assert np.isfinite(pts).all()

@@ -15,7 +15,9 @@ different poses:
    screwdriver's shaft) and then refined to point from the footprint centroid to that end's centroid; when
    both ends hold similar area the skewness decides, and failing that world +x. ``e2 = up x e1``. A nearly
    isotropic footprint (eigenvalue ratio below ``isotropy_ratio``: bowls, square plates) takes ``e1`` =
-   world x. Coordinates are normalised per axis by the footprint's extent (``u1, u2`` in [-1, 1]) and the
+   world x. In depth frames the interior-hole pixels (what is seen *through* a whisk's cage: the table
+   behind it, up to 10 cm past the tip when the camera looks along the whisk) enter the footprint where their
+   rays reach the height of the nearest object pixel (``frame_without_holes``), not at their measured depth. Coordinates are normalised per axis by the footprint's extent (``u1, u2`` in [-1, 1]) and the
    height by the object's height (``uh`` in [0, 1]), so instances of different size align.
 3. **Descriptor**: each feature group is embedded so that a dot product is a kernel of the coordinate
    difference, then scaled by its weight; the groups are concatenated:
@@ -107,6 +109,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "min_skew": 0.15,  # otherwise the footprint skewness decides when larger than this, else world x
     "min_height_scale": 0.02,  # m: heights are divided by max(object height, this)
     "extent_quantile": 0.005,  # robust footprint extent: this quantile and its complement
+    "frame_without_holes": True,  # depth frames: the canonical frame ignores interior-hole pixels (see-through)
     # descriptor
     "n_frequencies": 16,  # random Fourier frequencies per group (2 dims each)
     "seed": 0,
@@ -448,7 +451,14 @@ class GeometryBackbone(BaseBackbone):
         seg = crop(seg, box)
         region = seg.region
         pts = seg.points[region]
-        cf = canonical_frame(pts, seg.normal, seg.offset, cfg, heights=seg.height[region])
+        # Depth frames: the frame comes from the object's own points. Interior-hole pixels of a depth frame
+        # hold what is seen *through* the object (the table behind a whisk's cage), which can lie far beyond
+        # the object's outline when the camera looks across it.
+        if seg.has_depth and cfg["frame_without_holes"] and seg.holes.any():
+            fp, fh = _relift_holes(frame, seg, box)
+            cf = canonical_frame(fp, seg.normal, seg.offset, cfg, heights=fh)
+        else:
+            cf = canonical_frame(pts, seg.normal, seg.offset, cfg, heights=seg.height[region])
         local = np.full(seg.points.shape, np.nan)
         loc = cf.to_local(pts)
         if not seg.has_depth:
@@ -600,6 +610,33 @@ class GeometryBackbone(BaseBackbone):
         out = np.full(tgt_geo.local.shape, np.nan)
         out[m] = np.column_stack([u[:, 0] * half[0], u[:, 1] * half[1], np.zeros(len(u))])
         return out
+
+
+def _relift_holes(frame: Frame, seg: Segment, box: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Object points (N, 3) and heights (N,) of a depth frame with its interior holes moved onto the object.
+
+    A hole pixel's depth is what the camera sees *through* the object (the table behind a whisk's cage), far
+    beyond the object's outline when the camera looks across it. Each hole pixel is placed instead where its
+    ray reaches the height of the nearest object pixel, so the footprint covers the object's own outline.
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    mask, holes = seg.mask, seg.holes
+    _, (iy, ix) = distance_transform_edt(~mask, return_indices=True)
+    v, u = np.nonzero(holes)
+    hh = seg.height[iy[v, u], ix[v, u]]
+    y0, _, x0, _ = box
+    o, dirs = frame.camera.ray(np.stack([u + x0, v + y0], axis=1).astype(np.float64))
+    o = np.asarray(o, dtype=np.float64).reshape(3)
+    n = seg.normal
+    denom = dirs @ n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (hh - seg.offset - o @ n) / denom
+    ok = np.isfinite(t) & (t > 0) & np.isfinite(hh)
+    q = o + t[ok, None] * dirs[ok]
+    pts = np.concatenate([seg.points[mask], q])
+    heights = np.concatenate([seg.height[mask], hh[ok]])
+    return pts, heights
 
 
 def _fill_near(grid: np.ndarray, valid: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from pathlib import Path
 
 from gta_core.errors import GTAError
@@ -49,6 +50,17 @@ def run(args: argparse.Namespace) -> int:
     max_points = args.max_points or (int(env_points) if env_points and env_points.isdigit() else 30_000)
     if not (100 <= max_points <= 100_000):
         raise GTAError(f"--max-points {max_points}: must be between 100 and 100000")
+    if args.backbone == "auto":
+        from gta_core.features.registry import resolve_auto
+
+        name, reason = resolve_auto()
+        if name == "geometry":
+            sys.stderr.write(
+                f"WARNING: --backbone auto fell back to the weights-free 'geometry' backbone ({reason}); "
+                "see `gta weights status`\n"
+            )
+        else:
+            sys.stderr.write(f"backbone: {name} ({reason})\n")
     cfg = AppConfig(
         host=args.host,
         port=args.port,

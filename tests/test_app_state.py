@@ -100,29 +100,128 @@ def test_undo_reverts_any_sequence_of_edits(ops: list[str], rnd) -> None:
 # --------------------------------------------------------------------------- per-client state and autosave
 
 
+TOKEN_A, TOKEN_B = "a1" * 16, "b2" * 16
+REF = "sample:spatula/reference_0"
+
+
 def test_clients_are_isolated_and_autosave_restores(tmp_path: Path) -> None:
     store = StateStore(tmp_path)
     s1, s2 = store.get(1), store.get(2)
-    s1.reference = s2.reference = "sample:spatula/reference_0"
+    s1.reference = s2.reference = REF
+    s1.token, s2.token = TOKEN_A, TOKEN_B
     s1.annotation.set("tip", [5, 5])
     s1.selected = "tip"
     s2.heatmap.temperature = 0.05
     assert s2.annotation.keypoints == {} and s2.selected is None
     assert s1.heatmap.temperature == 0.01
     path = store.autosave(s1)
-    assert path is not None and path.parent == tmp_path / "autosave"
+    assert path is not None and path.parent == tmp_path / "autosave" / TOKEN_A
     store.drop(1)
-    restored = store.restore("sample:spatula/reference_0")
+    restored = store.restore(REF, TOKEN_A)
     assert restored is not None and np.allclose(restored["tip"], [5, 5])
+    assert store.restore(REF, TOKEN_B) is None  # another session's work is never handed out
     assert store.get(1).annotation.keypoints == {}  # a fresh state for a new connection
+    tokenless = store.get(3)
+    tokenless.reference = REF
+    tokenless.annotation.set("tip", [1, 1])
+    assert store.autosave(tokenless) is None  # no session yet: nothing shared is written
+    assert store.restore(REF, "") is None and store.restore(REF, "../x") is None
 
 
 def test_corrupt_autosave_is_ignored(tmp_path: Path) -> None:
     store = StateStore(tmp_path)
-    p = store.autosave_path("ref")
+    p = store.autosave_path("ref", TOKEN_A)
     p.parent.mkdir(parents=True)
     p.write_text('{"keypoints": {"tip": {"pixel": [1, ')
-    assert store.restore("ref") is None
+    assert store.restore("ref", TOKEN_A) is None
+
+
+class _Storage:
+    """A browser's localStorage: the session token survives reloads and server restarts."""
+
+    def __init__(self, token: str | None = None) -> None:
+        self.items: dict[str, str] = {} if token is None else {"gta-studio-session": token}
+
+    def get_item(self, key: str, timeout: float = 0.0) -> str | None:
+        return self.items.get(key)
+
+    def set_item(self, key: str, value: str) -> None:
+        self.items[key] = value
+
+
+def _session(app: object, client_id: int, storage: _Storage) -> object:
+    """A ClientSession without a viser client: the real token, restore and autosave code, no scene."""
+    from types import SimpleNamespace
+
+    from app.web.server import ClientSession
+
+    sess = SimpleNamespace(
+        app=app,
+        client=SimpleNamespace(client_id=client_id, local_storage=storage),
+        state=app.store.get(client_id),
+        ref=None,
+        lock=__import__("threading").RLock(),
+        _layout=lambda: None,
+        _refresh_keypoints=lambda: None,
+        notify=lambda *a, **k: None,
+    )
+    sess.autosave = lambda: ClientSession.autosave(sess)
+    sess.restored = ClientSession._claim_token(sess)
+    app.sessions[client_id] = sess
+    return sess
+
+
+def _fake_app(workspace: Path) -> object:
+    from types import SimpleNamespace
+
+    frame = SimpleNamespace(entry=SimpleNamespace(label="spatula reference_0"))
+    return SimpleNamespace(
+        store=StateStore(workspace),
+        sessions={},
+        cfg=SimpleNamespace(backbone="geometry"),
+        catalog=SimpleNamespace(get=lambda key: frame),
+    )
+
+
+def test_new_session_never_starts_from_another_sessions_autosave(tmp_path: Path) -> None:
+    """Two sessions on one reference: B starts empty, A's reconnect (also after a restart) gets A's work."""
+    from app.web.server import ClientSession
+
+    app = _fake_app(tmp_path / "ws")
+    browser_a, browser_b = _Storage(), _Storage()
+    a = _session(app, 1, browser_a)
+    ClientSession._set_reference(a, REF)
+    a.state.annotation.set("tip", [40, 50])
+    a.state.annotation.set("neck", [60, 70])
+    a.autosave()
+    token_a = browser_a.items["gta-studio-session"]
+
+    b = _session(app, 2, browser_b)  # a new tab: no token yet
+    ClientSession._set_reference(b, REF)
+    assert not b.restored and b.state.token != token_a
+    assert b.state.annotation.keypoints == {}
+    b.state.annotation.set("handle", [1, 2])
+    b.autosave()  # B's work never overwrites A's
+    assert set(app.store.restore(REF, token_a)) == {"tip", "neck"}
+
+    unknown = _session(app, 3, _Storage("cd" * 16))  # a token the server has no session for
+    ClientSession._set_reference(unknown, REF)
+    assert unknown.state.annotation.keypoints == {}
+
+    # A reconnects (its tab closed first), then the server is killed and restarted on the same workspace
+    for fresh_app in (app, _fake_app(tmp_path / "ws")):
+        fresh_app.sessions.pop(1, None)
+        a2 = _session(fresh_app, 11, browser_a)
+        assert a2.restored and a2.state.token == token_a and a2.state.reference == REF
+        ClientSession._set_reference(a2, REF)
+        assert set(a2.state.annotation.keypoints) == {"tip", "neck"}
+        assert np.allclose(a2.state.annotation.keypoints["tip"], [40, 50])
+        fresh_app.sessions.pop(11)
+    # with its session file lost, A still gets its own per-reference autosave back, B still nothing of A's
+    (tmp_path / "ws" / "sessions" / f"{token_a}.json").unlink()
+    a3 = _session(_fake_app(tmp_path / "ws"), 21, browser_a)
+    ClientSession._set_reference(a3, REF)
+    assert set(a3.state.annotation.keypoints) == {"tip", "neck"}
 
 
 # --------------------------------------------------------------------------- uploads

@@ -110,14 +110,15 @@ def test_app_autosave_survives_sigkill(tmp_path: Path) -> None:
 
     store = StateStore(tmp_path / "ws")
     ref = "sample:spatula/reference_0"
+    token = "ab" * 16  # autosaves are per session (browser token)
 
     def save(i: int) -> None:
-        st = ClientState(client_id=1, reference=ref)
+        st = ClientState(client_id=1, reference=ref, token=token)
         st.annotation.replace({k: np.array(v) for k, v in _doc(i).items()})
         store.autosave(st)
 
     def read() -> int | None:
-        kps = store.restore(ref)
+        kps = store.restore(ref, token)
         return None if not kps else _seq_of(kps)
 
     stats = _kill_loop(save, read, max(KILLS // 2, 10))

@@ -10,7 +10,7 @@ per page in flight, and a click's latency is click -> that page's probe showing 
 answers HTTP GETs. Isolation: each page's probe shows exactly as many keypoints and heatmaps as
 that page's own clicks made. A failure the app reports to a page (a ``... failed`` notification,
 also in its log) ends the run at once with that message instead of a timeout. At the end the app
-is killed with SIGKILL and its autosave must still parse.
+is killed with SIGKILL and every session's autosave must still parse.
 
 CI size: ``pytest tests/test_load_app.py`` (3 clients, 15 s of clicking, ~60 s in all). The
 figures for docs/reliability.md:
@@ -246,17 +246,23 @@ def run_load(clients: int, seconds: float, workdir: Path, click_timeout: float =
             fresh.wait_for_selector("canvas", timeout=60_000)
             fresh_probe = _wait(fresh, lambda d: d.get("ref_screen") is not None, 60, log_path)
             fresh_ok = bool(fresh_probe)
-            # the app restores the reference's autosave on connect: a new tab starts from the work in
-            # progress on that reference, whoever made it (recorded, see docs/reliability.md)
+            # a new tab is a new session: it starts without any other page's keypoints
             fresh_restored = len(fresh_probe.get("keypoints", []))
             browser.close()
         alive = proc.poll() is None
-        # SIGKILL the app: the autosave of the work in progress must still parse
+        # SIGKILL the app: every session's autosave of its work in progress must still parse
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10)
-        from app.web.state import StateStore
+        from app.web.state import ClientState, StateStore
 
-        restored = StateStore(ws).restore(DEFAULT_REFERENCE)
+        store = StateStore(ws)
+        # per session: None when its session file or its autosave of the reference does not parse
+        session_kps: list[int | None] = []
+        for f in sorted((ws / "sessions").glob("*.json")):
+            kps = store.restore(DEFAULT_REFERENCE, f.stem)
+            saved = store.autosave_path(DEFAULT_REFERENCE, f.stem).is_file()
+            ok = store.load_session(f.stem, ClientState(0)) and (kps is not None or not saved)
+            session_kps.append(len(kps or {}) if ok else None)
         lat = [x for s in stats for x in s.latencies_ms]
         text = log_path.read_text(errors="replace")
         server = [(float(m[2]), float(m[3])) for m in _HEAT_RE.finditer(text)]
@@ -284,7 +290,7 @@ def run_load(clients: int, seconds: float, workdir: Path, click_timeout: float =
             "fresh_page_ok": fresh_ok,
             "server_tracebacks": text.count("Traceback"),
             "fresh_page_restored_keypoints": fresh_restored,
-            "autosave_after_sigkill": None if restored is None else len(restored),
+            "autosave_after_sigkill": session_kps,
         }
     finally:
         stop.set()
@@ -332,7 +338,11 @@ def test_concurrent_clients_get_their_own_heatmaps_fast(tmp_path: Path) -> None:
     # the server stayed responsive: GETs during the run answered, none slow
     assert r["http_requests"] >= 1 and not r["http_errors"], r
     assert r["http_ms"]["max"] < 5_000, r
-    assert r["autosave_after_sigkill"] is not None and r["autosave_after_sigkill"] >= 1, r
+    # one session per page (the fresh page too), each autosave parses and holds that page's own clicks
+    kps = r["autosave_after_sigkill"]
+    assert len(kps) >= r["clients"] and all(n is not None for n in kps), r
+    assert sorted(kps, reverse=True)[: r["clients"]] == sorted(r["per_client_keypoints"], reverse=True), r
+    assert r["fresh_page_restored_keypoints"] == 0, r  # no client sees another's work
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -13,7 +13,8 @@ Key concepts:
   with the reference cloud or the reference image plane (:mod:`app.web.annotate`);
 - the heatmap is the exact fast cosine map of :mod:`gta_core.correspondence`, timed
   server-side and logged;
-- keypoints in progress are autosaved into the workspace and restored on reconnect.
+- keypoints in progress are autosaved into the workspace per session (browser token) and restored
+  when that session reconnects, also after a server restart; a new session never sees another's.
 """
 
 from __future__ import annotations
@@ -515,7 +516,8 @@ class ClientSession:
             self.ref = self.app.catalog.get(key)
             self.state.reference = key
             mine = self.state.work.get(key)
-            restored = mine if mine is not None else self.app.store.restore(key)
+            # this session's own work only: a new session starts empty, never from another tab's autosave
+            restored = mine if mine is not None else self.app.store.restore(key, self.state.token)
             self.state.annotation.keypoints = dict(restored) if restored else {}
             self.state.annotation.history.clear()
             self.state.selected = None

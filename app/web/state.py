@@ -8,8 +8,9 @@ clients (see :mod:`app.web.catalog`); nothing here is shared.
 Keypoints are pixels ``[u, v]`` in the reference image. An :class:`Annotation` keeps
 them in insertion order and records every edit on an undo stack, so ``undo()``
 reverts add, move, rename and delete alike. Work in progress is autosaved by
-:class:`StateStore` into the app's workspace (atomically, via :mod:`gta_core.io`)
-and restored when a client (re)connects on the same reference.
+:class:`StateStore` into the app's workspace (atomically, via :mod:`gta_core.io`), under the
+browser's session token, and restored only when that session reconnects: a new session never
+sees another session's work.
 """
 
 from __future__ import annotations
@@ -182,7 +183,7 @@ def _safe_stem(key: str) -> str:
 
 
 class StateStore:
-    """Per-client states keyed by client id, with autosave into ``workspace/autosave``.
+    """Per-client states keyed by client id, with per-session autosave into ``workspace/autosave/<token>``.
 
     Thread-safe: viser runs callbacks on a thread pool.
     """
@@ -207,14 +208,21 @@ class StateStore:
         with self._lock:
             return list(self._states)
 
-    def autosave_path(self, reference: str) -> Path:
-        return self.autosave_dir / f"{_safe_stem(reference)}.json"
+    def autosave_path(self, reference: str, token: str = "") -> Path:
+        """Where a session's keypoints in progress on ``reference`` are autosaved.
+
+        ``workspace/autosave/<token>/<reference>.json``: one file per session and reference, so two tabs
+        on one reference never share or overwrite each other's work. Without a valid token the path has
+        no session folder; :meth:`autosave` never writes there.
+        """
+        stem = f"{_safe_stem(reference)}.json"
+        return self.autosave_dir / token / stem if self.valid_token(token) else self.autosave_dir / stem
 
     def autosave(self, state: ClientState) -> Path | None:
-        """Write the client's keypoints in progress for its reference (atomic)."""
-        if not state.reference:
+        """Write the session's keypoints in progress on its reference (atomic); None without token or reference."""
+        if not state.reference or not self.valid_token(state.token):
             return None
-        path = self.autosave_path(state.reference)
+        path = self.autosave_path(state.reference, state.token)
         return write_json(path, state.annotation.to_json({"reference": state.reference}))
 
     # Sessions: a browser's token (localStorage) -> its frames, settings and keypoints in progress.
@@ -284,9 +292,15 @@ class StateStore:
                 state.heatmap.estimator = hs["estimator"]
         return True
 
-    def restore(self, reference: str) -> dict[str, np.ndarray] | None:
-        """Keypoints autosaved for ``reference``, or None (a corrupt autosave is ignored)."""
-        path = self.autosave_path(reference)
+    def restore(self, reference: str, token: str) -> dict[str, np.ndarray] | None:
+        """Keypoints the session ``token`` autosaved on ``reference``, or None.
+
+        None when the token is not valid, the session never autosaved this reference, or the file is
+        corrupt: another session's work is never returned.
+        """
+        if not self.valid_token(token):
+            return None
+        path = self.autosave_path(reference, token)
         if not path.is_file():
             return None
         try:

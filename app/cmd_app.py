@@ -16,6 +16,7 @@ import os
 import sys
 from pathlib import Path
 
+from app.cli import warn_auto_fallback
 from gta_core.errors import GTAError
 
 BACKBONES = ("auto", "geometry", "dinov2", "sd", "sd-dino")
@@ -54,12 +55,8 @@ def run(args: argparse.Namespace) -> int:
         from gta_core.features.registry import resolve_auto
 
         name, reason = resolve_auto()
-        if name == "geometry":
-            sys.stderr.write(
-                f"WARNING: --backbone auto fell back to the weights-free 'geometry' backbone ({reason}); "
-                "see `gta weights status`\n"
-            )
-        else:
+        warn_auto_fallback("auto", name, reason)
+        if name != "geometry":
             sys.stderr.write(f"backbone: {name} ({reason})\n")
     cfg = AppConfig(
         host=args.host,

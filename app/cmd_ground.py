@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from app.cli import warn_auto_fallback
 from gta_core.correspondence import ESTIMATORS
 from gta_core.errors import GTAError
 from gta_core.features.registry import NAMES
@@ -79,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         window=args.window,
         combine=args.combine,
     )
-    _warn_fallback(args.backbone, result.backbone, result.backbone_reason)
+    warn_auto_fallback(args.backbone, result.backbone, result.backbone_reason)
     doc: dict[str, Any] = {
         "keypoints": {n: _kp_json(result.matches[n]) for n in result.keypoints},
         "backbone": result.backbone,
@@ -107,14 +108,6 @@ def _kp_json(m: Any) -> dict[str, Any]:
         "low_confidence": bool(m.low_confidence),
         "spread": round(float(m.spread), 6),
     }
-
-
-def _warn_fallback(asked: str, used: str, reason: str) -> None:
-    if asked == "auto" and used == "geometry":
-        sys.stderr.write(
-            f"WARNING: --backbone auto fell back to the weights-free 'geometry' backbone ({reason}); "
-            "results are not SD-DINO quality\n"
-        )
 
 
 def _print_table(kps: dict[str, dict[str, Any]], backbone: str, estimator: str) -> None:
@@ -147,7 +140,7 @@ def _run_task(args: argparse.Namespace) -> int:
         temperature=args.temperature,
         window=args.window,
     )
-    _warn_fallback(args.backbone, grounded.backbone, grounded.backbone_reason)
+    warn_auto_fallback(args.backbone, grounded.backbone, grounded.backbone_reason)
     full = grounded.to_json()
     keypoints: dict[str, Any] = {}
     axes: dict[str, Any] = {}

@@ -20,6 +20,7 @@ from gta_core.correspondence import (
 from gta_core.errors import BackboneError, GroundingError, KeypointsError
 from gta_core.features.base import FeatureMap
 from gta_core.scene import Camera, Frame
+from tests.fakes import ColourBackbone
 
 # --------------------------------------------------------------------------- helpers
 
@@ -285,20 +286,6 @@ def test_match_input_errors():
 # --------------------------------------------------------------------------- transfer
 
 
-class _IdentityBackbone:
-    """Protocol-only backbone (no BaseBackbone): the image's colour at full resolution."""
-
-    name = "identity"
-    config: dict = {}
-
-    def extract(self, frame: Frame) -> FeatureMap:
-        g = frame.color.astype(np.float32).transpose(2, 0, 1) / 255.0 + 0.01
-        return FeatureMap.covering(g, (frame.height, frame.width), self.name)
-
-    def extract_pair(self, reference: Frame, target: Frame) -> tuple[FeatureMap, FeatureMap]:
-        return self.extract(reference), self.extract(target)
-
-
 def test_transfer_keypoints_with_a_backbone_instance():
     from gta_core.correspondence import transfer, transfer_keypoints
 
@@ -312,14 +299,14 @@ def test_transfer_keypoints_with_a_backbone_instance():
     depth = np.full((h, w), 0.5, np.float32)
     depth[21, 31] = 0.0  # a hole at the blob centre
     tgt = Frame(tgt_img, cam, depth, name="tgt")
-    out = transfer_keypoints(ref, {"k": np.array([6.0, 6.0])}, tgt, backbone=_IdentityBackbone(), estimator="argmax")
+    out = transfer_keypoints(ref, {"k": np.array([6.0, 6.0])}, tgt, backbone=ColourBackbone(), estimator="argmax")
     k = out["k"]
     assert 30 <= k.pixel[0] <= 32 and 20 <= k.pixel[1] <= 22 and (k.pixel != (31, 21)).any()
     assert k.score > 0.99 and not k.low_confidence
     np.testing.assert_allclose(k.point, tgt.lift(k.pixel)[0])
-    res = transfer([ref, ref], [{"k": np.array([6.0, 6.0])}] * 2, tgt, backbone=_IdentityBackbone())
-    assert res.backbone == "identity" and res.backbone_reason == "given" and res.estimator == "soft-argmax"
+    res = transfer([ref, ref], [{"k": np.array([6.0, 6.0])}] * 2, tgt, backbone=ColourBackbone())
+    assert res.backbone == "colour" and res.backbone_reason == "given" and res.estimator == "soft-argmax"
     with pytest.raises(KeypointsError, match="outside"):
-        transfer_keypoints(ref, {"k": np.array([60.0, 6.0])}, tgt, backbone=_IdentityBackbone())
+        transfer_keypoints(ref, {"k": np.array([60.0, 6.0])}, tgt, backbone=ColourBackbone())
     with pytest.raises(GroundingError, match="needs depth"):
-        transfer_keypoints(ref, {"k": np.array([6.0, 6.0])}, ref, backbone=_IdentityBackbone())
+        transfer_keypoints(ref, {"k": np.array([6.0, 6.0])}, ref, backbone=ColourBackbone())

@@ -23,9 +23,10 @@ import pytest
 import gta_core.features.registry as registry
 from app.cli import main
 from gta_core.errors import BackboneError, GTAError, NoSolutionFound, RobotError, UnreachableTargetError
-from gta_core.features.base import BaseBackbone, FeatureMap
+from gta_core.features.base import FeatureMap
 from gta_core.scene import Frame
 from tests.conftest import ROOT
+from tests.fakes import ColourBackbone
 from tests.test_app_util import make_frame_dir
 
 W, H = 160, 120
@@ -51,16 +52,6 @@ def run_cli(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str]:
     capsys.readouterr()
     rc = main([str(a) for a in args])
     return rc, capsys.readouterr().err
-
-
-class ColourBackbone(BaseBackbone):
-    """Fast protocol backbone: the pixel colour on the full-resolution grid (exact self-matches)."""
-
-    name = "colour"
-
-    def extract(self, frame: Frame) -> FeatureMap:
-        g = frame.color.astype(np.float32).transpose(2, 0, 1) / 255.0 + 0.01
-        return FeatureMap.covering(np.ascontiguousarray(g), (frame.height, frame.width), self.name)
 
 
 class NaNBackbone(ColourBackbone):

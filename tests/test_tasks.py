@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from gta_core.errors import SchemaError
-from gta_core.features.base import FeatureMap
 from gta_core.scene import Camera, Frame, save_frame, save_keypoints
 from gta_core.skills.controllers import AxisAlign, ForceAlign, PosAlign, PosWaypoint
 from gta_core.skills.grounded import GroundedTask
 from gta_core.skills.tasks import ground_task, load_task, parse_task
+from tests.fakes import ColourBackbone
 
 H, W, F, Z = 120, 160, 150.0, 0.6
 CAM_T = np.array([[1, 0, 0, 0.4], [0, -1, 0, 0.0], [0, 0, -1, Z], [0, 0, 0, 1.0]])  # looking straight down
@@ -24,20 +24,6 @@ KPS = {
     "pan": {"center": (0.42, -0.10), "handle": (0.28, -0.10), "rim": (0.34, -0.10)},
 }
 COLORS = [(255, 0, 0), (0, 255, 0), (0, 0, 255), (255, 255, 0), (255, 0, 255), (0, 255, 255)]
-
-
-class ColourBackbone:
-    """Protocol-only backbone: the pixel colour (exact matches on the same frame)."""
-
-    name = "colour"
-    config: dict = {}
-
-    def extract(self, frame: Frame) -> FeatureMap:
-        g = frame.color.astype(np.float32).transpose(2, 0, 1) / 255.0 + 0.01
-        return FeatureMap.covering(g, (frame.height, frame.width), self.name)
-
-    def extract_pair(self, reference: Frame, target: Frame) -> tuple[FeatureMap, FeatureMap]:
-        return self.extract(reference), self.extract(target)
 
 
 def _pixel(x: float, y: float, z: float = 0.01) -> tuple[float, float]:

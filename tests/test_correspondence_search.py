@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 
 from gta_core import correspondence as corr
-from gta_core.correspondence import MASKED_VALUE, SearchSpace, clear_cache, cosine_heatmap, match, prepare_search
+from gta_core.correspondence import (
+    MASKED_VALUE,
+    SearchSpace,
+    clear_cache,
+    cosine_heatmap,
+    heatmap,
+    match,
+    prepare_search,
+)
 from gta_core.errors import BackboneError, GroundingError
 from gta_core.features.base import FeatureMap
 from gta_core.scene import Camera, Frame
@@ -90,8 +98,8 @@ def test_match_heatmaps_are_masked_and_repeat_calls_agree():
 
 
 def test_blocked_preparation_equals_float64_naive(monkeypatch):
-    monkeypatch.setattr(corr, "_PREP_BLOCK_BYTES", 8 * 5 * 6)  # one channel per block
-    monkeypatch.setattr(corr, "_PREP_ROWS", 7)  # row blocks that do not divide the image height
+    monkeypatch.setattr(heatmap, "_PREP_BLOCK_BYTES", 8 * 5 * 6)  # one channel per block
+    monkeypatch.setattr(heatmap, "_PREP_ROWS", 7)  # row blocks that do not divide the image height
     fm = _fm(9, 5, 6, 23, 31, seed=2)
     desc = np.random.default_rng(3).normal(size=(2, 9)).astype(np.float32)
     clear_cache()

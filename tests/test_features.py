@@ -23,8 +23,9 @@ from gta_core.errors import BackboneError, WeightsNotFoundError  # noqa: E402
 from gta_core.features import get_backbone  # noqa: E402
 from gta_core.features.base import BaseBackbone, FeatureMap  # noqa: E402
 from gta_core.features.dinov2 import PATCH, DINOv2Backbone, fit_size  # noqa: E402
+from gta_core.features.fusion import co_pca, fit_pca  # noqa: E402
 from gta_core.features.sd import SDBackbone, decoder_layers  # noqa: E402
-from gta_core.features.sd_dino import SDDINOBackbone, co_pca, fit_pca  # noqa: E402
+from gta_core.features.sd_dino import SDDINOBackbone  # noqa: E402
 from gta_core.scene import Camera, Frame  # noqa: E402
 
 TINY_HIDDEN = 32

@@ -184,9 +184,6 @@ class FeatureCache:
         while len(self._lru) > self.memory_items:
             self._lru.popitem(last=False)
 
-    def clear_memory(self) -> None:
-        self._lru.clear()
-
     # -------------------------------------------------------------- extraction
 
     def _bar(self, backbone: Backbone, total: int, desc: str) -> Any:
@@ -254,13 +251,6 @@ def default_cache() -> FeatureCache:
 def extract_cached(backbone: Backbone, frame: Frame, cache: FeatureCache | None = None) -> FeatureMap:
     """``backbone.extract(frame)`` through ``cache`` (default: :func:`default_cache`)."""
     return (cache or default_cache()).extract(backbone, frame)
-
-
-def extract_pair_cached(
-    backbone: Backbone, reference: Frame, target: Frame, cache: FeatureCache | None = None
-) -> tuple[FeatureMap, FeatureMap]:
-    """``backbone.extract_pair(reference, target)`` through ``cache`` (default: :func:`default_cache`)."""
-    return (cache or default_cache()).extract_pair(backbone, reference, target)
 
 
 class CachedBackbone:

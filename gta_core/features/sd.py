@@ -43,7 +43,6 @@ finest layer's grid, concatenated and L2-normalised (``fusion="raw"``: raw chann
 from __future__ import annotations
 
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -53,6 +52,7 @@ from gta_core.features import device as _device
 from gta_core.features import weights as _weights
 from gta_core.features.base import BaseBackbone, FeatureMap
 from gta_core.features.dinov2 import fit_size, image_tensor
+from gta_core.features.fusion import fuse
 from gta_core.scene import Frame
 
 DEFAULT_SIZE = {"cuda": 960, "cpu": 512}
@@ -285,61 +285,9 @@ class SDBackbone(BaseBackbone):
 
     def extract(self, frame: Frame) -> FeatureMap:
         """SD-only features of one frame (PCA fitted on this frame alone; see :meth:`extract_pair`)."""
-        from gta_core.features.sd_dino import fuse
-
         return fuse([self.extract_layers(frame)], None, self.config, self.name)[0]
 
     def extract_pair(self, reference: Frame, target: Frame) -> tuple[FeatureMap, FeatureMap]:
         """SD-only features of a pair: each layer co-PCA'd on both frames, upsampled, concatenated, normalised."""
-        from gta_core.features.sd_dino import fuse
-
         a, b = fuse([self.extract_layers(reference), self.extract_layers(target)], None, self.config, self.name)
         return a, b
-
-
-def random_components(config: str = "v1-5", device: str = "cpu", dtype: Any = None) -> _weights.SDComponents:
-    """SD v1-5-sized UNet, VAE and CLIP text encoder with random weights (benchmarks; no weights needed).
-
-    The tokenizer is a two-token stand-in (only the empty prompt is tokenised), the scheduler the v1-5 DDPM schedule.
-    """
-    from diffusers import AutoencoderKL, DDPMScheduler, UNet2DConditionModel
-    from transformers import CLIPTextConfig, CLIPTextModel, CLIPTokenizer
-
-    if config != "v1-5":
-        raise BackboneError(f"unknown SD config '{config}': only 'v1-5'")
-    unet = UNet2DConditionModel(
-        sample_size=64,
-        block_out_channels=(320, 640, 1280, 1280),
-        layers_per_block=2,
-        down_block_types=("CrossAttnDownBlock2D",) * 3 + ("DownBlock2D",),
-        up_block_types=("UpBlock2D",) + ("CrossAttnUpBlock2D",) * 3,
-        cross_attention_dim=768,
-        attention_head_dim=8,
-    )
-    vae = AutoencoderKL(
-        block_out_channels=(128, 256, 512, 512),
-        down_block_types=("DownEncoderBlock2D",) * 4,
-        up_block_types=("UpDecoderBlock2D",) * 4,
-        layers_per_block=2,
-        latent_channels=4,
-        sample_size=512,
-    )
-    text = CLIPTextModel(
-        CLIPTextConfig(
-            vocab_size=49408,
-            hidden_size=768,
-            intermediate_size=3072,
-            num_attention_heads=12,
-            num_hidden_layers=12,
-            max_position_embeddings=77,
-            bos_token_id=0,
-            eos_token_id=1,
-            pad_token_id=1,
-        )
-    )
-    tok = CLIPTokenizer(vocab={"<|startoftext|>": 0, "<|endoftext|>": 1}, merges=[], model_max_length=77)
-    sched = DDPMScheduler(num_train_timesteps=1000, beta_schedule="scaled_linear", beta_start=0.00085, beta_end=0.012)
-    parts = [
-        (m.to(device=device) if dtype is None else m.to(device=device, dtype=dtype)).eval() for m in (unet, vae, text)
-    ]
-    return _weights.SDComponents(parts[0], parts[1], parts[2], tok, sched, Path("random-v1-5"))

@@ -25,15 +25,6 @@ COMMANDS: dict[str, str] = {
 }
 
 
-def warn_auto_fallback(asked: str, used: str, reason: str) -> None:
-    """Say loudly on stderr when ``--backbone auto`` fell back to the weights-free geometry backbone."""
-    if asked == "auto" and used == "geometry":
-        sys.stderr.write(
-            f"WARNING: --backbone auto fell back to the weights-free 'geometry' backbone ({reason}); "
-            "results are not SD-DINO quality; see `gta weights status`\n"
-        )
-
-
 class _Parser(argparse.ArgumentParser):
     """argparse that reports usage errors in the project's one-line form."""
 

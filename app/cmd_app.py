@@ -16,7 +16,7 @@ import os
 import sys
 from pathlib import Path
 
-from app.cli import warn_auto_fallback
+from app.cli_args import warn_auto_fallback
 from gta_core.errors import GTAError
 
 BACKBONES = ("auto", "geometry", "dinov2", "sd", "sd-dino")

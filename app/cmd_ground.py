@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from app.cli import warn_auto_fallback
+from app.cli_args import parse_targets, warn_auto_fallback
 from gta_core.correspondence import ESTIMATORS
 from gta_core.errors import GTAError
 from gta_core.features.registry import NAMES
@@ -121,11 +121,7 @@ def _print_table(kps: dict[str, dict[str, Any]], backbone: str, estimator: str) 
 
 
 def _run_task(args: argparse.Namespace) -> int:
-    try:
-        from gta_core.skills.tasks import ground_task, load_task
-    except ImportError:
-        raise _fail("--task is not available yet (gta_core.skills.tasks is missing)") from None
-    from app.cmd_preview import parse_targets
+    from gta_core.skills.tasks import ground_task, load_task
 
     if args.reference or args.keypoints:
         raise _fail("--task brings its own references; drop --reference/--keypoints")

@@ -22,7 +22,8 @@ import sys
 import time
 from pathlib import Path
 
-from gta_core.errors import GTAError, SchemaError
+from app.cli_args import parse_targets
+from gta_core.errors import GTAError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -54,31 +55,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="seconds a force step keeps holding once its force is reached (default 0.5; the hold is measured)",
     )
     p.add_argument("--out", required=True, help="output folder")
-
-
-def parse_targets(values: list[str], object_names: list[str], where: str) -> dict[str, str]:
-    """``{object: dir}`` from ``OBJECT=DIR`` items or bare DIRs in object order (not both for one object)."""
-    out: dict[str, str] = {}
-    bare = [v for v in values if "=" not in v]
-    named = [v for v in values if "=" in v]
-    if len(bare) > len(object_names):
-        raise SchemaError(
-            f"--target: {len(bare)} bare target folders but {where} has {len(object_names)} objects "
-            f"({', '.join(object_names)}); use OBJECT=DIR"
-        )
-    for name, d in zip(object_names, bare, strict=False):
-        out[name] = d
-    for v in named:
-        name, d = v.split("=", 1)
-        if name not in object_names:
-            raise SchemaError(f"--target {v}: unknown object '{name}'; {where} has {', '.join(object_names)}")
-        if name in out:
-            raise SchemaError(f"--target: object '{name}' given twice")
-        out[name] = d
-    for name, d in out.items():
-        if not Path(d).is_dir():
-            raise SchemaError(f"--target {name}={d}: not a folder")
-    return out
 
 
 def run(args: argparse.Namespace) -> int:

@@ -9,7 +9,7 @@ import pytest
 from conftest import SAMPLE_DATA
 
 from app.cli import main
-from app.cmd_preview import parse_targets
+from app.cli_args import parse_targets
 from gta_core.errors import SchemaError
 from gta_core.grounding import GroundedAxis, GroundedKeypoint
 from gta_core.robot.rollout import rollout_task

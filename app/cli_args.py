@@ -1,0 +1,46 @@
+"""Argument handling shared by several ``gta`` commands, in one place.
+
+- :func:`parse_targets`: ``--target OBJECT=DIR`` / bare ``DIR`` lists of ``gta preview`` and ``gta ground --task``.
+- :func:`warn_auto_fallback`: the loud ``--backbone auto`` fallback warning of ``gta ground`` and ``gta app``.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from gta_core.errors import SchemaError
+
+
+def parse_targets(values: list[str], object_names: list[str], where: str) -> dict[str, str]:
+    """``{object: dir}`` from ``OBJECT=DIR`` items or bare DIRs in object order (not both for one object)."""
+    out: dict[str, str] = {}
+    bare = [v for v in values if "=" not in v]
+    named = [v for v in values if "=" in v]
+    if len(bare) > len(object_names):
+        raise SchemaError(
+            f"--target: {len(bare)} bare target folders but {where} has {len(object_names)} objects "
+            f"({', '.join(object_names)}); use OBJECT=DIR"
+        )
+    for name, d in zip(object_names, bare, strict=False):
+        out[name] = d
+    for v in named:
+        name, d = v.split("=", 1)
+        if name not in object_names:
+            raise SchemaError(f"--target {v}: unknown object '{name}'; {where} has {', '.join(object_names)}")
+        if name in out:
+            raise SchemaError(f"--target: object '{name}' given twice")
+        out[name] = d
+    for name, d in out.items():
+        if not Path(d).is_dir():
+            raise SchemaError(f"--target {name}={d}: not a folder")
+    return out
+
+
+def warn_auto_fallback(asked: str, used: str, reason: str) -> None:
+    """Say loudly on stderr when ``--backbone auto`` fell back to the weights-free geometry backbone."""
+    if asked == "auto" and used == "geometry":
+        sys.stderr.write(
+            f"WARNING: --backbone auto fell back to the weights-free 'geometry' backbone ({reason}); "
+            "results are not SD-DINO quality; see `gta weights status`\n"
+        )

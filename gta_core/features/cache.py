@@ -9,7 +9,7 @@ keys in order. Cached files live in ``$GTA_CACHE_DIR`` (else ``~/.cache/gta/feat
 Typical use::
 
     cache = FeatureCache()
-    fm = cache.extract(backbone, frame)                     # or extract_cached(backbone, frame)
+    fm = cache.extract(backbone, frame)
     ref_fm, tgt_fm = cache.extract_pair(backbone, ref, tgt)
 """
 
@@ -246,11 +246,6 @@ def default_cache() -> FeatureCache:
     if _DEFAULT is None or _DEFAULT.directory != default_cache_dir():
         _DEFAULT = FeatureCache()
     return _DEFAULT
-
-
-def extract_cached(backbone: Backbone, frame: Frame, cache: FeatureCache | None = None) -> FeatureMap:
-    """``backbone.extract(frame)`` through ``cache`` (default: :func:`default_cache`)."""
-    return (cache or default_cache()).extract(backbone, frame)
 
 
 class CachedBackbone:

@@ -32,7 +32,13 @@ axes are stored in ``null_axes`` and removed from a position controller's rows,
 so e.g. a PosWaypoint under a ForceAlign never fights the force direction.
 """
 
-from gta_core.skills.controllers.axes import (
+from gta_core.skills.controllers.axis_align import AxisAlign
+from gta_core.skills.controllers.base import TaskAxisController
+from gta_core.skills.controllers.force_align import ForceAlign
+from gta_core.skills.controllers.pos_align import PosAlign
+from gta_core.skills.controllers.pos_waypoint import PosWaypoint
+from gta_core.skills.controllers.registry import CONTROLLER_TYPES, controller_from_json
+from gta_core.skills.controllers.world import (
     WORLD_AXES,
     angle_between,
     any_perpendicular,
@@ -46,12 +52,6 @@ from gta_core.skills.controllers.axes import (
     skew,
     unit,
 )
-from gta_core.skills.controllers.axis_align import AxisAlign
-from gta_core.skills.controllers.base import TaskAxisController
-from gta_core.skills.controllers.force_align import ForceAlign
-from gta_core.skills.controllers.pos_align import PosAlign
-from gta_core.skills.controllers.pos_waypoint import PosWaypoint
-from gta_core.skills.controllers.registry import CONTROLLER_TYPES, controller_from_json
 
 __all__ = [
     "CONTROLLER_TYPES",

@@ -9,7 +9,8 @@ from typing import Any
 import numpy as np
 
 from gta_core.skills.base import TaskRows, WorldState
-from gta_core.skills.controllers.axes import (
+from gta_core.skills.controllers.base import TaskAxisController, as_number, as_vec3
+from gta_core.skills.controllers.world import (
     angle_between,
     any_perpendicular,
     axis_frame,
@@ -18,7 +19,6 @@ from gta_core.skills.controllers.axes import (
     resolve_axis,
     unit,
 )
-from gta_core.skills.controllers.base import TaskAxisController, as_number, as_vec3
 
 
 class AxisAlign(TaskAxisController):

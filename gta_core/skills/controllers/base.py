@@ -10,7 +10,7 @@ import numpy as np
 
 from gta_core.errors import SchemaError
 from gta_core.skills.base import Controller, WorldState
-from gta_core.skills.controllers.axes import is_moving_name, resolve_axis
+from gta_core.skills.controllers.world import is_moving_name, resolve_axis
 from gta_core.skills.projection import null_space_basis
 
 

@@ -7,11 +7,11 @@ from typing import Any
 import numpy as np
 
 from gta_core.skills.base import TaskRows, WorldState
-from gta_core.skills.controllers.axes import (
+from gta_core.skills.controllers.base import TaskAxisController, as_number
+from gta_core.skills.controllers.world import (
     point_rows,
     resolve_point,
 )
-from gta_core.skills.controllers.base import TaskAxisController, as_number
 
 
 class ForceAlign(TaskAxisController):

@@ -1,4 +1,4 @@
-"""Small vector math and world-state name resolution shared by the controllers.
+"""World-state names (points and axes) and the small vector math the controllers share.
 
 Names are resolved as the package docstring (:mod:`gta_core.skills.controllers`) says.
 """

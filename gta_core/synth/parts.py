@@ -10,12 +10,7 @@ import open3d as o3d
 
 from gta_core.errors import SynthError
 from gta_core.synth.classes import KEYPOINT_NAMES, SynthObject
-from gta_core.synth.mesh import (
-    Material,
-    Part,
-    rigid,
-    rot_y,
-)
+from gta_core.synth.mesh import Material, Part, rigid, rot_y
 
 
 def hsv(h: float, s: float, v: float) -> tuple[float, float, float]:

@@ -9,22 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from gta_core.synth.classes import SynthObject
-from gta_core.synth.mesh import (
-    Material,
-    grid_surface,
-    lathe,
-    tube,
-)
-from gta_core.synth.parts import (
-    STEEL,
-    finish,
-    handle_material,
-    hsv,
-    make_part,
-    pick,
-    uniform,
-    wood,
-)
+from gta_core.synth.mesh import Material, grid_surface, lathe, tube
+from gta_core.synth.parts import STEEL, finish, handle_material, hsv, make_part, pick, uniform, wood
 
 
 def pan(rng: np.random.Generator, seed: int) -> SynthObject:

@@ -11,24 +11,8 @@ from typing import Any
 import numpy as np
 
 from gta_core.synth.classes import SynthObject
-from gta_core.synth.mesh import (
-    Z_TO_X,
-    Material,
-    extrude,
-    lathe,
-    tube,
-)
-from gta_core.synth.parts import (
-    STEEL,
-    finish,
-    handle_material,
-    hsv,
-    make_part,
-    pick,
-    plastic,
-    rest_on_table,
-    uniform,
-)
+from gta_core.synth.mesh import Z_TO_X, Material, extrude, lathe, tube
+from gta_core.synth.parts import STEEL, finish, handle_material, hsv, make_part, pick, plastic, rest_on_table, uniform
 
 
 def spatula(rng: np.random.Generator, seed: int) -> SynthObject:

@@ -8,10 +8,7 @@ import numpy as np
 
 from gta_core.skills.base import TaskRows, WorldState
 from gta_core.skills.controllers.base import TaskAxisController, as_number
-from gta_core.skills.controllers.world import (
-    point_rows,
-    resolve_point,
-)
+from gta_core.skills.controllers.world import point_rows, resolve_point
 
 
 class ForceAlign(TaskAxisController):

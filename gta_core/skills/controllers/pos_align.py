@@ -9,13 +9,7 @@ import numpy as np
 
 from gta_core.skills.base import TaskRows, WorldState
 from gta_core.skills.controllers.base import TaskAxisController, as_number
-from gta_core.skills.controllers.world import (
-    WORLD_AXES,
-    point_rows,
-    resolve_point,
-    saturate,
-    unit,
-)
+from gta_core.skills.controllers.world import WORLD_AXES, point_rows, resolve_point, saturate, unit
 
 
 class PosAlign(TaskAxisController):

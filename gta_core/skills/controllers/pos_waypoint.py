@@ -10,13 +10,7 @@ import numpy as np
 from gta_core.errors import SchemaError
 from gta_core.skills.base import TaskRows, WorldState
 from gta_core.skills.controllers.base import TaskAxisController, as_number, as_vec3
-from gta_core.skills.controllers.world import (
-    axis_frame,
-    point_rows,
-    resolve_axis,
-    resolve_point,
-    saturate,
-)
+from gta_core.skills.controllers.world import axis_frame, point_rows, resolve_axis, resolve_point, saturate
 
 
 class PosWaypoint(TaskAxisController):

@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from app.cli import warn_auto_fallback
+from app.robot_args import add_robot_arguments, load_task_robot
 from gta_core.errors import GTAError
 
 BACKBONES = ("auto", "geometry", "dinov2", "sd", "sd-dino")
@@ -31,11 +32,28 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", type=Path, help="a task YAML (default: sample_data/tasks/scraping.yaml)")
     p.add_argument("--workspace", type=Path, default=Path(".gta_cache/app"), help="where uploads and saves go")
     p.add_argument("--max-points", type=int, default=None, help="points per cloud sent to the browser (<= 100000)")
+    add_robot_arguments(p)
 
 
 def _check_dir(path: Path | None, what: str) -> None:
     if path is not None and not (path / "color.png").is_file():
         raise GTAError(f"{path}: not a frame directory ({what} needs color.png and camera.json inside)")
+
+
+def _load_robot(args: argparse.Namespace) -> None:
+    """Load the robot description once for the server (``--urdf`` or the task's ``robot:`` entry).
+
+    A bad description exits 2 before the server starts. The loaded model becomes the process's default
+    (``gta_core.robot.model.set_default_robot``), so the app's rollouts run on it.
+    """
+    from gta_core.robot.model import set_default_robot
+    from gta_core.skills.tasks import load_task
+
+    try:
+        lifted = load_task(args.task) if args.task is not None else None
+    except GTAError:
+        lifted = None  # the app reports a bad task itself, as a notification
+    set_default_robot(load_task_robot(args, args.task, lifted))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -51,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
     max_points = args.max_points or (int(env_points) if env_points and env_points.isdigit() else 30_000)
     if not (100 <= max_points <= 100_000):
         raise GTAError(f"--max-points {max_points}: must be between 100 and 100000")
+    _load_robot(args)
     if args.backbone == "auto":
         from gta_core.features.registry import resolve_auto
 

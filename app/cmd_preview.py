@@ -5,6 +5,7 @@ Usage::
     gta preview --task sample_data/tasks/scraping.yaml --out out/scraping
     gta preview --task T.yaml --target spatula=DIR --target pan=DIR2 --out OUT
     gta preview --task T.yaml --target DIR1 DIR2 --out OUT     # positional: in the task's object order
+    gta preview --task T.yaml --urdf cell.xacro --package-path ~/ws/src --tcp-link tool0 --out OUT
 
 Writes ``OUT/grounding.json`` (the grounded task), ``OUT/trajectory.json`` (joints,
 gripper, carried-object poses, per-step controller errors and forces) and
@@ -22,6 +23,7 @@ import sys
 import time
 from pathlib import Path
 
+from app.robot_args import add_robot_arguments, load_task_robot
 from gta_core.errors import GTAError, SchemaError
 
 
@@ -54,6 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="seconds a force step keeps holding once its force is reached (default 0.5; the hold is measured)",
     )
     p.add_argument("--out", required=True, help="output folder")
+    add_robot_arguments(p)
 
 
 def parse_targets(values: list[str], object_names: list[str], where: str) -> dict[str, str]:
@@ -104,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
         force_hold=args.force_hold,
     )
     out = Path(args.out)
+    robot = load_task_robot(args, task_path, lifted)
 
     t0 = time.perf_counter()
     grounded = ground_task(lifted, targets, backbone=args.backbone, progress=False)
@@ -115,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"warning: {w}", file=sys.stderr)
 
     t1 = time.perf_counter()
-    traj = rollout_task(grounded, config=cfg)
+    traj = rollout_task(grounded, config=cfg, robot=robot)
     t_roll = time.perf_counter() - t1
     traj.save(out / "trajectory.json")
     plot_trajectory(traj, out / "trajectory.png", title=f"{lifted.name}: {args.mode} / {args.solver}")

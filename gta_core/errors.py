@@ -45,6 +45,10 @@ class RobotError(GTAError):
     """Base class of robot-model and controller errors."""
 
 
+class RobotDescriptionError(RobotError):
+    """A robot description (URDF or xacro) is malformed, or its chain, limits or links do not fit."""
+
+
 class NoSolutionFound(RobotError):
     """A QP in the control cascade has no solution (infeasible)."""
 

@@ -250,7 +250,7 @@ def parse_task(data: Any, path: str | Path) -> LiftedTask:
     path = Path(path)
     cx = _Ctx(str(path))
     doc = cx.mapping(data, "", "a mapping with name, objects, axes, steps")
-    cx.keys(doc, "", ("name", "objects", "steps"), ("description", "axes"))
+    cx.keys(doc, "", ("name", "objects", "steps"), ("description", "axes", "robot"))  # robot: see robot/source.py
     name = cx.string(doc["name"], "name")
     description = doc.get("description") or ""
     if not isinstance(description, str):

@@ -353,38 +353,59 @@ def scraping_align_levels(robot: Any, q: np.ndarray) -> list[Any]:
     return task_levels([(r.A, r.b) for r in rows], robot.jacobian(q))
 
 
+def loaded_description(folder: Path) -> Any:
+    """The bundled GP4 loaded through the ``--urdf`` path: written to ``folder`` with its TCP and tool0 links
+    renamed (``bench_tcp``, ``bench_tool0``) and loaded with ``tcp_link="bench_tcp"`` (same kinematics)."""
+    from gta_core.robot.chain import rename_links
+    from gta_core.robot.description import generate_urdf
+    from gta_core.robot.model import load_robot_spec
+    from gta_core.robot.source import RobotSpec
+
+    path = Path(folder) / "bench_cell.urdf"
+    path.write_text(rename_links(generate_urdf(), {"tcp": "bench_tcp", "tool0": "bench_tool0"}))
+    return load_robot_spec(RobotSpec(urdf=path, tcp_link="bench_tcp"), dof=6)
+
+
 def bench_qp(repeats: int) -> list[Figure]:
-    """One control step of the 3-level strict cascade (plus the posture level) per solver, and weighted mode."""
+    """One control step of the 3-level strict cascade (plus the posture level) per solver, and weighted mode;
+    the DAQP strict step again on the description loaded from a file (:func:`loaded_description`)."""
+    import tempfile
+
     from gta_core.robot.model import load_robot
     from gta_core.robot.qp import QPConfig, installed_solvers, joint_velocity_bounds, posture_level, solve_levels
 
     robot = load_robot()
+    with tempfile.TemporaryDirectory() as d:
+        loaded = loaded_description(Path(d))
     rng = np.random.default_rng(0)
     qs = [robot.random_q(rng, margin=0.3) for _ in range(8)]
-    problems = []
-    for q in qs:
-        lv = scraping_align_levels(robot, q)
-        problems.append((q, lv))
+
+    def prepare(rb: Any, cfg: QPConfig) -> list[Any]:
+        return [
+            (
+                scraping_align_levels(rb, q) + [posture_level(q, rb.q_home, cfg)],
+                *joint_velocity_bounds(q, rb.q_min, rb.q_max, rb.v_max, 0.01, cfg),
+            )
+            for q in qs
+        ]
+
+    def stepper(cfg: QPConfig, prepared: list[Any]) -> Callable[[], None]:
+        def step() -> None:
+            for lv, lb, ub in prepared:
+                solve_levels(lv, lb, ub, cfg)
+
+        return step
+
     solvers = installed_solvers()
     fns: dict[str, Callable[[], Any]] = {}
     for s in solvers:
         for mode in ("strict", "weighted"):
             cfg = QPConfig(solver=s, mode=mode)
-
-            prepared = [
-                (
-                    lv + [posture_level(q, robot.q_home, cfg)],
-                    *joint_velocity_bounds(q, robot.q_min, robot.q_max, robot.v_max, 0.01, cfg),
-                )
-                for q, lv in problems
-            ]
-
-            def step(cfg: QPConfig = cfg, prepared: list[Any] = prepared) -> None:
-                for lv, lb, ub in prepared:
-                    solve_levels(lv, lb, ub, cfg)
-
-            fns[f"{s}/{mode}"] = step
-    t = {k: v / len(problems) for k, v in interleaved(fns, repeats).items()}
+            fns[f"{s}/{mode}"] = stepper(cfg, prepare(robot, cfg))
+    if "daqp" in solvers:
+        cfg = QPConfig(solver="daqp", mode="strict")
+        fns["loaded"] = stepper(cfg, prepare(loaded, cfg))
+    t = {k: v / len(qs) for k, v in interleaved(fns, repeats).items()}
     base = t.get("daqp/strict")
     out = []
     note = (
@@ -396,12 +417,24 @@ def bench_qp(repeats: int) -> list[Figure]:
     if base is not None:
         out.append(Figure("qp_strict_step_ms", base, "ms", "goal 0.2 ms (DAQP)", note))
     for k, v in t.items():
-        s, mode = k.split("/")
-        if k == "daqp/strict":
+        if k in ("daqp/strict", "loaded"):
             continue
+        s, mode = k.split("/")
         name = f"qp_{mode}_step_ms_{s}" if s != "daqp" else f"qp_{mode}_step_ms"
         rel = f"{v / base:.1f}x the DAQP strict step" if base else ""
         out.append(Figure(name, v, "ms", f"qp_strict_step_ms {base:.3f} ms" if base else "", f"{rel}; {note}"))
+    if base is not None and "loaded" in t:
+        v = t["loaded"]
+        out.append(
+            Figure(
+                "qp_strict_step_ms_loaded",
+                v,
+                "ms",
+                f"qp_strict_step_ms {base:.3f} ms",
+                f"{v / base:.2f}x the bundled description's step; the same GP4 loaded through --urdf "
+                f"(links renamed, --tcp-link bench_tcp); {note}",
+            )
+        )
     return out
 
 

@@ -31,6 +31,7 @@ def test_bench_quick_schema_and_exactness(tmp_path, capsys):
         "heatmap_batch8_speedup",
         "qp_strict_step_ms",
         "qp_weighted_step_ms",
+        "qp_strict_step_ms_loaded",
     ):
         assert name in by, name
         assert by[name]["value"] is not None and math.isfinite(by[name]["value"]) and by[name]["value"] > 0

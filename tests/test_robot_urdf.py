@@ -237,3 +237,24 @@ def test_preview_cli_bad_robot_is_one_error_line(tmp_path, capsys, extra, match)
     rc = main(["preview", "--task", str(TASK), "--backbone", "geometry", *extra, "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and err[0].startswith("error:") and match in err[0]
+
+
+def test_app_loads_the_robot_once_and_rollouts_use_it(tmp_path, capsys):
+    from app import cmd_app
+    from app.cli import build_parser
+    from gta_core.robot.model import set_default_robot
+
+    urdf, ws = renamed_cell(tmp_path)
+    args = build_parser().parse_args(["app", "--urdf", str(urdf), "--package-path", str(ws), "--tcp-link", "my_tcp"])
+    try:
+        cmd_app._load_robot(args)
+        robot = load_robot()
+        assert robot.tcp_frame == "my_tcp" and robot.urdf_path == urdf.resolve()
+        assert load_robot() is robot
+    finally:
+        set_default_robot(None)
+    assert load_robot().tcp_frame == "tcp"
+    # a bad description stops `gta app` before any server starts
+    assert main(["app", "--urdf", str(urdf), "--tcp-link", "no_such_link"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: --tcp-link 'no_such_link'")

@@ -258,3 +258,17 @@ def test_app_loads_the_robot_once_and_rollouts_use_it(tmp_path, capsys):
     assert main(["app", "--urdf", str(urdf), "--tcp-link", "no_such_link"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: --tcp-link 'no_such_link'")
+
+
+def test_cli_prints_one_warning_line_per_missing_mesh(tmp_path, capsys):
+    from app.cli import build_parser
+    from app.robot_args import load_task_robot
+    from gta_core.skills.tasks import load_task
+
+    urdf, _ = renamed_cell(tmp_path)
+    args = build_parser().parse_args(["preview", "--task", str(TASK), "--out", "o", "--urdf", str(urdf),
+                                      "--tcp-link", "my_tcp"])  # fmt: skip
+    robot = load_task_robot(args, TASK, load_task(TASK))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and all(e.startswith("WARNING: my_cell.urdf: link 'link_") for e in err)
+    assert robot.nq == 6

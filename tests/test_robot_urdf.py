@@ -272,3 +272,18 @@ def test_cli_prints_one_warning_line_per_missing_mesh(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 3 and all(e.startswith("WARNING: my_cell.urdf: link 'link_") for e in err)
     assert robot.nq == 6
+
+
+def test_joints_off_the_arm_are_locked_at_their_default(tmp_path):
+    extra = (
+        '<link name="box"/><joint name="free" type="floating"><parent link="world"/><child link="box"/></joint>'
+        '<link name="flag"/><joint name="spinner" type="revolute"><parent link="table"/><child link="flag"/>'
+        '<axis xyz="0 0 1"/><limit lower="-1" upper="-0.5" velocity="1" effort="1"/></joint>'
+        '<link name="flag_tip"/><joint name="tip" type="fixed"><parent link="flag"/><child link="flag_tip"/>'
+        '<origin xyz="1 0 0"/></joint></robot>'
+    )
+    robot = _load(_write(tmp_path, generate_urdf().replace("</robot>", extra)))
+    assert robot.joint_names == ARM_JOINT_NAMES and robot.locked["spinner"] == -0.5
+    tip = robot.frame_pose(robot.q_home, "flag_tip")[:3, 3]
+    np.testing.assert_allclose(tip, [np.cos(-0.5), np.sin(-0.5), 0.0], atol=1e-12)
+    assert robot.full_configuration(robot.q_home)["spinner"] == -0.5

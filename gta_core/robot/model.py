@@ -220,13 +220,13 @@ def build_robot(desc: Description, spec: RobotSpec) -> RobotModel:
         raise RobotDescriptionError(f"{desc.path}: malformed URDF, Pinocchio could not build it: {msg}") from e
     q_lock = pin.neutral(full)
     lock = []
-    for jn, v in chain.locked.items():
-        if not full.existJointName(jn):
+    for jid in range(1, full.njoints):  # every joint off the arm (floating or planar ones too) is locked
+        jn = full.names[jid]
+        if jn in chain.arm:
             continue
-        jid = full.getJointId(jn)
         lock.append(jid)
-        if full.joints[jid].nq == 1:
-            q_lock[full.joints[jid].idx_q] = v
+        if jn in chain.locked and full.joints[jid].nq == 1:
+            q_lock[full.joints[jid].idx_q] = chain.locked[jn]
     model = pin.buildReducedModel(full, lock, q_lock) if lock else full
     names = tuple(model.names[i] for i in range(1, model.njoints))
     if names != chain.arm or model.nq != len(chain.arm):

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,6 +32,7 @@ from gta_core.robot.description import FINGER_STROKE, default_urdf_path
 from gta_core.robot.source import Description, RobotSpec, read_description
 
 DEG = math.pi / 180.0
+_DISPLAY_LOCK = threading.Lock()
 # A "ready" posture: TCP pointing straight down, 0.38 m in front of the base and 0.25 m above the table.
 Q_HOME = np.array([0.0, 23.5, 2.6, 0.0, -69.1, 0.0]) * DEG
 
@@ -143,18 +145,20 @@ class RobotModel:
     def display_urdf(self) -> Any:
         """The description as a ``yourdfpy.URDF`` with its meshes loaded, built once per model (for viser).
 
-        Meshes that could not be found are skipped (they are in :attr:`warnings`).
+        Meshes that could not be found are skipped (they are in :attr:`warnings`). Thread-safe: the app's
+        clients share one.
         """
-        if self._display is None:
-            import io
+        with _DISPLAY_LOCK:
+            if self._display is None:
+                import io
 
-            import yourdfpy
+                import yourdfpy
 
-            self._display = yourdfpy.URDF.load(
-                io.StringIO(self.xml), build_collision_scene_graph=False, load_collision_meshes=False,
-                filename_handler=lambda fname: fname,
-            )  # fmt: skip
-        return self._display
+                self._display = yourdfpy.URDF.load(
+                    io.StringIO(self.xml), build_collision_scene_graph=False, load_collision_meshes=False,
+                    filename_handler=lambda fname: fname,
+                )  # fmt: skip
+            return self._display
 
 
 def load_robot(urdf_path: str | Path | None = None) -> RobotModel:

@@ -356,13 +356,14 @@ def scraping_align_levels(robot: Any, q: np.ndarray) -> list[Any]:
 def loaded_description(folder: Path) -> Any:
     """The bundled GP4 loaded through the ``--urdf`` path: written to ``folder`` with its TCP and tool0 links
     renamed (``bench_tcp``, ``bench_tool0``) and loaded with ``tcp_link="bench_tcp"`` (same kinematics)."""
+    from gta_core.io import atomic_write_text
     from gta_core.robot.chain import rename_links
     from gta_core.robot.description import generate_urdf
     from gta_core.robot.model import load_robot_spec
     from gta_core.robot.source import RobotSpec
 
     path = Path(folder) / "bench_cell.urdf"
-    path.write_text(rename_links(generate_urdf(), {"tcp": "bench_tcp", "tool0": "bench_tool0"}))
+    atomic_write_text(path, rename_links(generate_urdf(), {"tcp": "bench_tcp", "tool0": "bench_tool0"}))
     return load_robot_spec(RobotSpec(urdf=path, tcp_link="bench_tcp"), dof=6)
 
 

@@ -22,6 +22,8 @@ COMMANDS: dict[str, str] = {
     "eval": "Rerun the paper's evaluation protocol on a synthetic dataset.",
     "bench": "Measure performance figures as ratios against the naive way.",
     "weights": "Show where model weights are looked for, or download them.",
+    "import": "Turn one frame of a ROS 1 / ROS 2 bag or a RealSense recording into a frame directory.",
+    "capture": "Capture one RGB-D frame from a connected RealSense camera.",
 }
 
 

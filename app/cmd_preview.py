@@ -5,6 +5,7 @@ Usage::
     gta preview --task sample_data/tasks/scraping.yaml --out out/scraping
     gta preview --task T.yaml --target spatula=DIR --target pan=DIR2 --out OUT
     gta preview --task T.yaml --target DIR1 DIR2 --out OUT     # positional: in the task's object order
+    gta preview --task T.yaml --out OUT --export OUT/traj.bag  # also .csv, or a ROS 2 bag folder (no suffix)
 
 Writes ``OUT/grounding.json`` (the grounded task), ``OUT/trajectory.json`` (joints,
 gripper, carried-object poses, per-step controller errors and forces) and
@@ -52,6 +53,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=float,
         default=0.5,
         help="seconds a force step keeps holding once its force is reached (default 0.5; the hold is measured)",
+    )
+    p.add_argument(
+        "--export",
+        metavar="FILE",
+        help="also write the rollout for the robot side: FILE.csv, FILE.bag (ROS 1) or FILE (a ROS 2 bag folder)",
     )
     p.add_argument("--out", required=True, help="output folder")
 
@@ -104,6 +110,10 @@ def run(args: argparse.Namespace) -> int:
         force_hold=args.force_hold,
     )
     out = Path(args.out)
+    if args.export:
+        from gta_core.robot.export import export_kind
+
+        export_kind(args.export)  # a bad name fails before the grounding runs
 
     t0 = time.perf_counter()
     grounded = ground_task(lifted, targets, backbone=args.backbone, progress=False)
@@ -119,6 +129,10 @@ def run(args: argparse.Namespace) -> int:
     t_roll = time.perf_counter() - t1
     traj.save(out / "trajectory.json")
     plot_trajectory(traj, out / "trajectory.png", title=f"{lifted.name}: {args.mode} / {args.solver}")
+    if args.export:
+        from gta_core.robot.export import export_trajectory
+
+        print(f"exported {export_trajectory(traj.to_json(), args.export)}")
 
     print(
         f"task {lifted.name}: {len(traj.steps)}/{len(grounded.steps)} steps run, dt {args.dt:g} s, {args.mode}/{args.solver}"

@@ -63,3 +63,11 @@ class UploadError(GTAError):
 
 class SynthError(GTAError):
     """A synthetic-scene request is invalid (unknown class, bad count or image size)."""
+
+
+class RecordingError(FrameError):
+    """A recording (ROS 1 / ROS 2 bag, RealSense .bag) is unreadable, or lacks a topic, or holds bad data."""
+
+
+class CameraError(GTAError):
+    """A live camera is not available: its driver is not installed, or no device is connected."""

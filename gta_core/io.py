@@ -3,6 +3,10 @@
 Every save goes to a temporary file in the destination's folder, is flushed and
 ``fsync``-ed, then renamed over the destination (``os.replace`` is atomic on
 POSIX), and the folder is fsync-ed so the rename itself survives a crash.
+
+``mkstemp`` creates its file with mode 0600 whatever the umask; the temporary file is
+given the mode a plain ``open`` would give (``0666 & ~umask``: 0644 under the usual 022)
+before any data goes in, so saved files can be shared and the rename stays the only step.
 """
 
 from __future__ import annotations
@@ -10,8 +14,31 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import threading
 from pathlib import Path
 from typing import Any
+
+_umask_lock = threading.Lock()
+
+
+def current_umask() -> int:
+    """The process umask, read without changing it (``/proc``), else by a locked set-and-restore."""
+    try:
+        with open("/proc/self/status", encoding="utf-8", errors="replace") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):  # pragma: no cover - not Linux, or an old kernel
+        pass
+    with _umask_lock:  # pragma: no cover
+        mask = os.umask(0o022)
+        os.umask(mask)
+        return mask
+
+
+def file_mode() -> int:
+    """The mode a newly created regular file gets: ``0o666 & ~umask``."""
+    return 0o666 & ~current_umask()
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
@@ -20,6 +47,7 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, file_mode())
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()

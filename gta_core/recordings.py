@@ -225,6 +225,8 @@ def find_topics(
             if (c.msgtype == IMAGE and encodings.get(t) in COLOR_ENCODINGS)
             or (c.msgtype == COMPRESSED and "depth" not in t.lower())
         ]
+        if not cands:  # an image in an encoding we cannot read: name the encoding rather than "no colour"
+            cands = [t for t in encodings if encodings[t] not in DEPTH_ENCODINGS and "depth" not in t.lower()]
         if not cands:
             raise RecordingError(
                 f"{where}: no colour topic (sensor_msgs/Image rgb8/bgr8/mono8 or CompressedImage); "
@@ -235,6 +237,8 @@ def find_topics(
         check(depth, (IMAGE,), "--depth-topic")
     else:
         cands = [t for t, c in conns.items() if c.msgtype == IMAGE and encodings.get(t) in DEPTH_ENCODINGS]
+        if not cands:  # a depth-named topic in an encoding we cannot read: say so rather than go RGB-only
+            cands = [t for t in encodings if "depth" in t.lower() and encodings[t] not in COLOR_ENCODINGS]
         depth = max(sorted(cands), key=_depth_rank) if cands else None
     if info is not None:
         check(info, (CAMERA_INFO,), "--info-topic")
@@ -347,6 +351,8 @@ def tf_tree(reader: Any, stamp_ns: int) -> dict[str, tuple[str, np.ndarray]]:
     """``{child: (parent, T_parent_child)}`` from ``/tf_static`` and the ``/tf`` messages nearest ``stamp_ns``."""
     edges: dict[str, tuple[str, np.ndarray, int]] = {}
     conns = [c for c in reader.connections if c.msgtype.endswith(("/TFMessage", "/tfMessage"))]
+    if not conns:  # (an empty connection list means every message to rosbags)
+        return {}
     for c, _, raw in reader.messages(connections=conns):
         static = "static" in c.topic
         for tr in reader.deserialize(raw, c.msgtype).transforms:

@@ -366,8 +366,8 @@ def tf_tree(reader: Any, stamp_ns: int) -> dict[str, tuple[str, np.ndarray]]:
 def chain_to_root(tree: dict[str, tuple[str, np.ndarray]], frame_id: str) -> tuple[str, np.ndarray] | None:
     """(root frame, T_root_frame) by walking parents from ``frame_id``; None when the frame is not in TF."""
     frame = frame_id.lstrip("/")
-    if frame not in tree:
-        return None
+    if frame not in tree:  # the root of a tree, or not in TF at all
+        return (frame, np.eye(4)) if any(parent == frame for parent, _ in tree.values()) else None
     T = np.eye(4)
     seen = {frame}
     while frame in tree:
@@ -425,6 +425,100 @@ def _realsense_depth_units(reader: Any, depth_topic: str) -> float | None:
                 if np.isfinite(v) and v > 0:
                     return v
     return None
+
+
+def register_depth(
+    depth: np.ndarray, K_depth: np.ndarray, K_color: np.ndarray, T_color_depth: np.ndarray, size: tuple[int, int]
+) -> np.ndarray:
+    """Depth (H_d, W_d) metres from the depth camera -> (H, W) metres in the colour image (``size`` = W, H).
+
+    Each valid depth pixel is back-projected, moved into the colour camera by ``T_color_depth`` and splatted
+    onto its nearest colour pixel, keeping the nearest surface; colour pixels nothing lands on are holes (0).
+    """
+    w, h = size
+    v, u = np.nonzero(depth > 0)
+    z = depth[v, u].astype(np.float64)
+    p = np.stack([(u - K_depth[0, 2]) / K_depth[0, 0] * z, (v - K_depth[1, 2]) / K_depth[1, 1] * z, z], axis=1)
+    p = p @ T_color_depth[:3, :3].T + T_color_depth[:3, 3]
+    front = p[:, 2] > 1e-6
+    p = p[front]
+    uc = np.rint(K_color[0, 0] * p[:, 0] / p[:, 2] + K_color[0, 2]).astype(np.int64)
+    vc = np.rint(K_color[1, 1] * p[:, 1] / p[:, 2] + K_color[1, 2]).astype(np.int64)
+    inside = (uc >= 0) & (uc < w) & (vc >= 0) & (vc < h)
+    out = np.full(h * w, np.inf)
+    np.minimum.at(out, vc[inside] * w + uc[inside], p[inside, 2])
+    out[~np.isfinite(out)] = 0.0
+    return out.reshape(h, w).astype(np.float32)
+
+
+def _depth_info_topic(reader: Any, topics: Topics) -> str | None:
+    """The depth camera's own CameraInfo (nearer the depth topic than the colour one), if the bag has one."""
+    assert topics.depth is not None
+    best, best_score = None, 0
+    for c in reader.connections:
+        if c.msgtype != CAMERA_INFO or c.topic == topics.info:
+            continue
+        score = _namespace_score(c.topic, topics.depth)
+        if score > max(best_score, _namespace_score(c.topic, topics.color)):
+            best, best_score = c.topic, score
+    return best
+
+
+def _realsense_extrinsic(reader: Any, stream_topic: str) -> np.ndarray | None:
+    """``T_stream_reference`` of a RealSense recording's stream (``<stream>/tf/<reference id>``)."""
+    prefix = stream_topic.rsplit("/image/", 1)[0] + "/tf/"
+    for c in reader.connections:
+        if c.topic.startswith(prefix) and c.msgtype == "geometry_msgs/msg/Transform":
+            for cc, _, raw in reader.messages(connections=[c]):
+                tr = reader.deserialize(raw, cc.msgtype)
+                return _quat_matrix(tr.rotation, tr.translation)
+    return None
+
+
+def _register_if_needed(
+    reader: Any,
+    topics: Topics,
+    dinfo: str,
+    dmsg: Any,
+    depth_m: np.ndarray,
+    color_cam: tuple[int, int, np.ndarray],
+    color_frame: str,
+    tree: dict[str, tuple[str, np.ndarray]],
+    where: str,
+) -> tuple[np.ndarray, str] | None:
+    """Depth registered to colour when the depth topic has its own camera; None when it is already aligned."""
+    assert topics.depth is not None
+    width, height, K = color_cam
+    hit = _nearest(reader, _connection(reader, dinfo), 0, _stamp_ns(dmsg))
+    if hit is None:
+        return None
+    wd, hd, Kd = camera_from_info(hit[0], f"{where}: {dinfo}")
+    if (wd, hd) != (depth_m.shape[1], depth_m.shape[0]):
+        raise RecordingError(
+            f"{where}: {dinfo} is for {wd}x{hd} images but depth {topics.depth} is {depth_m.shape[1]}x{depth_m.shape[0]}"
+        )
+    T_cd, source = None, ""
+    dframe = str(dmsg.header.frame_id)
+    a, b = chain_to_root(tree, color_frame), chain_to_root(tree, dframe)
+    if dframe and color_frame and a is not None and b is not None and a[0] == b[0]:
+        T_cd, source = np.linalg.inv(a[1]) @ b[1], f"TF {dframe} -> {color_frame}"
+    else:
+        T_c, T_d = _realsense_extrinsic(reader, topics.color), _realsense_extrinsic(reader, topics.depth)
+        if T_c is not None and T_d is not None:
+            T_cd, source = T_c @ np.linalg.inv(T_d), "the recording's stream extrinsics"
+    same = (wd, hd) == (width, height) and np.allclose(Kd, K) and (T_cd is None or np.allclose(T_cd, np.eye(4)))
+    if same:
+        return None
+    if T_cd is None:
+        if (wd, hd) != (width, height):
+            raise RecordingError(
+                f"{where}: depth {topics.depth} ({wd}x{hd}) is not aligned to colour {topics.color} "
+                f"({width}x{height}) and the bag has no depth-to-colour transform (TF or stream extrinsics); "
+                "record the aligned depth (e.g. aligned_depth_to_color) or pick one with --depth-topic"
+            )
+        T_cd, source = np.eye(4), "the two intrinsics only (no extrinsics in the bag)"
+    reg = register_depth(depth_m, Kd, K, T_cd, (width, height))
+    return reg, f"depth registered to colour with {dinfo} and {source}"
 
 
 def read_frame(
@@ -487,6 +581,7 @@ def read_frame(
                 f"{color.shape[1]}x{color.shape[0]}; pass the colour camera's --info-topic"
             )
         depth_m, scale = None, 0.001
+        tree = tf_tree(reader, stamp)
         if topics.depth is not None:
             hit = _nearest(reader, _connection(reader, topics.depth), log_ns, stamp)
             if hit is None:
@@ -494,6 +589,15 @@ def read_frame(
             dmsg, gap = hit
             mm = _realsense_depth_units(reader, topics.depth) or 0.001
             depth_m, raw_scale, _ = decode_depth_msg(dmsg, f"{where}: {topics.depth}", mm)
+            aligned = any(k in topics.depth.lower() for k in ("aligned", "registered"))
+            dinfo = None if aligned else _depth_info_topic(reader, topics)
+            if dinfo is not None:
+                registered = _register_if_needed(
+                    reader, topics, dinfo, dmsg, depth_m, (width, height, K), str(msg.header.frame_id), tree, where
+                )
+                if registered is not None:
+                    depth_m, raw_scale, note = registered[0], 0.0, registered[1]
+                    warnings.append(note)
             if depth_m.shape != color.shape[:2]:
                 raise RecordingError(
                     f"{where}: depth {topics.depth} is {depth_m.shape[1]}x{depth_m.shape[0]} but colour "
@@ -505,7 +609,7 @@ def read_frame(
                 warnings.append(f"depth is {gap / 1e9:.3f} s away from the colour image")
         else:
             warnings.append("the bag has no depth topic: the frame is RGB-only")
-        found = chain_to_root(tf_tree(reader, stamp), frame_id) if frame_id else None
+        found = chain_to_root(tree, frame_id) if frame_id else None
     T = np.eye(4) if found is None else found[1]
     camera = Camera(width, height, K, depth_scale=scale, T_world_camera=T)
     frame = Frame(color=color, camera=camera, depth=depth_m, name=Path(bag).stem)

@@ -207,7 +207,11 @@ def _malformed(kind: str, d: Path) -> tuple[list[str], str]:
             bw.write("/camera/color/image_raw", t, fields)
             bw.add("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo")
             info = info_fields(bw.header(t, "cam"), 64, 48, np.diag([50.0, 50.0, 1.0]))
-            bw.write("/camera/color/camera_info", t, {({"k": "K", "d": "D", "r": "R", "p": "P"}).get(k, k): v for k, v in info.items()})
+            bw.write(
+                "/camera/color/camera_info",
+                t,
+                {({"k": "K", "d": "D", "r": "R", "p": "P"}).get(k, k): v for k, v in info.items()},
+            )
         return [str(bag)], "(truncated)"
     if kind == "not-a-bag":
         (d / "photo.bag").write_bytes((SOURCE / "color.png").read_bytes())
@@ -265,3 +269,116 @@ def test_truncated_bag_through_the_real_cli(tmp_path: Path) -> None:
 def test_library_raises_a_typed_error(tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match="no colour topic"):
         read_frame(_bag(tmp_path / "b.bag", None, DEPTH, True))
+
+
+# --------------------------------------------------------------------------- depth not aligned to colour
+
+
+def _view_from(source: Frame, K_d: np.ndarray, T_color_depth: np.ndarray) -> np.ndarray:
+    """The source's depth as a second camera (intrinsics K_d, pose T_color_depth in the colour camera) sees it."""
+    assert source.depth is not None
+    v, u = np.nonzero(source.depth > 0)
+    p = source.camera.backproject(np.stack([u, v], axis=1), source.depth[v, u])
+    T = np.linalg.inv(T_color_depth)
+    p = p @ T[:3, :3].T + T[:3, 3]
+    ud = np.rint(K_d[0, 0] * p[:, 0] / p[:, 2] + K_d[0, 2]).astype(int)
+    vd = np.rint(K_d[1, 1] * p[:, 1] / p[:, 2] + K_d[1, 2]).astype(int)
+    ok = (ud >= 0) & (ud < 640) & (vd >= 0) & (vd < 480)
+    z = np.full((480, 640), np.inf)
+    np.minimum.at(z, (vd[ok], ud[ok]), p[ok, 2])
+    return np.where(np.isfinite(z), z, 0.0)
+
+
+T_CD = np.eye(4)
+T_CD[:3, 3] = [-0.015, 0.001, 0.0]  # the depth camera sits 15 mm beside the colour camera
+K_D = np.array([[390.0, 0, 318.0], [0, 390.0, 242.0], [0, 0, 1]])
+
+
+def _registered_close(got: np.ndarray, source: Frame) -> None:
+    assert source.depth is not None
+    both = (got > 0) & (source.depth > 0)
+    assert both.sum() > 0.6 * (source.depth > 0).sum(), "registration left too many holes"
+    err = np.abs(got[both] - source.depth[both])
+    assert np.median(err) < 0.001 and np.percentile(err, 90) < 0.003, (np.median(err), np.percentile(err, 90))
+
+
+def test_unaligned_ros_depth_is_registered_with_tf(source: Frame, tmp_path: Path) -> None:
+    from gta_core.bagwrite import transform_fields
+
+    t = 1_700_000_000_000_000_000
+    depth_view = _view_from(source, K_D, T_CD)
+    bag = tmp_path / "unaligned"
+    with BagWriter(bag) as bw:
+        for topic, typ in [
+            ("/camera/color/image_raw", "sensor_msgs/msg/Image"),
+            ("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo"),
+            ("/camera/depth/image_rect_raw", "sensor_msgs/msg/Image"),
+            ("/camera/depth/camera_info", "sensor_msgs/msg/CameraInfo"),
+            ("/tf_static", "tf2_msgs/msg/TFMessage"),
+        ]:
+            bw.add(topic, typ)
+        tf = [transform_fields(bw.header(t, "camera_color_optical_frame"), "camera_depth_optical_frame", T_CD)]
+        bw.write("/tf_static", t, {"transforms": tf})
+        bw.write(
+            "/camera/color/image_raw", t, image_fields(bw.header(t, "camera_color_optical_frame"), source.color, "rgb8")
+        )
+        bw.write(
+            "/camera/color/camera_info",
+            t,
+            info_fields(bw.header(t, "camera_color_optical_frame"), 640, 480, source.camera.K),
+        )
+        raw = np.round(depth_view * 1000).astype(np.uint16)
+        bw.write(
+            "/camera/depth/image_rect_raw", t, image_fields(bw.header(t, "camera_depth_optical_frame"), raw, "16UC1")
+        )
+        bw.write("/camera/depth/camera_info", t, info_fields(bw.header(t, "camera_depth_optical_frame"), 640, 480, K_D))
+    imp = read_frame(bag)
+    assert imp.topics.depth == "/camera/depth/image_rect_raw"
+    assert any("registered" in w and "TF" in w for w in imp.warnings), imp.warnings
+    assert imp.frame.depth is not None
+    _registered_close(imp.frame.depth, source)
+    # the colour optical frame is the TF root here: pose from TF, identity
+    assert imp.has_pose and imp.world_frame == "camera_color_optical_frame"
+
+
+def test_realsense_viewer_recording(source: Frame, tmp_path: Path) -> None:
+    """The RealSense viewer's layout: /device_0/sensor_N/<Stream>_0/..., Z16 depth in 'Depth Units', stream extrinsics."""
+    from gta_core.bagwrite import _ros1_fields
+
+    t = 1_700_000_000_000_000_000
+    depth_units = 0.0001  # a D405's default
+    raw = np.round(_view_from(source, K_D, T_CD) / depth_units).astype(np.uint16)
+    color, depth = "/device_0/sensor_1/Color_0", "/device_0/sensor_0/Depth_0"
+    bag = tmp_path / "realsense.bag"
+    with BagWriter(bag) as bw:
+        bw.add(f"{color}/image/data", "sensor_msgs/msg/Image")
+        bw.add(f"{color}/info/camera_info", "sensor_msgs/msg/CameraInfo")
+        bw.add(f"{color}/tf/0", "geometry_msgs/msg/Transform")
+        bw.add(f"{depth}/image/data", "sensor_msgs/msg/Image")
+        bw.add(f"{depth}/info/camera_info", "sensor_msgs/msg/CameraInfo")
+        bw.add(f"{depth}/tf/0", "geometry_msgs/msg/Transform")
+        bw.add("/device_0/sensor_0/option/Depth Units/value", "std_msgs/msg/Float32")
+        bw.write("/device_0/sensor_0/option/Depth Units/value", t, {"data": depth_units})
+
+        def tf(T: np.ndarray) -> dict:
+            from gta_core.bagwrite import transform_fields
+
+            return transform_fields({}, "", T)["transform"]
+
+        bw.write(f"{color}/tf/0", t, tf(T_CD))  # librealsense: from the reference (depth) stream to this one
+        bw.write(f"{depth}/tf/0", t, tf(np.eye(4)))
+        for s in range(2):
+            ts = t + s * 33_000_000
+            bw.write(f"{color}/image/data", ts, image_fields(bw.header(ts, ""), source.color, "rgb8"))
+            bw.write(
+                f"{color}/info/camera_info",
+                ts,
+                _ros1_fields(info_fields(bw.header(ts, ""), 640, 480, source.camera.K), 1),
+            )
+            bw.write(f"{depth}/image/data", ts + 1000, image_fields(bw.header(ts, ""), raw, "mono16"))
+            bw.write(f"{depth}/info/camera_info", ts, _ros1_fields(info_fields(bw.header(ts, ""), 640, 480, K_D), 1))
+    out = tmp_path / "frame"
+    assert main(["import", str(bag), "--out", str(out), "--index", "1"]) == 0
+    frame = load_frame(out)
+    assert frame.depth is not None and not (out / "camera.json").read_text().count("T_world_camera")
+    _registered_close(frame.depth, source)

@@ -14,6 +14,7 @@ import os
 import random
 import select
 import signal
+import stat
 import sys
 import time
 from collections.abc import Callable
@@ -103,6 +104,26 @@ def test_save_keypoints_survives_sigkill(tmp_path: Path) -> None:
     leftovers = [p.name for p in tmp_path.iterdir() if p.name != "keypoints.json"]
     # a kill between mkstemp and rename leaves a hidden temp file; it never replaces the real one
     assert all(n.startswith(".keypoints.json.") and n.endswith(".tmp") for n in leftovers), leftovers
+
+
+@pytest.mark.parametrize("umask,mode", [(0o022, 0o644), (0o077, 0o600)])
+def test_saves_get_the_umask_mode_and_survive_sigkill(tmp_path: Path, umask: int, mode: int) -> None:
+    """Saved files are shareable (0644 under umask 022; the umask decides, not mkstemp's 0600), still atomic."""
+    path = tmp_path / "keypoints.json"
+
+    def save(i: int) -> None:
+        save_keypoints(path, _doc(i), extra={"seq": i})
+
+    def read() -> int | None:
+        assert stat.S_IMODE(path.stat().st_mode) == mode, oct(path.stat().st_mode)
+        return _seq_of(load_keypoints(path))
+
+    old = os.umask(umask)  # the forked saver inherits it
+    try:
+        stats = _kill_loop(save, read, max(KILLS // 3, 10))
+    finally:
+        os.umask(old)
+    assert stats["kills"] >= 10
 
 
 def test_app_autosave_survives_sigkill(tmp_path: Path) -> None:

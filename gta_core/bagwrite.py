@@ -34,11 +34,12 @@ def ros_version_of(path: str | Path) -> int:
 class BagWriter:
     """A bag being written: ``add`` topics, then ``write`` messages given as nested field dicts.
 
-    ``path`` ending in ``.bag`` is a ROS 1 bag (lz4 chunks); anything else a ROS 2 bag folder (sqlite3, or
-    MCAP with ``storage="mcap"``). Use as a context manager.
+    ``path`` ending in ``.bag`` is a ROS 1 bag (chunks compressed with ``compression``: ``"bz2"``, ``"lz4"``
+    or ``"none"``); anything else a ROS 2 bag folder (sqlite3, or MCAP with ``storage="mcap"``). Use as a
+    context manager.
     """
 
-    def __init__(self, path: str | Path, storage: str = "sqlite3", compress: bool = True) -> None:
+    def __init__(self, path: str | Path, storage: str = "sqlite3", compression: str = "bz2") -> None:
         from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
         self.path = Path(path)
@@ -49,8 +50,8 @@ class BagWriter:
             self.typestore = get_typestore(Stores.ROS1_NOETIC)
             self.typestore.register(get_types_from_msg(TF_MESSAGE_MSG, "tf2_msgs/msg/TFMessage"))
             self._writer: Any = Writer(self.path)
-            if compress:
-                self._writer.set_compression(Writer.CompressionFormat.LZ4)
+            if compression != "none":
+                self._writer.set_compression(Writer.CompressionFormat[compression.upper()])
         else:
             from rosbags.rosbag2 import StoragePlugin, Writer
 

@@ -46,6 +46,22 @@ def test_cli_example_runs(line: str, tmp_path: Path) -> None:
         assert {"handle", "neck", "tip"} <= set(__import__("json").loads(out.read_text())["keypoints"])
     if argv[1] == "preview":
         assert (tmp_path / "gta-scraping" / "trajectory.json").is_file()
+        if "--export" in argv:
+            assert Path(argv[argv.index("--export") + 1]).exists()
+    if argv[1] == "import":
+        assert (tmp_path / "gta-imported" / "depth.png").is_file()
+
+
+@pytest.mark.parametrize("line", [ln for ln in _block("example: cli-camera").splitlines() if ln.strip()])
+def test_cli_camera_example_runs(line: str, tmp_path: Path) -> None:
+    """`gta capture` writes a frame where a RealSense is connected, else says why in one line (exit 2)."""
+    argv = shlex.split(line.replace("/tmp/", f"{tmp_path}/"))
+    r = subprocess.run(_gta() + argv[1:], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    if r.returncode == 0:
+        assert (Path(argv[argv.index("--out") + 1]) / "color.png").is_file()
+    else:
+        assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+        assert r.stderr.startswith(("error: no RealSense driver", "error: no RealSense camera connected")), r.stderr
 
 
 def test_python_example_runs() -> None:

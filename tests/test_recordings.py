@@ -382,3 +382,13 @@ def test_realsense_viewer_recording(source: Frame, tmp_path: Path) -> None:
     frame = load_frame(out)
     assert frame.depth is not None and not (out / "camera.json").read_text().count("T_world_camera")
     _registered_close(frame.depth, source)
+
+
+def test_shipped_recording_is_made_by_the_project(tmp_path: Path) -> None:
+    """sample_data/recordings/*.bag is what `python -m gta_core.bagwrite` writes, byte for byte, and small."""
+    from gta_core.bagwrite import main as bagwrite_main
+
+    shipped = ROOT / "sample_data/recordings/spatula_target_v1_c0.bag"
+    assert shipped.stat().st_size < 1_000_000
+    assert bagwrite_main([str(SOURCE), str(tmp_path / "again.bag")]) == 0
+    assert (tmp_path / "again.bag").read_bytes() == shipped.read_bytes()

@@ -128,7 +128,8 @@ def _reading(bag: Path) -> Iterator[None]:
     except GTAError:
         raise
     except Exception as e:  # rosbags raises many kinds on truncated bytes (struct, lz4, KeyError...)
-        detail = " ".join(str(e).split()) or type(e).__name__
+        detail = " ".join(str(e).split())
+        detail = f"{type(e).__name__}: {detail}" if detail else type(e).__name__
         raise RecordingError(f"{bag}: unreadable bag ({detail[:200]}); truncated or damaged?") from None
 
 
@@ -562,10 +563,8 @@ def read_frame(
                 f"{where}: --index {index}: the colour topic has {len(times)} frames (0 to {len(times) - 1})"
             )
         log_ns = times[index]
-        msg = next(
-            reader.deserialize(raw, c.msgtype)
-            for c, _, raw in reader.messages(connections=[cconn], start=log_ns, stop=log_ns + 1)
-        )
+        raw = next(r for i, (_, _, r) in enumerate(reader.messages(connections=[cconn])) if i == index)
+        msg = reader.deserialize(raw, cconn.msgtype)
         color = decode_color_msg(msg, cconn.msgtype, f"{where}: {topics.color}")
         stamp = _stamp_ns(msg) or log_ns
         frame_id = str(msg.header.frame_id)

@@ -22,8 +22,9 @@ def _gta() -> list[str]:
     return [str(exe)] if exe.exists() else [sys.executable, "-m", "app.cli"]
 
 
-@pytest.mark.parametrize("umask,mode", [(0o022, 0o644), (0o077, 0o600), (0o002, 0o664)])
-def test_synth_files_follow_the_umask(umask: int, mode: int, tmp_path: Path) -> None:
+def test_synth_files_follow_the_umask(tmp_path: Path) -> None:
+    """Under the usual umask 022 every file is 0644 (other umasks: test_umask_is_read_without_changing_it)."""
+    umask, mode = 0o022, 0o644
     out = tmp_path / "synth"
     argv = ["synth", "--out", str(out), "--classes", "mug", "--variants", "1", "--configs", "1", "--references", "1"]
     r = subprocess.run(_gta() + argv, cwd=ROOT, capture_output=True, text=True, timeout=300, umask=umask)

@@ -197,6 +197,11 @@ def _malformed(kind: str, d: Path) -> tuple[list[str], str]:
         good = _bag(d / "good.bag", RGB, DEPTH, True).read_bytes()
         (d / "cut.bag").write_bytes(good[: len(good) // 2])
         return [str(d / "cut.bag")], "cut.bag"
+    if kind == "truncated-ros2":
+        bag = _bag(d / "ros2", RGB, DEPTH, True)
+        db3 = next(bag.glob("*.db3"))
+        db3.write_bytes(db3.read_bytes()[: db3.stat().st_size // 2])
+        return [str(bag)], "unreadable bag"
     if kind == "truncated-image":
         bag = d / "short.bag"
         t = 1_700_000_000_000_000_000
@@ -237,6 +242,7 @@ MALFORMED = [
     "colour-encoding",
     "depth-encoding",
     "truncated-file",
+    "truncated-ros2",
     "truncated-image",
     "not-a-bag",
     "not-a-bag-name",

@@ -11,8 +11,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 from gta_core.io import atomic_write_text, current_umask, file_mode
 from tests.conftest import ROOT
 

@@ -1,15 +1,17 @@
-"""`gta eval`: rerun the paper's evaluation protocol on a synthetic dataset.
+"""`gta eval`: rerun the paper's evaluation protocol on a synthetic dataset, or score annotated real pairs.
 
 Example::
 
     gta synth --out /tmp/gta-eval --variants 3 --configs 3 --references 6 --seed 0
     gta eval --data /tmp/gta-eval --backbones geometry --out docs/results
+    gta eval --pairs docs/realdata/dev_pairs.json --backbone geometry --out /tmp/gta-realpairs
 
 Writes ``results.json`` (one row per pair and controller), ``eval_summary.md`` (median and IQR per
 class x controller type x backbone, overall, depth vs RGB-only references, the cross-object table),
 ``eval.png`` (error distributions per class) and ``recipe_floor.json`` (each axis recipe applied to the
 targets' true keypoints: the rotation error left with a perfect transfer). Finished pairs and per-frame
 features are kept in ``OUT/.eval_state/``, so an interrupted run resumes where it stopped.
+With ``--pairs`` it scores annotated real pairs instead (see :mod:`gta_core.realpairs`).
 """
 
 from __future__ import annotations
@@ -20,7 +22,12 @@ from gta_core.errors import GTAError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", required=True, help="dataset folder written by `gta synth` (index.json at its root)")
+    p.add_argument("--data", default=None, help="dataset folder written by `gta synth` (index.json at its root)")
+    p.add_argument(
+        "--pairs", default=None, help="annotated real pairs file (the format of docs/realdata/dev_pairs.json)"
+    )
+    p.add_argument("--frames", default=None, help="with --pairs: the frames folder (default: the file's frames_root)")
+    p.add_argument("--backbone", default="auto", help="with --pairs: the backbone to score (default auto)")
     p.add_argument(
         "--backbones",
         default="geometry",
@@ -45,6 +52,10 @@ def _csv(s: str | None) -> list[str] | None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.pairs is not None:
+        return run_pairs(args)
+    if args.data is None:
+        raise GTAError("give --data DIR (a synthetic dataset) or --pairs FILE (annotated real pairs)")
     from gta_core.evaluation import EvalConfig, class_goals, run_eval
 
     if args.workers < 1:
@@ -74,6 +85,23 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {c:12s} position {sp.cell()} cm   rotation {sr.cell()} deg   {'ok' if ok else 'MISSED'}")
     if not res.backbones_run:
         raise GTAError("no backbone could run: " + "; ".join(res.notes))
+    for k, v in res.paths.items():
+        print(f"wrote {k}: {v}")
+    return 0
+
+
+def run_pairs(args: argparse.Namespace) -> int:
+    """``gta eval --pairs FILE``: the transfer and the identity baseline on annotated real pairs."""
+    from app.cli import warn_auto_fallback
+    from gta_core.realpairs import evaluate_pairs, method_table
+
+    if args.data is not None:
+        raise GTAError("give either --data or --pairs, not both")
+    res = evaluate_pairs(
+        args.pairs, args.out, backbone=args.backbone, frames=args.frames, progress=not args.no_progress
+    )
+    warn_auto_fallback(args.backbone, res.method, res.backbone_reason)
+    print(method_table(res.summaries))
     for k, v in res.paths.items():
         print(f"wrote {k}: {v}")
     return 0

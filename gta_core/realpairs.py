@@ -1,0 +1,603 @@
+"""Evaluation on annotated real pairs (``gta eval --pairs FILE``).
+
+A pairs file (the format of ``realdata/dev_pairs.json``) lists pairs of frame folders with hand-annotated keypoint
+pixels in both: ``{"frames_root": "...", "pairs": [{"reference": "uoc_0", "target": "uoc_1", "object": "white mug",
+"reference_keypoints": {"handle": [u, v]}, "target_keypoints": {"handle": [u, v]}}, ...]}``. Frames are named, not
+copied: ``frames_root`` (relative to the file) or ``--frames DIR`` says where they are.
+
+Ground truth
+    A target keypoint's 3-D point is its annotated pixel back-projected through the target's depth with a robust
+    window (:func:`robust_depth`): the median of the valid depths in a ``window`` x ``window`` neighbourhood that lie
+    within ``band`` metres of the nearest of them, so a pixel on an object's edge takes the object, not the wall
+    behind it. Points are in the target's world frame (:meth:`gta_core.scene.Camera.pixel_to_world`).
+
+Methods, scored in the same run and table
+    * the transfer (``backbone``): :func:`gta_core.correspondence.transfer` from the reference keypoints;
+    * ``identity``: the reference pixel copied onto the target and lifted the same robust way.
+
+Misses are never dropped: a refused pair (any :class:`GTAError`), a keypoint absent from the result, one without a 3-D
+point, or an identity pixel without depth in its window counts as a miss with an infinite error and its reason. Medians
+are taken with the misses as ``+inf``.
+
+Outputs: ``results.json`` (one row per pair x keypoint x method), ``summary.md`` (a table per method and per pair) and
+``pairs/NN.png`` (reference and target side by side: annotated points green, predicted red, identity grey, and the
+target heatmap of the pair's first keypoint).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gta_core.correspondence import transfer
+from gta_core.errors import FrameError, GTAError, KeypointsError, SchemaError
+from gta_core.io import atomic_write_bytes, atomic_write_text, write_json
+from gta_core.scene import Frame, load_frame
+
+#: side of the square depth window used to lift an annotated pixel, pixels
+WINDOW = 7
+#: depths farther than this behind the window's nearest valid depth are another surface, metres
+BAND = 0.03
+#: the thresholds reported, centimetres
+THRESHOLDS_CM = (3.0, 2.0)
+IDENTITY = "identity"
+
+
+# --------------------------------------------------------------------------- the pairs file
+
+
+@dataclass(frozen=True)
+class AnnotatedPair:
+    """One annotated pair: the same keypoint names in both frames, pixels ``[u, v]``."""
+
+    index: int
+    reference: str
+    target: str
+    object: str
+    reference_keypoints: dict[str, tuple[float, float]]
+    target_keypoints: dict[str, tuple[float, float]]
+
+
+@dataclass(frozen=True)
+class PairsFile:
+    path: Path
+    frames_root: Path
+    pairs: list[AnnotatedPair]
+    about: str = ""
+
+
+def _pixels(data: Any, where: str) -> dict[str, tuple[float, float]]:
+    if not isinstance(data, dict) or not data:
+        raise SchemaError(f"{where}: expected a non-empty object {{name: [u, v]}}, got {type(data).__name__}")
+    out: dict[str, tuple[float, float]] = {}
+    for name, uv in data.items():
+        ok = isinstance(uv, (list, tuple)) and len(uv) == 2
+        ok = ok and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in uv)
+        if not ok or not all(math.isfinite(float(x)) for x in uv):
+            raise SchemaError(f"{where}: keypoint '{name}' must be a pixel [u, v] of two numbers, got {uv!r}")
+        out[str(name)] = (float(uv[0]), float(uv[1]))
+    return out
+
+
+def parse_pairs(data: Any, where: str = "pairs file") -> list[AnnotatedPair]:
+    """Validate the ``pairs`` list of a pairs file (frames are not opened here).
+
+    Raises:
+        SchemaError: naming the pair and the field that is wrong.
+    """
+    if not isinstance(data, dict) or not isinstance(data.get("pairs"), list):
+        raise SchemaError(f'{where}: expected an object with a "pairs" list')
+    if not data["pairs"]:
+        raise SchemaError(f"{where}: the pairs list is empty")
+    pairs = []
+    for i, p in enumerate(data["pairs"]):
+        w = f"{where}: pair {i}"
+        if not isinstance(p, dict):
+            raise SchemaError(f"{w}: expected an object, got {type(p).__name__}")
+        for key in ("reference", "target"):
+            if not isinstance(p.get(key), str) or not p[key].strip():
+                raise SchemaError(f'{w}: "{key}" must name a frame folder')
+        ref = _pixels(p.get("reference_keypoints"), f"{w} reference_keypoints")
+        tgt = _pixels(p.get("target_keypoints"), f"{w} target_keypoints")
+        if set(ref) != set(tgt):
+            raise SchemaError(
+                f"{w}: reference and target keypoints must have the same names, got {sorted(ref)} and {sorted(tgt)}"
+            )
+        pairs.append(AnnotatedPair(i, p["reference"], p["target"], str(p.get("object", "")), ref, tgt))
+    return pairs
+
+
+def load_pairs(path: str | Path, frames: str | Path | None = None) -> PairsFile:
+    """Read a pairs file; ``frames`` overrides its ``frames_root`` (default: the file's own folder).
+
+    Raises:
+        SchemaError: missing or malformed file; FrameError: the frames folder does not exist.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise SchemaError(f"{path}: pairs file not found")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise SchemaError(f"{path}: not valid JSON ({e})") from None
+    pairs = parse_pairs(data, str(path))
+    if frames is not None:
+        root = Path(frames)
+    elif isinstance(data.get("frames_root"), str):
+        root = path.parent / data["frames_root"]
+    else:
+        root = path.parent
+    if not root.is_dir():
+        raise FrameError(f"{root}: frames folder not found (the pairs file's frames_root; set it with --frames DIR)")
+    return PairsFile(path, root, pairs, str(data.get("about", "")))
+
+
+# --------------------------------------------------------------------------- ground truth
+
+
+def robust_depth(frame: Frame, uv: Sequence[float], window: int = WINDOW, band: float = BAND) -> float | None:
+    """Depth (metres) at pixel ``uv``: the median of the window's valid depths within ``band`` of its nearest one.
+
+    Returns None when the ``window`` x ``window`` neighbourhood has no valid depth.
+    """
+    d = frame.require_depth()
+    u = int(np.clip(round(uv[0]), 0, frame.width - 1))
+    v = int(np.clip(round(uv[1]), 0, frame.height - 1))
+    h = window // 2
+    z = d[max(0, v - h) : v + h + 1, max(0, u - h) : u + h + 1]
+    z = z[z > 0]
+    if z.size == 0:
+        return None
+    return float(np.median(z[z <= z.min() + band]))
+
+
+def lift_pixel(frame: Frame, uv: Sequence[float], window: int = WINDOW, band: float = BAND) -> np.ndarray | None:
+    """World point (3,) of pixel ``uv`` through :func:`robust_depth`, or None without depth there."""
+    z = robust_depth(frame, uv, window, band)
+    if z is None:
+        return None
+    return frame.camera.pixel_to_world(np.asarray(uv, dtype=np.float64).reshape(1, 2), np.array([z]))[0]
+
+
+# --------------------------------------------------------------------------- scoring
+
+
+@dataclass
+class Row:
+    """One keypoint of one pair under one method; ``error_cm`` None is a miss (see ``reason``)."""
+
+    pair: int
+    reference: str
+    target: str
+    object: str
+    keypoint: str
+    method: str
+    error_cm: float | None
+    reason: str = ""
+    pixel: list[float] | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class MethodSummary:
+    """Figures of one method over all rows: errors in cm, fractions in [0, 1]."""
+
+    method: str
+    n: int
+    median_cm: float
+    within: dict[float, float]
+    misses: int
+    refused_pairs: int
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "method": self.method,
+            "n_keypoints": self.n,
+            "median_cm": None if math.isinf(self.median_cm) else self.median_cm,
+            **{f"within_{t:g}cm": f for t, f in self.within.items()},
+            "misses": self.misses,
+            "refused_pairs": self.refused_pairs,
+        }
+
+
+def errors_with_misses(rows: Iterable[Row]) -> np.ndarray:
+    """(N,) errors in cm, misses as +inf."""
+    return np.array([math.inf if r.error_cm is None else r.error_cm for r in rows], dtype=np.float64)
+
+
+def median_with_misses(rows: Iterable[Row]) -> float:
+    """Median error in cm with misses as +inf (inf when half or more are misses); NaN for no rows."""
+    e = errors_with_misses(rows)
+    if e.size == 0:
+        return math.nan
+    s = np.sort(e)
+    mid = len(s) // 2
+    return float(s[mid]) if len(s) % 2 else float((s[mid - 1] + s[mid]) / 2)
+
+
+def summarise(rows: Sequence[Row], method: str, refused_pairs: int = 0) -> MethodSummary:
+    sel = [r for r in rows if r.method == method]
+    e = errors_with_misses(sel)
+    within = {t: float(np.mean(e <= t)) if e.size else 0.0 for t in THRESHOLDS_CM}
+    misses = int(np.sum(np.isinf(e)))
+    return MethodSummary(method, len(sel), median_with_misses(sel), within, misses, refused_pairs)
+
+
+def _error_cm(pred: np.ndarray, gt: np.ndarray) -> float:
+    return float(np.linalg.norm(np.asarray(pred, dtype=np.float64) - gt) * 100.0)
+
+
+# --------------------------------------------------------------------------- the run
+
+
+@dataclass
+class PairOutcome:
+    """What happened to one pair: the transfer's matches (or why it was refused) and the lifted points."""
+
+    pair: AnnotatedPair
+    gt: dict[str, np.ndarray]
+    predicted: dict[str, tuple[float, float]] = field(default_factory=dict)
+    identity_ok: dict[str, bool] = field(default_factory=dict)
+    heatmap: np.ndarray | None = None
+    refused: str = ""
+    seconds: float = 0.0
+
+
+@dataclass
+class RealPairsResult:
+    rows: list[Row]
+    summaries: list[MethodSummary]
+    method: str
+    backbone_reason: str
+    paths: dict[str, Path]
+    seconds: float
+
+
+class _Frames:
+    """Frames by name under one root, loaded once; names must be plain folder names."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self._cache: dict[str, Frame] = {}
+
+    def __call__(self, name: str) -> Frame:
+        if name not in self._cache:
+            if Path(name).name != name or name in (".", ".."):
+                raise FrameError(f"frame '{name}': expected a folder name under {self.root}")
+            p = self.root / name
+            if not p.is_dir():
+                raise FrameError(f"frame '{name}': no such frame folder {p}")
+            f = load_frame(p)
+            if f.depth is None:
+                raise FrameError(f"frame '{name}': has no depth; real-pair evaluation needs RGB-D frames")
+            self._cache[name] = f
+        return self._cache[name]
+
+
+def check_pairs(pf: PairsFile, frames: Callable[[str], Frame]) -> dict[tuple[int, str], np.ndarray]:
+    """Open every frame, check every pixel is inside its image and every target keypoint has depth.
+
+    Returns the ground-truth world points ``{(pair index, keypoint): (3,)}``.
+
+    Raises:
+        FrameError: an unknown or unreadable frame; KeypointsError: a pixel outside its image, or an annotated target
+            pixel without depth in its window (the annotation cannot be scored).
+    """
+    gt: dict[tuple[int, str], np.ndarray] = {}
+    for p in pf.pairs:
+        ref, tgt = frames(p.reference), frames(p.target)
+        for frame, kps in ((ref, p.reference_keypoints), (tgt, p.target_keypoints)):
+            for name, uv in kps.items():
+                if not frame.camera.in_image(np.asarray(uv))[0]:
+                    raise KeypointsError(
+                        f"pair {p.index} ({p.reference} -> {p.target}): keypoint '{name}' at [{uv[0]:g}, {uv[1]:g}] "
+                        f"is outside the {frame.width}x{frame.height} image of {frame.name}"
+                    )
+        for name, uv in p.target_keypoints.items():
+            point = lift_pixel(tgt, uv)
+            if point is None:
+                raise KeypointsError(
+                    f"pair {p.index} ({p.reference} -> {p.target}): annotated target keypoint '{name}' at "
+                    f"[{uv[0]:g}, {uv[1]:g}] has no depth within {WINDOW}x{WINDOW} px; move it onto a surface with depth"
+                )
+            gt[(p.index, name)] = point
+    return gt
+
+
+def _run_pair(
+    p: AnnotatedPair, ref: Frame, tgt: Frame, gt: dict[str, np.ndarray], backbone: Any, method: str
+) -> tuple[list[Row], PairOutcome]:
+    out = PairOutcome(p, gt)
+    rows: list[Row] = []
+
+    def row(name: str, m: str, err: float | None, reason: str = "", px: Any = None) -> None:
+        pix = None if px is None else [float(px[0]), float(px[1])]
+        rows.append(Row(p.index, p.reference, p.target, p.object, name, m, err, reason, pix))
+
+    t0 = time.perf_counter()
+    matches: dict[str, Any] = {}
+    failures: dict[str, str] = {}
+    try:
+        res = transfer(ref, dict(p.reference_keypoints), tgt, backbone=backbone, return_heatmaps=True)
+        matches = dict(res.matches)
+        failures = {str(k): str(v) for k, v in (getattr(res, "failures", None) or {}).items()}
+    except GTAError as e:
+        out.refused = " ".join(str(e).split()) or type(e).__name__
+    out.seconds = time.perf_counter() - t0
+    first = next(iter(p.reference_keypoints))
+    if first in matches:
+        out.heatmap = getattr(matches[first], "heatmap", None)
+    for name in p.reference_keypoints:
+        m = matches.get(name)
+        if out.refused:
+            row(name, method, None, f"pair refused: {out.refused}")
+        elif m is None:
+            row(name, method, None, failures.get(name, "keypoint missing from the transfer result"))
+        elif getattr(m, "point", None) is None or not np.all(np.isfinite(m.point)):
+            row(name, method, None, failures.get(name, "keypoint not grounded (no 3-D point)"), m.pixel)
+            out.predicted[name] = (float(m.pixel[0]), float(m.pixel[1]))
+        else:
+            row(name, method, _error_cm(m.point, gt[name]), "", m.pixel)
+            out.predicted[name] = (float(m.pixel[0]), float(m.pixel[1]))
+    ident = score_identity(p, tgt, gt)
+    out.identity_ok = {r.keypoint: r.error_cm is not None for r in ident}
+    return rows + ident, out
+
+
+def score_identity(p: AnnotatedPair, tgt: Frame, gt: dict[str, np.ndarray]) -> list[Row]:
+    """The identity baseline: each reference pixel copied onto the target, lifted by :func:`lift_pixel`.
+
+    ``gt`` maps keypoint names to their ground-truth world points (3,). A pixel outside the target or without depth
+    in its window is a miss.
+    """
+    rows = []
+    for name, uv in p.reference_keypoints.items():
+        point = lift_pixel(tgt, uv) if tgt.camera.in_image(np.asarray(uv))[0] else None
+        err, why = None, f"no target depth within {WINDOW}x{WINDOW} px of [{uv[0]:g}, {uv[1]:g}]"
+        if point is not None:
+            err, why = _error_cm(point, gt[name]), ""
+        rows.append(Row(p.index, p.reference, p.target, p.object, name, IDENTITY, err, why, [uv[0], uv[1]]))
+    return rows
+
+
+def evaluate_pairs(
+    pairs: str | Path | PairsFile,
+    out_dir: str | Path,
+    backbone: str | Any = "auto",
+    frames: str | Path | None = None,
+    progress: bool = True,
+    images: bool = True,
+) -> RealPairsResult:
+    """Score the transfer and the identity baseline on every pair of a pairs file; write the outputs.
+
+    Args:
+        pairs: the pairs file (or an already loaded one).
+        out_dir: where ``results.json``, ``summary.md`` and ``pairs/NN.png`` go.
+        backbone: a registry name (``auto`` resolves once, up front) or a backbone instance.
+        frames: the frames folder, overriding the file's ``frames_root``.
+        progress: a tqdm bar over the pairs.
+        images: write the per-pair images.
+
+    Raises:
+        SchemaError, FrameError, KeypointsError: bad input, before any pair is run; BackboneError: unknown backbone.
+    """
+    from tqdm.auto import tqdm
+
+    from gta_core.features.registry import get_backbone_with_reason
+
+    t_start = time.perf_counter()
+    pf = pairs if isinstance(pairs, PairsFile) else load_pairs(pairs, frames)
+    frame_of = _Frames(pf.frames_root)
+    gt = check_pairs(pf, frame_of)
+    if isinstance(backbone, str):
+        bb, reason = get_backbone_with_reason(backbone)
+        method = str(getattr(bb, "registry_name", backbone))
+    else:
+        bb, reason = backbone, "given"
+        method = str(getattr(backbone, "registry_name", getattr(backbone, "name", type(backbone).__name__)))
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rows: list[Row] = []
+    refused = 0
+    outcomes: list[PairOutcome] = []
+    for p in tqdm(pf.pairs, desc=f"pairs {method}", unit="pair", disable=not progress, dynamic_ncols=True):
+        ref, tgt = frame_of(p.reference), frame_of(p.target)
+        r, o = _run_pair(p, ref, tgt, {n: gt[(p.index, n)] for n in p.target_keypoints}, bb, method)
+        rows += r
+        refused += bool(o.refused)
+        outcomes.append(o)
+        if images:
+            atomic_write_bytes(out / "pairs" / f"{p.index:02d}.png", pair_image(ref, tgt, o, method))
+    summaries = [summarise(rows, method, refused), summarise(rows, IDENTITY, 0)]
+    seconds = time.perf_counter() - t_start
+    paths = {"results": out / "results.json", "summary": out / "summary.md"}
+    write_json(
+        paths["results"],
+        {
+            "pairs_file": str(pf.path),
+            "frames_root": str(pf.frames_root),
+            "backbone": method,
+            "backbone_reason": reason,
+            "window_px": WINDOW,
+            "band_m": BAND,
+            "seconds": seconds,
+            "summary": [s.to_json() for s in summaries],
+            "refused": {str(o.pair.index): o.refused for o in outcomes if o.refused},
+            "rows": [r.to_json() for r in rows],
+        },
+    )
+    atomic_write_text(paths["summary"], summary_markdown(summaries, rows, pf, reason))
+    if images:
+        paths["pairs"] = out / "pairs"
+    return RealPairsResult(rows, summaries, method, reason, paths, seconds)
+
+
+# --------------------------------------------------------------------------- Markdown
+
+
+def _cm(x: float) -> str:
+    if math.isnan(x):
+        return "-"
+    return "miss" if math.isinf(x) else f"{x:.1f}"
+
+
+def _ratio(identity: float, m: float) -> str:
+    if math.isnan(identity) or math.isnan(m) or (math.isinf(identity) and math.isinf(m)):
+        return "-"
+    if m == 0:
+        return "inf" if identity > 0 else "-"
+    return "inf" if math.isinf(identity) else f"{identity / m:.2f}"
+
+
+def method_table(summaries: Sequence[MethodSummary]) -> str:
+    """The Markdown table of :class:`MethodSummary` rows, with identity median / method median."""
+    ident = next((s.median_cm for s in summaries if s.method == IDENTITY), math.nan)
+    head = "| method | keypoints | median cm | <=3 cm | <=2 cm | misses | refused pairs | identity median / median |"
+    lines = [head, "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for s in summaries:
+        lines.append(
+            f"| {s.method} | {s.n} | {_cm(s.median_cm)} | {100 * s.within[3.0]:.0f}% | {100 * s.within[2.0]:.0f}% "
+            f"| {s.misses} | {s.refused_pairs} | {_ratio(ident, s.median_cm)} |"
+        )
+    return "\n".join(lines)
+
+
+def summary_markdown(summaries: Sequence[MethodSummary], rows: Sequence[Row], pf: PairsFile, reason: str) -> str:
+    methods = [s.method for s in summaries]
+    out = [
+        f"# Real-pair evaluation: {pf.path.name}",
+        "",
+        f"{len(pf.pairs)} pairs, {summaries[0].n} keypoints. Error: 3-D distance to the annotated target pixel "
+        f"back-projected through the target depth ({WINDOW}x{WINDOW} px window, surfaces within {BAND * 100:g} cm of "
+        "the nearest). Misses (refused pairs, ungrounded keypoints, identity pixels without depth) count as +inf.",
+        f"Backbone: {summaries[0].method} ({reason}).",
+        "",
+        method_table(summaries),
+        "",
+        "## Per pair",
+        "",
+        "| pair | reference -> target | object | keypoints | "
+        + " | ".join(f"{m} median cm | {m} misses" for m in methods)
+        + " |",
+        "|---:|---|---|---:|" + "---:|---:|" * len(methods),
+    ]
+    for p in pf.pairs:
+        cells = []
+        for m in methods:
+            sel = [r for r in rows if r.pair == p.index and r.method == m]
+            cells += [_cm(median_with_misses(sel)), str(sum(r.error_cm is None for r in sel))]
+        obj = p.object.replace("|", "/")
+        n = len(p.target_keypoints)
+        out.append(f"| {p.index} | {p.reference} -> {p.target} | {obj} | {n} | " + " | ".join(cells) + " |")
+    misses = [r for r in rows if r.error_cm is None]
+    if misses:
+        out += ["", "## Misses", ""]
+        for r in misses:
+            out.append(f"- pair {r.pair} `{r.keypoint}` ({r.method}): {r.reason}")
+    return "\n".join(out) + "\n"
+
+
+# --------------------------------------------------------------------------- per-pair images
+
+GREEN, RED, GREY = (40, 200, 40), (230, 40, 40), (150, 150, 150)
+
+
+def _heat_overlay(img: np.ndarray, heat: np.ndarray) -> np.ndarray:
+    """RGB (H, W, 3) with the cosine map (H, W) in [-1, 1] blended over it (turbo colour map)."""
+    import cv2
+
+    h = np.nan_to_num(np.asarray(heat, dtype=np.float32), nan=-1.0, neginf=-1.0, posinf=1.0)
+    lo = float(np.percentile(h, 50))
+    hi = float(h.max())
+    norm = np.clip((h - lo) / max(hi - lo, 1e-6), 0, 1)
+    colour = cv2.applyColorMap((norm * 255).astype(np.uint8), cv2.COLORMAP_TURBO)[..., ::-1]
+    alpha = (0.15 + 0.6 * norm)[..., None]
+    return (img * (1 - alpha) + colour * alpha).astype(np.uint8)
+
+
+def _mark(
+    img: np.ndarray, uv: Sequence[float], colour: tuple[int, int, int], label: str = "", cross: bool = False
+) -> None:
+    import cv2
+
+    c = (int(round(uv[0])), int(round(uv[1])))
+    if cross:
+        cv2.drawMarker(img, c, colour, cv2.MARKER_TILTED_CROSS, 12, 2)
+    else:
+        cv2.circle(img, c, 6, colour, 2)
+    if label:
+        cv2.putText(img, label, (c[0] + 8, c[1] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1, cv2.LINE_AA)
+
+
+def pair_image(ref: Frame, tgt: Frame, outcome: PairOutcome, method: str) -> bytes:
+    """PNG bytes: the reference (annotated keypoints, green) beside the target (annotated green, predicted red,
+    identity grey; the first keypoint's heatmap under them)."""
+    import cv2
+
+    p = outcome.pair
+    left = ref.color.copy()
+    right = tgt.color.copy()
+    if outcome.heatmap is not None and outcome.heatmap.shape == right.shape[:2]:
+        right = _heat_overlay(right, outcome.heatmap)
+    for name, uv in p.reference_keypoints.items():
+        _mark(left, uv, GREEN, name)
+    for name, uv in p.target_keypoints.items():
+        if outcome.identity_ok.get(name, False):
+            _mark(right, p.reference_keypoints[name], GREY, cross=True)
+        if name in outcome.predicted:
+            pred = outcome.predicted[name]
+            cv2.line(right, tuple(int(round(x)) for x in uv), tuple(int(round(x)) for x in pred), RED, 1)
+            _mark(right, pred, RED, cross=True)
+        _mark(right, uv, GREEN, name)
+    h = max(left.shape[0], right.shape[0])
+    pad = [np.zeros((h, 8, 3), np.uint8) + 255]
+    canvas = np.hstack(
+        [np.pad(left, ((0, h - left.shape[0]), (0, 0), (0, 0)))]
+        + pad
+        + [np.pad(right, ((0, h - right.shape[0]), (0, 0), (0, 0)))]
+    )
+    bar = np.full((36, canvas.shape[1], 3), 255, np.uint8)
+    title = f"pair {p.index}: {p.reference} -> {p.target}  {p.object}"
+    first = next(iter(p.reference_keypoints))
+    legend = f"green annotated, red {method}, grey identity; heatmap: {first}"
+    if outcome.refused:
+        legend = f"REFUSED: {outcome.refused}"[:160]
+    cv2.putText(bar, title[:150], (6, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(bar, legend, (6, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (90, 0, 0) if outcome.refused else (60, 60, 60), 1)
+    ok, png = cv2.imencode(".png", np.vstack([bar, canvas])[..., ::-1])
+    if not ok:  # pragma: no cover - OpenCV cannot fail on a uint8 image
+        raise GTAError("could not encode the pair image")
+    return png.tobytes()
+
+
+__all__ = [
+    "BAND",
+    "IDENTITY",
+    "WINDOW",
+    "AnnotatedPair",
+    "MethodSummary",
+    "PairsFile",
+    "RealPairsResult",
+    "Row",
+    "check_pairs",
+    "evaluate_pairs",
+    "lift_pixel",
+    "load_pairs",
+    "median_with_misses",
+    "pair_image",
+    "method_table",
+    "parse_pairs",
+    "robust_depth",
+    "score_identity",
+    "summarise",
+    "summary_markdown",
+]

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -131,7 +132,7 @@ def load_pairs(path: str | Path, frames: str | Path | None = None) -> PairsFile:
     if frames is not None:
         root = Path(frames)
     elif isinstance(data.get("frames_root"), str):
-        root = path.parent / data["frames_root"]
+        root = Path(os.path.normpath(path.parent / data["frames_root"]))
     else:
         root = path.parent
     if not root.is_dir():

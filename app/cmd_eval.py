@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
 
 def run_pairs(args: argparse.Namespace) -> int:
     """``gta eval --pairs FILE``: the transfer and the identity baseline on annotated real pairs."""
-    from app.cli import warn_auto_fallback
+    from app.cli_args import warn_auto_fallback
     from gta_core.realpairs import evaluate_pairs, method_table
 
     if args.data is not None:

@@ -13,10 +13,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: The layers, bottom first. A module may import its own layer and the layers below it, never one above.
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("errors", "io", "scene", "gta_core"),  # ``gta_core`` is the package root (__init__.py)
+    ("errors", "io", "scene", "parsing", "recordings", "bagwrite", "capture", "gta_core"),  # ``gta_core`` is the package root (__init__.py)
     ("features", "grounding", "synth"),
     ("correspondence",),
-    ("skills", "evaluation"),
+    ("skills", "evaluation", "realpairs"),
     ("robot",),
     ("bench",),
     ("app",),

@@ -150,23 +150,34 @@ class _Storage:
 
 
 def _session(app: object, client_id: int, storage: _Storage) -> object:
-    """A ClientSession without a viser client: the real token, restore and autosave code, no scene."""
+    """A ClientSession without a viser client: the real token, restore and autosave code, no scene.
+
+    ``scenes`` is its Scenes panel without GUI or scene (for :meth:`ScenesPanel.set_reference`).
+    """
     from types import SimpleNamespace
 
+    from app.web.panels import EventBus, FrameView
     from app.web.server import ClientSession
 
     sess = SimpleNamespace(
         app=app,
         client=SimpleNamespace(client_id=client_id, local_storage=storage),
         state=app.store.get(client_id),
-        ref=None,
         lock=__import__("threading").RLock(),
-        _layout=lambda: None,
-        _refresh_keypoints=lambda: None,
         notify=lambda *a, **k: None,
     )
     sess.autosave = lambda: ClientSession.autosave(sess)
     sess.restored = ClientSession._claim_token(sess)
+    ctx = SimpleNamespace(
+        app=app,
+        state=sess.state,
+        lock=sess.lock,
+        frames=FrameView(),
+        events=EventBus(),
+        autosave=sess.autosave,
+        notify=sess.notify,
+    )
+    sess.scenes = SimpleNamespace(ctx=ctx, layout=lambda: None)
     app.sessions[client_id] = sess
     return sess
 
@@ -185,19 +196,19 @@ def _fake_app(workspace: Path) -> object:
 
 def test_new_session_never_starts_from_another_sessions_autosave(tmp_path: Path) -> None:
     """Two sessions on one reference: B starts empty, A's reconnect (also after a restart) gets A's work."""
-    from app.web.server import ClientSession
+    from app.web.panels import ScenesPanel
 
     app = _fake_app(tmp_path / "ws")
     browser_a, browser_b = _Storage(), _Storage()
     a = _session(app, 1, browser_a)
-    ClientSession._set_reference(a, REF)
+    ScenesPanel.set_reference(a.scenes, REF)
     a.state.annotation.set("tip", [40, 50])
     a.state.annotation.set("neck", [60, 70])
     a.autosave()
     token_a = browser_a.items["gta-studio-session"]
 
     b = _session(app, 2, browser_b)  # a new tab: no token yet
-    ClientSession._set_reference(b, REF)
+    ScenesPanel.set_reference(b.scenes, REF)
     assert not b.restored and b.state.token != token_a
     assert b.state.annotation.keypoints == {}
     b.state.annotation.set("handle", [1, 2])
@@ -205,7 +216,7 @@ def test_new_session_never_starts_from_another_sessions_autosave(tmp_path: Path)
     assert set(app.store.restore(REF, token_a)) == {"tip", "neck"}
 
     unknown = _session(app, 3, _Storage("cd" * 16))  # a token the server has no session for
-    ClientSession._set_reference(unknown, REF)
+    ScenesPanel.set_reference(unknown.scenes, REF)
     assert unknown.state.annotation.keypoints == {}
 
     # A reconnects (its tab closed first), then the server is killed and restarted on the same workspace
@@ -213,14 +224,14 @@ def test_new_session_never_starts_from_another_sessions_autosave(tmp_path: Path)
         fresh_app.sessions.pop(1, None)
         a2 = _session(fresh_app, 11, browser_a)
         assert a2.restored and a2.state.token == token_a and a2.state.reference == REF
-        ClientSession._set_reference(a2, REF)
+        ScenesPanel.set_reference(a2.scenes, REF)
         assert set(a2.state.annotation.keypoints) == {"tip", "neck"}
         assert np.allclose(a2.state.annotation.keypoints["tip"], [40, 50])
         fresh_app.sessions.pop(11)
     # with its session file lost, A still gets its own per-reference autosave back, B still nothing of A's
     (tmp_path / "ws" / "sessions" / f"{token_a}.json").unlink()
     a3 = _session(_fake_app(tmp_path / "ws"), 21, browser_a)
-    ClientSession._set_reference(a3, REF)
+    ScenesPanel.set_reference(a3.scenes, REF)
     assert set(a3.state.annotation.keypoints) == {"tip", "neck"}
 
 

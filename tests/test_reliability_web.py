@@ -147,19 +147,20 @@ def test_client_values_never_become_server_paths(tmp_path: Path) -> None:
 
 def test_server_does_not_open_paths_from_gui_values() -> None:
     """Review by code: no GUI value (``.value``) flows into a path or file-opening call on the same line."""
-    src = (ROOT / "app" / "web" / "server.py").read_text(encoding="utf-8")
-    tree = ast.parse(src)
+    web = ROOT / "app" / "web"
     sinks = {"Path", "open", "load_frame", "load_keypoints", "load_task", "add_dir", "read_text", "read_bytes"}
     bad = []
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Call):
-            fn = node.func
-            name = fn.id if isinstance(fn, ast.Name) else fn.attr if isinstance(fn, ast.Attribute) else ""
-            if name in sinks:
-                for arg in ast.walk(node):
-                    if isinstance(arg, ast.Attribute) and arg.attr == "value" and arg is not fn:
-                        bad.append(f"line {node.lineno}: {ast.unparse(node)}")
-                        break
+    for path in [web / "server.py", *sorted((web / "panels").glob("*.py"))]:
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Call):
+                fn = node.func
+                name = fn.id if isinstance(fn, ast.Name) else fn.attr if isinstance(fn, ast.Attribute) else ""
+                if name in sinks:
+                    for arg in ast.walk(node):
+                        if isinstance(arg, ast.Attribute) and arg.attr == "value" and arg is not fn:
+                            bad.append(f"{path.name} line {node.lineno}: {ast.unparse(node)}")
+                            break
     # The one allowed case: the upload's file *name* only becomes a sanitised label (store_frame re-cleans it).
     bad = [b for b in bad if "f.name" not in b]
     assert not bad, "GUI values used as server paths:\n" + "\n".join(bad)
@@ -181,6 +182,8 @@ class _FakeClient:
 
 
 def _fake_session(tmp_path: Path) -> SimpleNamespace:
+    """A session (its notify and guarded) and the handler side of a panel (``ctx``, upload state), no GUI."""
+    from app.web.panels import FrameView
     from app.web.server import ClientSession
     from app.web.state import ClientState
     from app.web.uploads import PendingFrame
@@ -192,10 +195,10 @@ def _fake_session(tmp_path: Path) -> SimpleNamespace:
         app=SimpleNamespace(workspace=tmp_path / "ws", catalog=None),
         upload_md=SimpleNamespace(content=""),
         state=ClientState(7),
-        ref=None,
     )
     sess.notify = lambda *a, **k: ClientSession.notify(sess, *a, **k)
     sess.guarded = lambda what, fn, *args: ClientSession.guarded(sess, what, fn, *args)
+    sess.ctx = SimpleNamespace(app=sess.app, state=sess.state, frames=FrameView(), notify=sess.notify)
     return sess
 
 
@@ -210,14 +213,14 @@ def _fake_session(tmp_path: Path) -> SimpleNamespace:
     ],
 )
 def test_upload_handler_notifies_and_keeps_running(name: str, content: bytes, tmp_path: Path) -> None:
-    from app.web.server import ClientSession
+    from app.web.panels import ScenesPanel
 
     sess = _fake_session(tmp_path)
     sess.upload_btn = SimpleNamespace(value=SimpleNamespace(name=name, content=content))
     files = _frame_files(tmp_path)
     # the rest of the frame is already held, so the bad file completes it and reaches decoding
     sess.pending.files = {k: v for k, v in files.items() if k != name and k != "depth.png"}
-    out = sess.guarded("Upload", ClientSession._on_upload, sess)
+    out = sess.guarded("Upload", ScenesPanel._on_upload, sess)
     assert out is None
     assert len(sess.client.notes) == 1, sess.client.notes
     title, body, color = sess.client.notes[0]
@@ -236,11 +239,11 @@ def test_upload_handler_notifies_and_keeps_running(name: str, content: bytes, tm
     ],
 )
 def test_keypoints_upload_handler_notifies(content: bytes, tmp_path: Path) -> None:
-    from app.web.server import ClientSession
+    from app.web.panels import AnnotatePanel
 
     sess = _fake_session(tmp_path)
     sess.kp_upload = SimpleNamespace(value=SimpleNamespace(name="keypoints.json", content=content))
-    sess.guarded("Load keypoints", ClientSession._load_uploaded_keypoints, sess)
+    sess.guarded("Load keypoints", AnnotatePanel._load_uploaded_keypoints, sess)
     assert len(sess.client.notes) == 1 and sess.client.notes[0][2] == "red", sess.client.notes
     assert sess.state.annotation.keypoints == {}
 

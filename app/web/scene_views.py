@@ -9,6 +9,8 @@ maps its pixels to scene points and back.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from app.web.annotate import ImagePlane
@@ -67,3 +69,19 @@ def image_plane(width: int, height: int, cloud_lo: np.ndarray, cloud_hi: np.ndar
     rh = rw * height / width
     centre = np.array([cloud_hi[0] + 0.03 + rh / 2, (cloud_lo[1] + cloud_hi[1]) / 2, 0.002])
     return ImagePlane(width, height, rw, rh, R_IMAGE, centre)
+
+
+def project_to_screen(camera: Any, p: np.ndarray) -> list[float] | None:
+    """Normalised screen position (0..1, OpenCV: origin top-left) of world point p (3,) for a viser camera.
+
+    None when the point is behind the camera.
+    """
+    from scipy.spatial.transform import Rotation
+
+    w, x, y, z = (float(a) for a in camera.wxyz)
+    R = Rotation.from_quat([x, y, z, w]).as_matrix()
+    pc = R.T @ (np.asarray(p, dtype=np.float64) - np.asarray(camera.position, dtype=np.float64))
+    if pc[2] <= 0:
+        return None
+    t = np.tan(float(camera.fov) / 2)
+    return [0.5 + pc[0] / pc[2] / (2 * t * float(camera.aspect)), 0.5 + pc[1] / pc[2] / (2 * t)]

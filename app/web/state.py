@@ -30,6 +30,8 @@ from gta_core.io import write_json
 from gta_core.scene import parse_keypoints
 
 ESTIMATORS = ("argmax", "soft-argmax", "windowed")
+#: Backbones the app offers (``auto`` resolves to the best one whose weights are present).
+BACKBONES = ("auto", "geometry", "dinov2", "sd", "sd-dino")
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
 _TOKEN_RE = re.compile(r"^[0-9a-f]{16,64}$")
@@ -224,6 +226,21 @@ class StateStore:
             return None
         path = self.autosave_path(state.reference, state.token)
         return write_json(path, state.annotation.to_json({"reference": state.reference}))
+
+    def open_reference(self, state: ClientState, reference: str) -> dict[str, np.ndarray] | None:
+        """Make ``reference`` the state's reference, with this session's own keypoints in progress on it.
+
+        The keypoints come from the session's work (this run) or its autosave (an earlier run), never from
+        another session's; the undo history and the selection are cleared. Returns the restored keypoints
+        (None or empty when there were none).
+        """
+        state.reference = reference
+        mine = state.work.get(reference)
+        restored = mine if mine is not None else self.restore(reference, state.token)
+        state.annotation.keypoints = dict(restored) if restored else {}
+        state.annotation.history.clear()
+        state.selected = None
+        return restored
 
     # Sessions: a browser's token (localStorage) -> its frames, settings and keypoints in progress.
 

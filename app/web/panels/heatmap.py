@@ -1,0 +1,142 @@
+"""Heatmap tab: where the selected reference keypoint matches on the target, and how sure the match is.
+
+The map is the exact fast cosine map of :mod:`app.web.heatmap_view`; features are extracted once
+per (backbone, reference, target) in the background and cached. The panel recolours the Scenes
+panel's ``/target/cloud`` and ``/target/image`` with the map and owns ``/target/pred``, the match.
+It recomputes on :class:`~app.web.panels.events.KeypointsChanged` (unless only names changed), on
+:class:`~app.web.panels.events.TargetChanged`, and when its settings change.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any
+
+import numpy as np
+import viser
+
+from app.web.grounding_view import LOW_CONF_RGB
+from app.web.heatmap_view import colorize, compute_heatmap, heat_range, legend_html, warm_target
+from app.web.panels.context import Panel, PanelContext
+from app.web.panels.events import KeypointsChanged, TargetChanged
+from app.web.panels.widgets import draw_image, image_step
+from app.web.state import BACKBONES, ESTIMATORS
+
+log = logging.getLogger("gta.app")
+
+
+class HeatmapPanel(Panel):
+    """Backbone, temperature and estimator; the similarity map of the selected keypoint on the target."""
+
+    tab = ("Heatmap", viser.Icon.FLAME)
+
+    def __init__(self, ctx: PanelContext) -> None:
+        super().__init__(ctx)
+        self.count = 0
+        self.last_ms: float | None = None
+        gui, hs = ctx.client.gui, ctx.state.heatmap
+        self.bb_dd = gui.add_dropdown("Backbone", BACKBONES, initial_value=hs.backbone)
+        self.temp_sl = gui.add_slider("Temperature", 0.001, 0.2, 0.001, hs.temperature)
+        self.est_dd = gui.add_dropdown("Estimator", ESTIMATORS, initial_value=hs.estimator)
+        self.bb_dd.on_update(self.on("Backbone", self._on_settings, True))
+        self.temp_sl.on_update(self.on("Heatmap", self._on_settings, False))
+        self.est_dd.on_update(self.on("Heatmap", self._on_settings, False))
+        self.legend = gui.add_html(legend_html(-1, 1))
+        self.heat_md = gui.add_markdown("_Select a keypoint (Annotate tab) to see its heatmap._")
+        self.heat_img = gui.add_image(np.zeros((8, 8, 3), np.uint8), label="Target similarity")
+        ctx.events.subscribe(KeypointsChanged, lambda e: self.refresh() if e.moved else None)
+        ctx.events.subscribe(TargetChanged, lambda _e: self.refresh())
+
+    def show_backbone(self) -> None:
+        """Show the backbone the settings resolve to in the status line."""
+        name, _why = self.ctx.app.backbone_status(self.ctx.state.heatmap.backbone)
+        self.ctx.status.show_backbone(name)
+
+    def _on_settings(self, backbone_changed: bool) -> None:
+        hs = self.ctx.state.heatmap
+        hs.backbone = str(self.bb_dd.value)
+        hs.temperature = float(self.temp_sl.value)
+        hs.estimator = str(self.est_dd.value)
+        if backbone_changed:
+            self.show_backbone()
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Recompute the selected keypoint's heatmap (features in the background if not cached)."""
+        ctx = self.ctx
+        ref, tgt, state = ctx.frames.ref, ctx.frames.tgt, ctx.state
+        sel = state.selected
+        if ref is None or tgt is None or not sel or sel not in state.annotation.keypoints:
+            return
+        hs = state.heatmap
+        pair = ctx.app.features.cached(hs.backbone, state.reference, state.target)
+        if pair is not None:
+            self._draw(pair, sel)
+            return
+        rk, tk = state.reference, state.target
+
+        def extract() -> None:
+            t0 = time.perf_counter()
+            note = ctx.client.add_notification(
+                "Extracting features", f"{hs.backbone} on {ref.entry.label} and {tgt.entry.label}", loading=True
+            )
+            try:
+                pair = ctx.app.features.get(hs.backbone, rk, ref.frame, tk, tgt.frame)
+                warm_target(pair, tgt.frame)  # per-target prep now, so the first click is fast too
+            finally:
+                note.remove()
+            log.info("features %s: %.2fs", hs.backbone, time.perf_counter() - t0)
+            ctx.guarded("Heatmap", self.refresh)
+
+        ctx.background("Extracting features", extract)
+
+    def _draw(self, pair: Any, sel: str) -> None:
+        ctx = self.ctx
+        ref, tgt, hs = ctx.frames.ref, ctx.frames.tgt, ctx.state.heatmap
+        assert ref is not None and tgt is not None
+        uv = ctx.state.annotation.keypoints[sel]
+        t0 = time.perf_counter()
+        res = compute_heatmap(pair, sel, uv, tgt.frame, hs.estimator, hs.temperature)
+        valid = tgt.frame.valid if tgt.frame.has_depth else None
+        lo, hi = heat_range(res.heatmap, valid)
+        sc = ctx.client.scene
+        if tgt.cloud is not None:
+            px = tgt.cloud.pixels
+            cols = colorize(res.heatmap[px[:, 1], px[:, 0]], lo, hi)
+            sc.add_point_cloud("/target/cloud", tgt.cloud.points, cols, point_size=0.003, point_shape="rounded")
+        # Blend at the resolution the browser gets (wide images are sent subsampled).
+        step = image_step(tgt.frame.width)
+        img = tgt.frame.color[::step, ::step].astype(np.float32)
+        heat_rgb = colorize(res.heatmap[::step, ::step], lo, hi).astype(np.float32)
+        blend = (0.35 * img + 0.65 * heat_rgb).astype(np.uint8)
+        u, v = int(round(res.pixel[0] / step)), int(round(res.pixel[1] / step))
+        blend[max(v - 2, 0) : v + 3, max(u - 2, 0) : u + 3] = (255, 255, 255)
+        if ctx.frames.tgt_plane is not None:
+            draw_image(sc, "/target/image", blend, ctx.frames.tgt_plane)
+        self.heat_img.image = blend
+        server_ms = (time.perf_counter() - t0) * 1000.0
+        self.last_ms = res.ms
+        self.count += 1
+        col = LOW_CONF_RGB if res.low_confidence else (255, 255, 255)
+        if res.point is not None:
+            sc.add_icosphere("/target/pred", 0.007, col, position=tuple(res.point))
+            sc.add_label(
+                "/target/pred_label",
+                f"{sel}: {res.score:.2f}" + (" LOW" if res.low_confidence else ""),
+                position=tuple(res.point + [0, 0, 0.015]),
+            )
+        self.legend.content = legend_html(lo, hi)
+        conf = "**LOW CONFIDENCE**" if res.low_confidence else "ok"
+        self.heat_md.content = (
+            f"**{sel}** -> pixel [{res.pixel[0]:.0f}, {res.pixel[1]:.0f}]"
+            + (f", point {np.round(res.point, 3).tolist()} m" if res.point is not None else "")
+            + f"\n\nscore {res.score:.3f} (peak cosine), spread {res.spread * 100:.1f} cm: {conf}"
+            + f"\n\nbackbone `{pair.backbone}`, {hs.estimator}, T={hs.temperature:g}; "
+            + f"match {res.ms:.1f} ms, update {server_ms:.1f} ms (server)"
+        )
+        log.info("heatmap %s: match %.1f ms, update %.1f ms (server)", sel, res.ms, server_ms)
+        ctx.update_probe()
+
+    def probe(self) -> dict[str, Any]:
+        return {"heatmaps": self.count, "heatmap_ms": self.last_ms}

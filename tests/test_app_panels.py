@@ -276,6 +276,17 @@ def test_heatmap_settings_update_the_state_and_the_backbone_line(ctx: PanelConte
     assert "Geometry fallback in use" in ctx.status.banner_md.content
 
 
+def test_scenes_probe_places_the_reference_on_screen_once_the_camera_is_known(ctx: PanelContext) -> None:
+    scenes, _annotate, _heatmap = _three_panels(ctx)
+    camera = ctx.client.camera
+    camera.position, camera.wxyz = (0.4, 0.3, 1.0), (0.0, 1.0, 0.0, 0.0)  # above the reference, looking down
+    info = scenes.probe()
+    assert info["target"] == "tgt_a" and len(info["ref_point"]) == 3
+    assert info["ref_screen"] is not None and all(0.0 < x < 1.0 for x in info["ref_screen"])
+    del camera.wxyz  # a browser that has not reported its camera yet
+    assert scenes.probe()["ref_screen"] is None
+
+
 # --------------------------------------------------------------------------- grounding and preview
 
 

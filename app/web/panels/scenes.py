@@ -275,5 +275,12 @@ class ScenesPanel(Panel):
             c = np.median(obj if len(obj) > 20 else pts, axis=0)
             j = int(np.argmin(np.linalg.norm(pts - c, axis=1)))
             info["ref_point"] = pts[j].tolist()
-            info["ref_screen"] = scene_views.project_to_screen(ctx.client.camera, pts[j])
+            info["ref_screen"] = self._screen(pts[j])
         return info
+
+    def _screen(self, p: np.ndarray) -> list[float] | None:
+        """Where world point p (3,) is on this tab's screen; None before the browser reported its camera."""
+        try:
+            return scene_views.project_to_screen(self.ctx.client.camera, p)
+        except (AssertionError, AttributeError, ValueError):
+            return None

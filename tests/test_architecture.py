@@ -32,7 +32,6 @@ MAX_CLASS_LINES = 300
 OVERSIZE_ALLOWED: dict[str, str] = {
     "gta_core/evaluation.py": "becomes the gta_core/evaluation/ package",
     "gta_core/skills/tasks.py": "YAML parsing and task grounding are being separated",
-    "app/web/server.py": "ClientSession becomes one panel per tab under app/web/panels/",
 }
 
 

@@ -102,10 +102,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "isotropy_ratio": 1.1,  # major/minor eigenvalue ratio below which e1 = world x
     "close_m": 0.005,  # m: closing radius of the footprint raster (bridges a whisk's wires)
     "end_fraction": 0.2,  # sign of e1: footprint area in this outer fraction of the length at each end ...
-    "end_ratio": 0.75,
-    "body_circle": True,  # thin-end frames: e1 from a round body's inscribed disc to its protrusion ...
-    "body_fraction": 0.6,  # ... when the disc holds this fraction of the footprint ...
-    "protrusion_min": 0.02,  # ... and this fraction lies beyond 1.15 disc radii  # ... e1 points to the end with less area when the smaller/larger ratio is below this
+    "end_ratio": 0.75,  # ... e1 points to the end with less area when the smaller/larger ratio is below this
     "min_skew": 0.15,  # otherwise the footprint skewness decides when larger than this, else world x
     "min_height_scale": 0.02,  # m: heights are divided by max(object height, this)
     "extent_quantile": 0.005,  # robust footprint extent: this quantile and its complement
@@ -133,8 +130,6 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "ref_fill_px": 6,  # extract_pair: reference descriptors reach this many pixels off the object
     "virtual_view": True,  # extract_pair: virtual-camera shadows for RGB-only references
 }
-
-GROUPS = ("planar", "spatial", "normal", "color")
 
 
 @dataclass
@@ -422,9 +417,35 @@ class GeometryBackbone(BaseBackbone):
         cfg["sigma_spatial"] = [float(s) for s in cfg["sigma_spatial"]]
         super().__init__(**cfg)
         self._cache: OrderedDict[str, ObjectGeometry] = OrderedDict()
+        self._frame_memo: tuple[dict[int, ObjectGeometry], dict[tuple[int, int, int], FeatureMap]] | None = None
+
+    # ------------------------------------------------------------------ per-frame memo
+
+    def memoize_frames(self) -> None:
+        """Public per-frame cache hook: keep each frame's analysis and pair-independent descriptor.
+
+        For runs that pair few frames many times (the evaluation): :meth:`analyze` runs once per frame object
+        and :meth:`describe` once per frame and fill, so :meth:`extract_pair` repeats only the pair's own work.
+        Keyed by frame identity: keep the frames alive, and call :meth:`forget_frames` before dropping them.
+        """
+        if self._frame_memo is None:
+            self._frame_memo = ({}, {})
+
+    def forget_frames(self) -> None:
+        """Forget what :meth:`memoize_frames` kept (the memo stays on)."""
+        for m in self._frame_memo or ():
+            m.clear()
 
     def analyze(self, frame: Frame) -> ObjectGeometry:
         """Segment the frame's object and compute its canonical frame and coordinates (memoised, 8 frames)."""
+        if self._frame_memo is not None:
+            memo = self._frame_memo[0]
+            if id(frame) not in memo:
+                memo[id(frame)] = self._analyze_cached(frame)
+            return memo[id(frame)]
+        return self._analyze_cached(frame)
+
+    def _analyze_cached(self, frame: Frame) -> ObjectGeometry:
         key = _frame_digest(frame)
         if key in self._cache:
             self._cache.move_to_end(key)
@@ -467,6 +488,24 @@ class GeometryBackbone(BaseBackbone):
         return ObjectGeometry(seg, cf, local, box)
 
     # ------------------------------------------------------------------ descriptor
+
+    def describe(
+        self, frame: Frame, geo: ObjectGeometry, planar_local: np.ndarray | None = None, fill_px: int = 0
+    ) -> FeatureMap:
+        """The feature map of a frame analysed by :meth:`analyze`.
+
+        Args:
+            planar_local: (H, W, >=2) replacement planar coordinates (an RGB-only reference's virtual view),
+                else the frame's own.
+            fill_px: extend descriptors this many pixels off the object (references).
+        """
+        if self._frame_memo is None or planar_local is not None:
+            return self._describe(frame, geo, planar_local, fill_px)
+        memo = self._frame_memo[1]
+        key = (id(frame), id(geo), int(fill_px))
+        if key not in memo:
+            memo[key] = self._describe(frame, geo, fill_px=fill_px)
+        return memo[key]
 
     def _describe(
         self, frame: Frame, geo: ObjectGeometry, planar_local: np.ndarray | None = None, fill_px: int = 0
@@ -561,7 +600,7 @@ class GeometryBackbone(BaseBackbone):
         Raises:
             BackboneError: no object found (e.g. a frame of bare table), or no support plane.
         """
-        return self._describe(frame, self.analyze(frame))
+        return self.describe(frame, self.analyze(frame))
 
     def extract_pair(self, reference: Frame, target: Frame) -> tuple[FeatureMap, FeatureMap]:
         """Features of a reference and a target.
@@ -574,12 +613,12 @@ class GeometryBackbone(BaseBackbone):
         reference image and camera) so a cache keyed on the config never mixes pairings.
         """
         ref_geo = self.analyze(reference)
-        fr = self._describe(reference, ref_geo, fill_px=int(self.config["ref_fill_px"]))
+        fr = self.describe(reference, ref_geo, fill_px=int(self.config["ref_fill_px"]))
         tgt_geo = self.analyze(target)
         if ref_geo.segment.has_depth or not tgt_geo.segment.has_depth or not self.config["virtual_view"]:
-            return fr, self._describe(target, tgt_geo)
+            return fr, self.describe(target, tgt_geo)
         planar = self._virtual_shadows(reference, ref_geo, tgt_geo)
-        ft = self._describe(target, tgt_geo, planar_local=planar)
+        ft = self.describe(target, tgt_geo, planar_local=planar)
         ft.config["paired_with"] = _frame_digest(reference)
         return fr, ft
 

@@ -557,6 +557,65 @@ def project_onto_plane(axis: GroundedAxis, normal: GroundedAxis | np.ndarray, na
     return GroundedAxis(out_name, r, axis.origin, f"{axis.provenance} projected onto plane normal to {nlabel}")
 
 
+#: RANSAC settings of :func:`support_normal`: inlier distance (m), hypotheses, and the fewest inliers.
+SUPPORT_TOLERANCE = 0.003
+SUPPORT_ITERATIONS = 100
+#: Points the RANSAC hypotheses are scored on (a fixed-seed subsample; the refit uses every inlier).
+SUPPORT_SAMPLE = 2000
+SUPPORT_MIN_INLIERS = 50
+
+
+def support_normal(
+    frame: Frame, point: np.ndarray, radius: float = 0.15, name: str = "up", at: str = "point"
+) -> GroundedAxis:
+    """Normal of the dominant plane among the target's points within ``radius`` m of ``point``.
+
+    With ``radius`` reaching past the object, the dominant plane is the support it stands on (the table).
+    The plane is found by RANSAC (:data:`SUPPORT_ITERATIONS` three-point hypotheses scored on a subsample of
+    :data:`SUPPORT_SAMPLE` points, all from a fixed seed, so it is deterministic; inliers within
+    :data:`SUPPORT_TOLERANCE` m), refined by PCA on its inliers and
+    oriented toward the camera.
+
+    Raises:
+        GroundingError: fewer than :data:`SUPPORT_MIN_INLIERS` points, or no plane with that many inliers.
+    """
+    p = _point(point, f"axis '{name}': point at {at}")
+    if not (math.isfinite(radius) and radius > 0):
+        raise GroundingError(f"axis '{name}': radius must be a positive number of metres, got {radius}")
+    pts, _ = neighbourhood(frame, p, radius)
+    if len(pts) < SUPPORT_MIN_INLIERS:
+        raise GroundingError(
+            f"axis '{name}': only {len(pts)} target points within {radius:g} m of {at}; the support plane needs "
+            f"{SUPPORT_MIN_INLIERS} (a depth hole, or a radius too small)"
+        )
+    rng = np.random.default_rng(0)
+    sample = pts if len(pts) <= SUPPORT_SAMPLE else pts[rng.choice(len(pts), SUPPORT_SAMPLE, replace=False)]
+    best_n, best_count = None, 0
+    for _ in range(SUPPORT_ITERATIONS):
+        a, b, c = sample[rng.choice(len(sample), 3, replace=False)]
+        n = np.cross(b - a, c - a)
+        nn = float(np.linalg.norm(n))
+        if nn < 1e-9:
+            continue
+        n = n / nn
+        count = int((np.abs((sample - a) @ n) <= SUPPORT_TOLERANCE).sum())
+        if count > best_count:
+            best_n, best_count, best_a = n, count, a
+    if best_n is None or best_count < SUPPORT_MIN_INLIERS:
+        raise GroundingError(
+            f"axis '{name}': no plane with {SUPPORT_MIN_INLIERS} points within {radius:g} m of {at} "
+            f"(best {best_count} of {len(sample)}); is the support in view?"
+        )
+    inl = pts[np.abs((pts - best_a) @ best_n) <= SUPPORT_TOLERANCE]
+    if len(inl) < SUPPORT_MIN_INLIERS:  # pragma: no cover - the subsample's inliers are among them
+        raise GroundingError(f"axis '{name}': the support plane near {at} has only {len(inl)} inliers")
+    c = inl - inl.mean(axis=0)
+    _, v = np.linalg.eigh(c.T @ c)
+    n = v[:, 0]
+    n = n if n @ (frame.camera.position - p) >= 0 else -n
+    return GroundedAxis(name, n, p.copy(), f"support@{at} (RANSAC plane, r={radius:g} m, {len(inl)} pts)")
+
+
 # --------------------------------------------------------------------------- helpers
 
 
@@ -612,5 +671,6 @@ __all__ = [
     "neighbourhood",
     "principal_direction",
     "project_onto_plane",
+    "support_normal",
     "surface_normal",
 ]

@@ -10,11 +10,15 @@ class x controller type x backbone, overall, depth vs RGB-only references, the c
 ``eval.png`` (error distributions per class) and ``recipe_floor.json`` (each axis recipe applied to the
 targets' true keypoints: the rotation error left with a perfect transfer). Finished pairs and per-frame
 features are kept in ``OUT/.eval_state/``, so an interrupted run resumes where it stopped.
+
+Each class's controllers are a lifted skill (``gta_core/protocol/<class>.yaml``); ``--skills DIR``
+evaluates one's own definitions instead (``DIR/<class>.yaml`` for every class evaluated).
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from gta_core.errors import GTAError
 
@@ -29,6 +33,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--classes", default=None, help="comma-separated classes (default: every class in the index)")
     p.add_argument("--estimator", default="soft-argmax", help="match estimator (default: soft-argmax, the paper's)")
     p.add_argument("--temperature", type=float, default=0.01, help="soft-argmax temperature (default 0.01)")
+    p.add_argument(
+        "--skills",
+        default=None,
+        help="folder of skill definitions, one <class>.yaml per class (default: the shipped gta_core/protocol)",
+    )
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--cache-dir", default=None, help="feature cache folder (default OUT/.eval_state/features)")
@@ -51,6 +60,11 @@ def run(args: argparse.Namespace) -> int:
         raise GTAError(f"--workers must be at least 1, got {args.workers}")
     if not (args.temperature > 0):
         raise GTAError(f"--temperature must be positive, got {args.temperature}")
+    skills = None
+    if args.skills is not None:
+        if not Path(args.skills).is_dir():
+            raise GTAError(f"--skills: {args.skills} is not a folder (one <class>.yaml per class)")
+        skills = str(Path(args.skills).resolve())
     backbones = _csv(args.backbones)
     if not backbones:
         raise GTAError("--backbones: give at least one backbone name, e.g. geometry")
@@ -59,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
         args.out,
         backbones=backbones,
         classes=_csv(args.classes),
-        config=EvalConfig(estimator=args.estimator, temperature=args.temperature),
+        config=EvalConfig(estimator=args.estimator, temperature=args.temperature, skills=skills),
         workers=args.workers,
         cache_dir=args.cache_dir,
         cross_object=not args.no_cross,

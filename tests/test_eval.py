@@ -1,4 +1,4 @@
-"""The evaluation protocol: error metrics, pairing, axis recipes, resumability, `gta eval` end to end."""
+"""The evaluation protocol: error metrics, pairing, the per-class skills, resumability, `gta eval` end to end."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import pytest
 
 from gta_core import evaluation as ev
 from gta_core.errors import GroundingError, GTAError, WeightsNotFoundError
+from gta_core.evaluation.scoring import _sel
 from gta_core.features.base import BaseBackbone, FeatureMap
 from gta_core.io import write_json
 from gta_core.scene import Camera, Frame, save_frame
@@ -52,7 +53,7 @@ def test_metrics_refuse_bad_vectors():
 
 def _index(n_variants: int = 3, n_configs: int = 3, n_refs: int = 6) -> list[ev.FrameEntry]:
     out = []
-    for c in ev.CANONICAL:
+    for c in ev.CLASS_ORDER:
         for v in range(n_variants):
             for j in range(n_configs):
                 out.append(ev.FrameEntry(f"{c}/target_v{v}_c{j}", c, "target", True, v, j))
@@ -64,7 +65,7 @@ def _index(n_variants: int = 3, n_configs: int = 3, n_refs: int = 6) -> list[ev.
 def test_pairs_are_54_per_class_and_432_in_all():
     pairs = ev.make_pairs(_index(), cross_object=False)
     assert len(pairs) == 432
-    for c in ev.CANONICAL:
+    for c in ev.CLASS_ORDER:
         mine = [p for p in pairs if p.cls == c]
         assert len(mine) == 54
         assert len({p.target.path for p in mine}) == 9
@@ -96,11 +97,52 @@ def test_pairing_filters_and_refuses():
         ev.make_pairs(idx, classes=["bowl"])
 
 
-def test_every_class_has_canonical_controllers_of_both_types():
-    for c, specs in ev.CANONICAL.items():
+def test_every_class_has_a_shipped_skill_with_controllers_of_both_types():
+    assert sorted(p.stem for p in ev.PROTOCOL_DIR.glob("*.yaml")) == sorted(ev.CLASS_ORDER)
+    for c in ev.CLASS_ORDER:
+        specs = ev.controllers_for(c)
         types = {s.type for s in specs}
         assert types == {"position", "rotation"}, c
         assert all(s.keypoints for s in specs)
+        assert all(s.axis is not None for s in specs if s.type == "rotation")
+
+
+def test_the_protocol_skills_are_tasks_any_user_could_use(tmp_path):
+    from gta_core.skills.task_schema import load_skill
+
+    sk = load_skill(ev.PROTOCOL_DIR / "pan.yaml")
+    assert sk.roles == ["object"] and "object.scrape_dir" in sk.axes
+    # A task that uses the pan skill gets its axes under its own object's name.
+    ref = Path(__file__).resolve().parent.parent / "sample_data" / "pan" / "reference_0"
+    (tmp_path / "t.yaml").write_text(
+        f"name: t\nobjects:\n  pan: {{class: pan, role: target, reference: {{frame: {ref}, "
+        f"keypoints: {ref / 'keypoints.json'}}}}}\nsteps:\n  - {{use: {ev.PROTOCOL_DIR / 'pan.yaml'}, bind: {{object: pan}}}}\n"
+    )
+    from gta_core.skills.tasks import load_task
+
+    task = load_task(tmp_path / "t.yaml")
+    assert task.axes["pan.scrape_dir"].project_onto == "pan.surface_normal"
+    assert [c.params.get("a2") for c in task.steps[0].controllers] == [None, "pan.surface_normal", "pan.scrape_dir"]
+
+
+def test_a_skill_folder_replaces_the_shipped_definitions(tmp_path):
+    skills = tmp_path / "skills"
+    skills.mkdir()
+    text = (ev.PROTOCOL_DIR / "bowl.yaml").read_text().replace("radius: 0.015", "radius: 0.02")
+    (skills / "bowl.yaml").write_text(text)
+    proto = ev.load_protocol("bowl", skills)
+    assert ev.recipe_text(proto, proto.rotations[0]) == "normal(center, r=2 cm)"
+    with pytest.raises(GTAError, match="no skill definition for class 'pan'.*defines bowl"):
+        ev.load_protocol("pan", skills)
+    (skills / "mug.yaml").write_text("skill: mug\nroles: [a, b]\nsteps: [{name: s, controllers: []}]\n")
+    with pytest.raises(GTAError, match="one role"):
+        ev.load_protocol("mug", skills)
+    (skills / "screw.yaml").write_text(
+        "skill: screw\nroles: [object]\nsteps:\n  - name: s\n    controllers:\n"
+        "      - PosAlign: {g1: gripper.tcp, g2: object.tip}\n      - AxisAlign: {a1: gripper.z, a2: world.up}\n"
+    )
+    with pytest.raises(GTAError, match="scores an axis defined on 'object'"):
+        ev.load_protocol("screw", skills)
 
 
 # --------------------------------------------------------------------------- a tiny dataset
@@ -193,21 +235,28 @@ def tiny(tmp_path) -> Path:
     return make_tiny_dataset(tmp_path / "data")
 
 
-def test_axis_recipes_on_a_flat_target(tiny):
+def test_axis_definitions_on_a_flat_target(tiny):
     from gta_core.scene import load_frame
+    from tests.axis_util import ground_def
 
     frame = load_frame(tiny / "bowl/target_v0_c0")
     gt = json.loads((tiny / "bowl/target_v0_c0/gt.json").read_text())
     pts = {n: np.asarray(v["point"]) for n, v in gt["keypoints"].items()}
-    n = ev.ground_axis(ev.AxisRecipe("normal", ("center",)), pts, frame, "up")
+    defs = {
+        "up": {"normal_at": "center", "radius": 0.015},
+        "d": {"from_keypoints": ["center", "rim"], "project_onto": "up"},
+        "x": {"cross": ["up", "d"]},
+        "t": {"from_keypoints": ["center", "tip"]},
+    }
+    n = ground_def(defs, "up", pts, frame)
     assert ev.rotation_error_deg(n.vector, [0, 0, 1]) < 1e-3  # oriented toward the camera above: +z
-    d = ev.ground_axis(ev.AxisRecipe("on_plane", ("center", "rim", "center")), pts, frame, "d")
+    d = ground_def(defs, "d", pts, frame)
     want = pts["rim"] - pts["center"]
     assert ev.rotation_error_deg(d.vector, want) < 1e-3
-    x = ev.ground_axis(ev.AxisRecipe("cross", ("center", "center", "rim")), pts, frame, "x")
+    x = ground_def(defs, "x", pts, frame)
     assert ev.rotation_error_deg(x.vector, np.cross([0, 0, 1], want)) < 1e-3
     with pytest.raises(GroundingError, match="needs keypoint 'tip'"):
-        ev.ground_axis(ev.AxisRecipe("keypoints", ("center", "tip")), pts, frame, "t")
+        ground_def(defs, "t", pts, frame)
 
 
 # --------------------------------------------------------------------------- the run
@@ -218,12 +267,12 @@ def test_run_eval_resumes_and_is_deterministic(tiny, tmp_path, fake_backbones, m
     r1 = ev.run_eval(tiny, out, backbones=["color-test"], progress=False, log=lambda s: None)
     n_pairs = 2 * (2 * 2)
     assert r1.pairs == n_pairs and r1.resumed == 0
-    assert len(r1.rows) == 4 * len(ev.CANONICAL["screw"]) + 4 * len(ev.CANONICAL["bowl"])
+    assert len(r1.rows) == 4 * len(ev.controllers_for("screw")) + 4 * len(ev.controllers_for("bowl"))
     first = (out / "results.json").read_bytes()
 
     calls = []
     real = ev.evaluate_pair
-    monkeypatch.setattr(ev, "evaluate_pair", lambda *a, **k: calls.append(1) or real(*a, **k))
+    monkeypatch.setattr(ev.run, "evaluate_pair", lambda *a, **k: calls.append(1) or real(*a, **k))
     r2 = ev.run_eval(tiny, out, backbones=["color-test"], progress=False, log=lambda s: None)
     assert calls == [] and r2.resumed == n_pairs
     assert (out / "results.json").read_bytes() == first
@@ -324,9 +373,9 @@ def test_summary_tables_and_goals():
                 "failure": "degenerate" if i == 3 else None,
             }
         )
-    s = ev.stat(ev._sel(rows, controller_type="position"))
+    s = ev.stat(_sel(rows, controller_type="position"))
     assert s.median == pytest.approx(0.8) and s.q25 == pytest.approx(0.65) and s.q75 == pytest.approx(1.05)
-    r = ev.stat(ev._sel(rows, controller_type="rotation"))
+    r = ev.stat(_sel(rows, controller_type="rotation"))
     assert r.median == pytest.approx(3.0) and r.n == 3 and r.failed == 1
     goals = ev.class_goals(rows, "geometry")
     assert goals["bowl"][2] is True
@@ -377,3 +426,25 @@ def test_recipe_floor_grounds_each_recipe_on_the_true_keypoints(tiny, tmp_path, 
     text = (tmp_path / "o" / "eval_summary.md").read_text()
     assert "## Axis recipes on the targets' true keypoints" in text and "`normal(center, r=1.5 cm)`" in text
     assert json.loads((tmp_path / "o" / "recipe_floor.json").read_text()) == floor
+
+
+def test_gta_eval_with_a_users_skill_folder(tiny, tmp_path, fake_backbones, capsys):
+    from app.cli import main
+
+    skills = tmp_path / "skills"
+    skills.mkdir()
+    (skills / "bowl.yaml").write_text(
+        "skill: bowl\nroles: [part]\naxes:\n  part.up: {normal_at: center, radius: 0.02}\nsteps:\n  - name: reach\n"
+        "    controllers:\n      - AxisAlign: {a1: gripper.z, a2: part.up}\n"
+    )
+    out = tmp_path / "res"
+    base = ["eval", "--data", str(tiny), "--backbones", "color-test", "--out", str(out), "--no-progress"]
+    assert main([*base, "--skills", str(skills)]) == 2  # no screw.yaml in the folder
+    assert "no skill definition for class 'screw'" in capsys.readouterr().err
+    assert main([*base, "--skills", str(skills), "--classes", "bowl"]) == 0
+    rows = json.loads((out / "results.json").read_text())
+    assert {r["controller"] for r in rows} == {"AxisAlign(up)"} and len(rows) == 4
+    summary = (out / "eval_summary.md").read_text()
+    assert f"skill definitions: `{skills.resolve()}`" in summary and "`normal(center, r=2 cm)`" in summary
+    assert main([*base, "--skills", str(tmp_path / "nope")]) == 2
+    assert "is not a folder" in capsys.readouterr().err

@@ -1,5 +1,5 @@
-"""Axis recipes from local geometry on hand-made frames: a rod lying on a table (principal direction),
-a tilted support plane (support normal), and the guard around the geometry backbone's per-frame memo."""
+"""Axis definitions from local geometry on hand-made frames: a rod lying on a table (principal direction),
+a tilted support plane (support normal), and the geometry backbone's per-frame cache hook."""
 
 from __future__ import annotations
 
@@ -11,7 +11,10 @@ import pytest
 from gta_core import evaluation as ev
 from gta_core.errors import DegenerateAxisError, GroundingError
 from gta_core.features.base import FeatureMap
+from gta_core.grounding import support_normal
 from gta_core.scene import Camera, Frame
+from gta_core.skills.task_schema import SchemaError
+from tests.axis_util import ground_def
 
 W, H, F = 320, 240, 400.0
 CAM = np.array([0.40, 0.10, 0.45])
@@ -81,179 +84,154 @@ def _err(axis, want) -> float:
     return ev.rotation_error_deg(axis.vector, want)
 
 
-def test_principal_recipe_measures_a_rod_on_the_table_signed_head_to_tip():
+SCREW = {"principal_at": ["head", "tip"], "toward": ["head", "tip"], "radius": 0.03, "min_height": 0.003}
+
+
+def test_principal_axis_measures_a_rod_on_the_table_signed_head_to_tip():
     frame, axis, head, tip = rod_frame()
     pts = {"head": head, "tip": tip}
-    rec = ev.AxisRecipe("principal", ("head", "tip"), radius=0.03, min_height=0.003)
-    got = ev.ground_axis(rec, pts, frame, "screw_axis")
+    got = ground_def({"screw_axis": SCREW}, "screw_axis", pts, frame)
     assert _err(got, axis) < 1.0  # the rod's visible top runs along its axis
     assert got.provenance.startswith("principal@mid(head,tip)")
     # The sign follows the keypoints: tip -> head is the opposite axis.
-    back = ev.ground_axis(ev.AxisRecipe("principal", ("tip", "head"), 0.03, min_height=0.003), pts, frame, "s")
+    back = ground_def({"s": {**SCREW, "toward": ["tip", "head"]}}, "s", pts, frame)
     assert _err(back, -axis) < 1.0
     # Keypoints that are off by a few millimetres (a transfer error) barely move a measured axis ...
     noisy = {"head": head + [0.004, -0.003, 0.002], "tip": tip + [-0.003, 0.004, -0.001]}
-    assert _err(ev.ground_axis(rec, noisy, frame, "screw_axis"), axis) < 1.5
+    assert _err(ground_def({"screw_axis": SCREW}, "screw_axis", noisy, frame), axis) < 1.5
     # ... while the keypoint axis through them is several degrees off.
-    kp = ev.ground_axis(ev.AxisRecipe("keypoints", ("head", "tip")), noisy, frame, "screw_axis")
+    kp = ground_def({"screw_axis": {"from_keypoints": ["head", "tip"]}}, "screw_axis", noisy, frame)
     assert _err(kp, axis) > 4.0
 
 
-def test_principal_recipe_centred_on_a_keypoint_near_one_end():
+def test_principal_axis_centred_on_a_keypoint_near_one_end():
     frame, axis, head, tip = rod_frame(length=0.12, radius=0.003)  # a screwdriver's shaft
     near_tip = tip - axis * 0.003
     pts = {"handle": head, "tip": near_tip}
-    rec = ev.AxisRecipe("principal", ("tip", "handle", "tip"), radius=0.03, min_height=0.003)
-    got = ev.ground_axis(rec, pts, frame, "shaft_dir")
+    shaft = {"principal_at": "tip", "toward": ["handle", "tip"], "radius": 0.03, "min_height": 0.003}
+    got = ground_def({"shaft_dir": shaft}, "shaft_dir", pts, frame)
     assert _err(got, axis) < 1.0
     assert got.provenance.startswith("principal@tip")
     np.testing.assert_allclose(got.origin, near_tip)
 
 
-def test_principal_recipe_needs_the_table_removed():
+def test_principal_axis_needs_the_table_removed():
     frame, axis, head, tip = rod_frame()
     pts = {"head": head, "tip": tip}
-    with_table = ev.AxisRecipe("principal", ("head", "tip"), radius=0.03)
+    with_table = {k: v for k, v in SCREW.items() if k != "min_height"}
     try:
-        err = _err(ev.ground_axis(with_table, pts, frame, "a"), axis)
+        err = _err(ground_def({"a": with_table}, "a", pts, frame), axis)
     except DegenerateAxisError:
         err = 180.0
-    without = _err(
-        ev.ground_axis(ev.AxisRecipe("principal", ("head", "tip"), 0.03, min_height=0.003), pts, frame, "a"), axis
-    )
+    without = _err(ground_def({"a": SCREW}, "a", pts, frame), axis)
     assert err > without + 1.0
 
 
-def test_principal_recipe_refuses_bad_input():
+def test_principal_axis_refuses_bad_input():
     frame, _, head, tip = rod_frame()
-    with pytest.raises(GroundingError, match="takes \\(a, b\\) or \\(at, a, b\\)"):
-        ev.ground_axis(ev.AxisRecipe("principal", ("head",)), {"head": head}, frame, "a")
+    with pytest.raises(SchemaError, match="a keypoint or two"):
+        ground_def({"a": {"principal_at": ["head", "tip", "head"]}}, "a", {"head": head}, frame)
+    with pytest.raises(SchemaError, match="toward only applies to principal_at"):
+        ground_def({"a": {"normal_at": "head", "toward": ["head", "tip"]}}, "a", {"head": head}, frame)
     with pytest.raises(GroundingError, match="needs keypoint 'tip'"):
-        ev.ground_axis(ev.AxisRecipe("principal", ("head", "tip")), {"head": head}, frame, "a")
+        ground_def({"a": SCREW}, "a", {"head": head}, frame)
     # Nothing above the table within the radius: too few points, a typed error (never a NaN axis).
     far = {"head": np.array([0.30, 0.02, 0.0]), "tip": np.array([0.32, 0.02, 0.0])}
     with pytest.raises(GroundingError, match="target points"):
-        ev.ground_axis(ev.AxisRecipe("principal", ("head", "tip"), 0.01, min_height=0.003), far, frame, "a")
+        ground_def({"a": {**SCREW, "radius": 0.01}}, "a", far, frame)
 
 
 def test_support_normal_is_the_table_under_the_object_even_tilted():
     n = np.array([0.0, math.sin(math.radians(8.0)), math.cos(math.radians(8.0))])
     frame, axis, head, tip = rod_frame(centre=(0.40, 0.10, 0.02), table_normal=n)
     mid = 0.5 * (head + tip)
-    up = ev.support_normal(frame, mid, 0.10, name="up", at="mid")
+    up = support_normal(frame, mid, 0.10, name="up", at="mid")
     assert ev.rotation_error_deg(up.vector, n) < 0.3  # oriented toward the camera above
     assert up.provenance.startswith("support@mid")
     # Deterministic.
-    np.testing.assert_array_equal(ev.support_normal(frame, mid, 0.10).vector, up.vector)
+    np.testing.assert_array_equal(support_normal(frame, mid, 0.10).vector, up.vector)
     with pytest.raises(GroundingError, match="radius must be a positive"):
-        ev.support_normal(frame, mid, 0.0)
+        support_normal(frame, mid, 0.0)
 
 
-def test_mug_recipes_up_from_the_support_and_pour_axis_from_rim_and_handle():
+def test_mug_axes_up_from_the_support_and_pour_axis_from_rim_and_handle():
     frame, *_ = rod_frame(centre=(0.40, 0.10, 0.03))
     # A mug standing on the table: the handle on one side, the pour point on the rim opposite it.
     centre = np.array([0.40, 0.10, 0.095])
     rim = centre + [-0.04, 0.0, 0.0]
     handle = centre + [0.055, 0.0, -0.02]
     pts = {"rim": rim, "handle": handle, "center": centre}
-    specs = {s.target: s for s in ev.CANONICAL["mug"]}
-    up = ev.ground_axis(specs["up"].recipe, pts, frame, "up")
+    proto = ev.load_protocol("mug")
+    specs = {s.target: s for s in proto.controllers}
+    up = ev.ground_controller(proto, specs["up"], pts, frame)
     assert ev.rotation_error_deg(up.vector, [0, 0, 1]) < 0.3
-    pour = ev.ground_axis(specs["pour_axis"].recipe, pts, frame, "pour_axis")
+    pour = ev.ground_controller(proto, specs["pour_axis"], pts, frame)
     truth = np.cross([0.0, 0.0, 1.0], rim - centre)  # the definition of the true axis
     assert ev.rotation_error_deg(pour.vector, truth) < 0.3
     assert "bottom" not in specs["up"].keypoints and "center" not in specs["pour_axis"].keypoints
+    assert specs["pour_axis"].keypoints == ("rim", "handle")
 
 
-def test_canonical_recipes_use_local_geometry_for_thin_tools():
-    specs = {(c, s.target): s.recipe for c, ss in ev.CANONICAL.items() for s in ss if s.recipe}
-    screw, driver = specs[("screw", "screw_axis")], specs[("screwdriver", "shaft_dir")]
-    assert screw.kind == driver.kind == "principal"
-    assert screw.min_height == driver.min_height == ev.THIN_MIN_HEIGHT
-    assert driver.args[0] == "tip" and driver.args[1:] == ("handle", "tip")  # near the tip, handle -> tip
-    assert screw.args == ("head", "tip")
+def test_shipped_protocol_uses_local_geometry_for_thin_tools():
+    screw, driver = ev.load_protocol("screw").task.axes, ev.load_protocol("screwdriver").task.axes
+    s, d = screw["object.screw_axis"], driver["object.shaft_dir"]
+    assert s.kind == d.kind == "principal_at"
+    assert s.min_height == d.min_height == 0.003
+    assert d.args == "object.tip" and d.toward == ("object.handle", "object.tip")  # near the tip, handle -> tip
+    assert s.args == ["object.head", "object.tip"] and s.toward == ("object.head", "object.tip")
 
 
-# --------------------------------------------------------------------------- the per-frame memo guard
+# --------------------------------------------------------------------------- the per-frame cache hook
 
 
 def _fm(frame: Frame) -> FeatureMap:
     return FeatureMap.covering(np.ones((2, 4, 4), np.float32), (frame.height, frame.width), "fake")
 
 
-class _PairBackbone:
-    """Stand-in for a pair-building backbone: analyze + a describe step + extract_pair through them."""
-
-    name = "fake-pair"
-
-    def __init__(self) -> None:
-        self.calls = {"analyze": 0, "describe": 0}
-
-    def analyze(self, frame):
-        self.calls["analyze"] += 1
-        return ("geo", id(frame))
-
-    def describe(self, frame, geo, planar_local=None, fill_px=0):
-        self.calls["describe"] += 1
-        return _fm(frame)
-
-    def extract_pair(self, reference, target):
-        return self.describe(reference, self.analyze(reference), fill_px=2), self.describe(target, self.analyze(target))
-
-
-class _PrivateDescribe(_PairBackbone):
-    def _describe(self, frame, geo, planar_local=None, fill_px=0):
-        return _PairBackbone.describe(self, frame, geo, planar_local, fill_px)
-
-    describe = None  # type: ignore[assignment]
-
-    def extract_pair(self, reference, target):
-        return self._describe(reference, self.analyze(reference), fill_px=2), self._describe(
-            target, self.analyze(target)
-        )
-
-
-class _Renamed:
-    """A backbone whose internals changed: a describe step with another signature."""
-
-    name = "renamed"
-
-    def analyze(self, frame):
-        return 1
-
-    def _describe(self, frame, geo, view=None):
-        return _fm(frame)
+class _NoHook:
+    name = "no-hook"
 
     def extract_pair(self, reference, target):
         return _fm(reference), _fm(target)
 
 
-@pytest.mark.parametrize("cls", [_PairBackbone, _PrivateDescribe])
-def test_memo_analyses_each_frame_once(cls):
-    bb = cls()
-    assert ev.memoize_frame_work(bb) is True
+def test_memo_is_the_backbones_public_hook_or_nothing():
+    assert ev.memoize_frame_work(_NoHook()) is False
     frame, *_ = rod_frame()
-    ref = Frame(frame.color, frame.camera, None, name="ref")
-    for _ in range(3):
-        bb.extract_pair(ref, frame)
-    assert bb.calls == {"analyze": 2, "describe": 2}
-    ev.memoize_frame_work(bb)  # idempotent
-    bb.extract_pair(ref, frame)
-    assert bb.calls == {"analyze": 2, "describe": 2}
-
-
-def test_memo_leaves_a_backbone_with_other_internals_alone():
-    bb = _Renamed()
-    original = bb._describe
-    assert ev.memoize_frame_work(bb) is False
-    assert bb._describe == original and getattr(bb, "_gta_eval_memo", None) is None
-    frame, *_ = rod_frame()
-    r, t = bb.extract_pair(frame, frame)  # still works, through the backbone's own code
+    r, t = _NoHook().extract_pair(frame, frame)  # still works, through the backbone's own code
     assert r.grid.shape == t.grid.shape
 
 
-def test_memo_on_the_real_geometry_backbone_is_recognised():
-    from gta_core.features import get_backbone
+def test_geometry_frame_cache_analyses_each_frame_once_and_changes_nothing():
+    from pathlib import Path
 
-    bb = get_backbone("geometry")
-    assert ev._describe_method(bb) is not None, "geometry's per-frame describe step changed: update the memo"
+    from gta_core.features import get_backbone
+    from gta_core.scene import load_frame
+
+    plain, bb = get_backbone("geometry"), get_backbone("geometry")
+    assert ev.memoize_frame_work(bb) is True
+    sample = Path(__file__).resolve().parent.parent / "sample_data" / "bowl"
+    ref, tgt = load_frame(sample / "reference_1"), load_frame(sample / "target_v0_c0")  # RGB-only, RGB-D
+    assert not ref.has_depth and tgt.has_depth
+    calls = {"analyze": 0, "describe": 0}
+    an, de = bb._analyze, bb._describe
+
+    def count_an(*a, **k):
+        calls["analyze"] += 1
+        return an(*a, **k)
+
+    def count_de(*a, **k):
+        calls["describe"] += 1
+        return de(*a, **k)
+
+    bb._analyze, bb._describe = count_an, count_de
+    for _ in range(3):
+        r, t = bb.extract_pair(ref, tgt)
+    # Per frame once; the RGB-only reference's virtual view of the target is the pair's own work, each time.
+    assert calls == {"analyze": 2, "describe": 1 + 3}
+    pr, pt = plain.extract_pair(ref, tgt)
+    np.testing.assert_array_equal(r.grid, pr.grid)
+    np.testing.assert_array_equal(t.grid, pt.grid)
+    bb.forget_frames()  # the reference's descriptor is computed again (its analysis stays in the backbone's own cache)
+    bb.extract_pair(ref, tgt)
+    assert calls == {"analyze": 2, "describe": 1 + 3 + 2}

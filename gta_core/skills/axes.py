@@ -122,8 +122,6 @@ def axis_keypoints(axes: Mapping[str, AxisSpec], name: str) -> tuple[str, ...]:
     if spec is None:
         return ()
     out: list[str] = []
-    if spec.project_onto is not None:
-        out += axis_keypoints(axes, spec.project_onto)
     if spec.kind == "from_keypoints":
         out += list(spec.args)
     elif spec.kind in DEFAULT_RADIUS:
@@ -133,6 +131,8 @@ def axis_keypoints(axes: Mapping[str, AxisSpec], name: str) -> tuple[str, ...]:
         out += axis_keypoints(axes, spec.args)
     elif spec.kind == "cross":
         out += [*axis_keypoints(axes, spec.args[0]), *axis_keypoints(axes, spec.args[1])]
+    if spec.project_onto is not None:
+        out += axis_keypoints(axes, spec.project_onto)
     return tuple(dict.fromkeys(out))
 
 

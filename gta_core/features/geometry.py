@@ -419,8 +419,6 @@ class GeometryBackbone(BaseBackbone):
         self._cache: OrderedDict[str, ObjectGeometry] = OrderedDict()
         self._frame_memo: tuple[dict[int, ObjectGeometry], dict[tuple[int, int, int], FeatureMap]] | None = None
 
-    # ------------------------------------------------------------------ per-frame memo
-
     def memoize_frames(self) -> None:
         """Public per-frame cache hook: keep each frame's analysis and pair-independent descriptor.
 

@@ -13,7 +13,16 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: The layers, bottom first. A module may import its own layer and the layers below it, never one above.
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("errors", "io", "scene", "parsing", "recordings", "bagwrite", "capture", "gta_core"),  # ``gta_core`` is the package root (__init__.py)
+    (
+        "errors",
+        "io",
+        "scene",
+        "parsing",
+        "recordings",
+        "bagwrite",
+        "capture",
+        "gta_core",
+    ),  # ``gta_core`` is the package root (__init__.py)
     ("features", "grounding", "synth"),
     ("correspondence",),
     ("skills", "evaluation", "realpairs"),
@@ -29,10 +38,7 @@ MAX_CLASS_LINES = 300
 
 #: Files still being split on other branches when this test landed (issue 12, parts 1 to 3). Remove an entry
 #: as soon as its split lands, so the limits hold everywhere; an entry that no longer exceeds fails the test.
-OVERSIZE_ALLOWED: dict[str, str] = {
-    "gta_core/evaluation.py": "becomes the gta_core/evaluation/ package",
-    "gta_core/skills/tasks.py": "YAML parsing and task grounding are being separated",
-}
+OVERSIZE_ALLOWED: dict[str, str] = {}
 
 
 def _modules() -> dict[str, Path]:

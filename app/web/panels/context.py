@@ -12,19 +12,33 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 import viser
 
 from app.web.annotate import ImagePlane
-from app.web.catalog import LoadedFrame
+from app.web.catalog import Catalog, LoadedFrame
+from app.web.heatmap_view import FeatureStore
 from app.web.panels.events import EventBus
 from app.web.panels.widgets import StatusBar
-from app.web.state import ClientState
+from app.web.state import ClientState, StateStore
 
-if TYPE_CHECKING:
-    from app.web.server import GTAApp
+
+class AppServices(Protocol):
+    """What the panels use of the server-wide app (:class:`app.web.server.GTAApp`), without importing it."""
+
+    workspace: Path
+    catalog: Catalog
+    store: StateStore
+    features: FeatureStore
+    task: Any
+    sessions: dict[int, Any]
+
+    def required_names(self, lf: LoadedFrame | None) -> list[str]: ...
+
+    def backbone_status(self, requested: str) -> tuple[str, str]: ...
 
 
 @dataclass
@@ -86,7 +100,7 @@ class PanelContext:
         update_probe: republish the test probe (with ``GTA_APP_TEST_HOOKS=1``).
     """
 
-    app: GTAApp
+    app: AppServices
     client: viser.ClientHandle
     state: ClientState
     events: EventBus

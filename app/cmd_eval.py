@@ -14,7 +14,7 @@ features are kept in ``OUT/.eval_state/``, so an interrupted run resumes where i
 
 Each class's controllers are a lifted skill (``gta_core/protocol/<class>.yaml``); ``--skills DIR``
 evaluates one's own definitions instead (``DIR/<class>.yaml`` for every class evaluated).
-With ``--pairs`` it scores annotated real pairs instead (see :mod:`gta_core.realpairs`).
+With ``--pairs`` it scores annotated real pairs instead (see :mod:`gta_core.evaluation.real_pairs`).
 """
 
 from __future__ import annotations
@@ -107,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
 def run_pairs(args: argparse.Namespace) -> int:
     """``gta eval --pairs FILE``: the transfer and the identity baseline on annotated real pairs."""
     from app.cli_args import warn_auto_fallback
-    from gta_core.realpairs import evaluate_pairs, method_table
+    from gta_core.evaluation.real_pairs import evaluate_pairs, method_table
 
     if args.data is not None:
         raise GTAError("give either --data or --pairs, not both")

@@ -25,7 +25,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ),  # ``gta_core`` is the package root (__init__.py)
     ("features", "grounding", "synth"),
     ("correspondence",),
-    ("skills", "evaluation", "realpairs"),
+    ("skills", "evaluation"),
     ("robot",),
     ("bench",),
     ("app",),

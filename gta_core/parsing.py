@@ -1,0 +1,536 @@
+"""Scene parsing of RGB-D frames: the support plane and the objects standing on it.
+
+Real captures break the synthetic scenes' assumptions: the table is not at world z = 0 (or there is no world
+pose at all), handles rise off the table, thin steel and black plastic give no depth, and several objects
+share the scene. :func:`parse_scene` handles them with Open3D's well-kept tools rather than hand-written
+heuristics:
+
+1. **Flying pixels** at depth edges (a pixel whose depth jumps away from its 3x3 median) are dropped, and the
+   cloud is voxelised (``voxel`` metres; one voxel id per pixel, so labels map back to pixels).
+2. **Support plane** by RANSAC (:meth:`~open3d.geometry.PointCloud.segment_plane`) on the voxels. The world
+   frame is only a prior: with a ``T_world_camera`` the plane must be within ``max_tilt_deg`` of world up,
+   without one it must face the camera; it must hold ``plane_min_fraction`` of the pixels and span
+   ``plane_min_extent`` both ways. A plane that fails (a wall, a cabinet side) is removed and the next one is
+   tried; of those that pass, the largest wins unless a parallel one lies a table's height nearer the camera
+   (the table, not the floor beyond it). What stands on the plane is cleaned with
+   :meth:`~open3d.geometry.PointCloud.remove_statistical_outlier`.
+3. **Objects** are the points between ``min_height`` and ``max_height`` above the plane, split into the
+   connected parts of the *organised* cloud (:func:`split_objects`): neighbouring pixels whose depths jump
+   apart belong to different objects, so objects that touch in the image (one in front of the other) never
+   merge, while a raised handle stays with the body it is attached to. Parts wider than ``max_extent`` (a
+   wall, a shelf) are dropped.
+4. **Parts without depth** (a whisk's wires, a black drill chuck) join the object they touch when their colour
+   continues the object's: every depth-less pixel within ``join_px`` of the object whose Lab colour is within
+   ``join_delta_e`` of the object's nearby colour. Their depth is *estimated* from the nearest valid pixel of
+   the same object (:attr:`SceneParse.estimated`), so features and 3D points exist there.
+
+A frame without a plane (a close-up) is parsed as one object made of the whole valid cloud, with one
+warning in :attr:`SceneParse.warnings`; it is never an exception.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+
+from gta_core.errors import FrameError
+from gta_core.scene import Frame
+
+#: Every setting of the parser (metres, pixels, degrees).
+DEFAULT_PARSE: dict[str, Any] = {
+    "voxel": 0.004,  # m: voxel size of the cloud that RANSAC and DBSCAN see
+    "flying_jump": 0.02,  # m (plus 3% of the depth): a pixel this far from its 3x3 median depth is flying
+    "outlier_neighbours": 10,  # statistical outlier removal: neighbours ...
+    "outlier_std": 2.5,  # ... and the standard-deviation ratio
+    "plane_distance": 0.008,  # m: RANSAC inlier distance
+    "plane_min_fraction": 0.06,  # a support plane holds at least this fraction of the cloud
+    "plane_tries": 4,
+    "plane_min_extent": 0.15,  # m: a support plane spans at least this much both ways (not a ball's rim)  # planes tried, largest first
+    "max_tilt_deg": 35.0,  # with a world pose: the support plane's normal is this close to world up
+    "min_height": 0.004,  # m above the plane for a point to belong to an object
+    "max_height": 0.45,  # m
+    "edge_jump": 0.006,  # m: neighbouring pixels whose depths differ by more than this ...
+    "edge_jump_rel": 0.015,  # ... plus this fraction of the depth belong to different objects
+    "seed_height": 0.015,  # m: objects are seeded where they stand this high above the table ...
+    "seed_reach_px": 40,  # ... and the lower pixels of their part join the nearest seed within this
+    "min_pixels": 150,  # smallest object (pixels)
+    "max_extent": 0.6,  # m: wider clusters are background (walls, shelves), not objects
+    "join_px": 24,  # depth-less pixels this close to an object may join it ...
+    "join_delta_e": 28.0,  # ... when their Lab colour is this close to the object's nearby colour
+}
+
+
+@dataclass
+class SceneObject:
+    """One object standing on the support plane.
+
+    Attributes:
+        index: its label in :attr:`SceneParse.labels`.
+        mask: (H, W) bool pixels of the object, the estimated ones included.
+        estimated: (H, W) bool pixels that joined without depth (their depth is estimated).
+        centroid: (3,) world metres, of the measured points.
+        extent: (3,) metres, the sorted principal extents of its measured points (largest first).
+        height: metres, the highest point above the support plane.
+        bbox: (u0, v0, u1, v1) pixel box, inclusive-exclusive.
+        lab: (3,) median Lab colour (OpenCV 8-bit scale).
+    """
+
+    index: int
+    mask: np.ndarray
+    estimated: np.ndarray
+    centroid: np.ndarray
+    extent: np.ndarray
+    height: float
+    bbox: tuple[int, int, int, int]
+    lab: np.ndarray
+
+    @property
+    def n_pixels(self) -> int:
+        return int(self.mask.sum())
+
+    @property
+    def center_px(self) -> np.ndarray:
+        """(2,) [u, v] the mean pixel of the object."""
+        v, u = np.nonzero(self.mask)
+        return np.array([u.mean(), v.mean()])
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "index": self.index,
+            "pixels": self.n_pixels,
+            "estimated_pixels": int(self.estimated.sum()),
+            "centroid": [round(float(x), 4) for x in self.centroid],
+            "extent": [round(float(x), 4) for x in self.extent],
+            "height": round(self.height, 4),
+            "bbox": list(self.bbox),
+        }
+
+
+@dataclass
+class SceneParse:
+    """The parsed scene of one RGB-D frame.
+
+    Attributes:
+        labels: (H, W) int32 object index per pixel, -1 off every object.
+        objects: the objects, largest first (``objects[k].index == k``).
+        normal: (3,) unit support-plane normal in world coordinates, pointing toward the camera (the scene's
+            up), or None when there is no plane.
+        offset: plane offset d with ``normal . p + d = 0`` (world metres).
+        depth: (H, W) float32 metres: the frame's depth with flying pixels removed and the estimated pixels
+            of the objects filled in.
+        estimated: (H, W) bool pixels whose depth is estimated.
+        warnings: what the parser had to give up on, in words.
+    """
+
+    labels: np.ndarray
+    objects: list[SceneObject]
+    normal: np.ndarray | None
+    offset: float
+    depth: np.ndarray
+    estimated: np.ndarray
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def has_plane(self) -> bool:
+        return self.normal is not None
+
+    def object_at(self, uv: np.ndarray | list[float], radius: int = 4) -> int | None:
+        """The object under pixel ``[u, v]`` (or within ``radius`` pixels of it), else None."""
+        h, w = self.labels.shape
+        u, v = int(round(float(uv[0]))), int(round(float(uv[1])))
+        if not (0 <= u < w and 0 <= v < h):
+            return None
+        if self.labels[v, u] >= 0:
+            return int(self.labels[v, u])
+        v0, v1, u0, u1 = max(0, v - radius), min(h, v + radius + 1), max(0, u - radius), min(w, u + radius + 1)
+        win = self.labels[v0:v1, u0:u1]
+        vv, uu = np.nonzero(win >= 0)
+        if len(vv) == 0:
+            return None
+        k = int(np.argmin((vv + v0 - v) ** 2 + (uu + u0 - u) ** 2))
+        return int(win[vv[k], uu[k]])
+
+    def nearest_object(self, uv: np.ndarray | list[float]) -> tuple[int | None, float]:
+        """The nearest object to pixel ``[u, v]`` and its distance in pixels (None, inf without objects)."""
+        best, dist = None, float("inf")
+        for o in self.objects:
+            v, u = np.nonzero(o.mask[::2, ::2])
+            d = float(np.sqrt(np.min((2 * u - float(uv[0])) ** 2 + (2 * v - float(uv[1])) ** 2))) if len(u) else np.inf
+            if d < dist:
+                best, dist = o.index, d
+        return best, dist
+
+    def object_of_keypoints(self, keypoints: dict[str, np.ndarray]) -> int | None:
+        """The object that holds most of the keypoints (ties: the one hit first), else None."""
+        votes: dict[int, int] = {}
+        for uv in keypoints.values():
+            k = self.object_at(uv)
+            if k is not None:
+                votes[k] = votes.get(k, 0) + 1
+        return max(votes, key=lambda k: votes[k]) if votes else None
+
+
+_CACHE: OrderedDict[str, SceneParse] = OrderedDict()
+_CACHE_SIZE = 16
+
+
+def _digest(frame: Frame, cfg: dict[str, Any]) -> str:
+    h = hashlib.blake2b(digest_size=16)
+    h.update(np.ascontiguousarray(frame.depth).tobytes() if frame.depth is not None else b"-")
+    h.update(frame.color[::7, ::7].tobytes())
+    h.update(np.ascontiguousarray(frame.camera.K).tobytes())
+    h.update(np.ascontiguousarray(frame.camera.T_world_camera).tobytes())
+    h.update(repr(sorted(cfg.items())).encode())
+    return h.hexdigest()
+
+
+def parse_scene(frame: Frame, **config: Any) -> SceneParse:
+    """Parse an RGB-D frame into its support plane and objects (memoised on the frame's content).
+
+    Args:
+        frame: an RGB-D frame.
+        **config: overrides of :data:`DEFAULT_PARSE`.
+
+    Raises:
+        FrameError: the frame has no depth, or an unknown option was given.
+    """
+    unknown = sorted(set(config) - set(DEFAULT_PARSE))
+    if unknown:
+        raise FrameError(f"scene parser: unknown option(s) {', '.join(unknown)}; valid: {', '.join(DEFAULT_PARSE)}")
+    if frame.depth is None:
+        raise FrameError(f"{frame.name}: scene parsing needs depth (an RGB-D frame)")
+    cfg = {**DEFAULT_PARSE, **config}
+    key = _digest(frame, cfg)
+    if key in _CACHE:
+        _CACHE.move_to_end(key)
+        return _CACHE[key]
+    out = _parse(frame, cfg)
+    _CACHE[key] = out
+    while len(_CACHE) > _CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return out
+
+
+def clear_parse_cache() -> None:
+    """Forget every memoised parse."""
+    _CACHE.clear()
+
+
+# --------------------------------------------------------------------------- steps
+
+
+def remove_flying_pixels(depth: np.ndarray, jump: float) -> np.ndarray:
+    """(H, W) float32 depth with the pixels that jump away from their 3x3 median depth set to 0."""
+    d = depth.astype(np.float32)
+    med = cv2.medianBlur(d, 3)
+    valid = d > 0
+    n_valid = cv2.blur(valid.astype(np.float32), (3, 3))
+    flying = valid & ((np.abs(d - med) > jump + 0.03 * d) | (n_valid < 4.0 / 9.0))
+    return np.where(flying, 0.0, d).astype(np.float32)
+
+
+def _nearest(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For every pixel, the distance to the nearest ``mask`` pixel and that pixel's row and column."""
+    dist, idx = cv2.distanceTransformWithLabels(
+        (~mask).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
+    )
+    ys, xs = np.nonzero(mask)  # OpenCV numbers the zero pixels in scan order, from 1
+    k = np.clip(idx - 1, 0, max(len(ys) - 1, 0))
+    return dist, ys[k], xs[k]
+
+
+def split_objects(depth: np.ndarray, height: np.ndarray, cand: np.ndarray, cfg: dict[str, Any]) -> np.ndarray:
+    """(H, W) int32 labels of the objects among the ``cand`` pixels of the organised cloud (-1 elsewhere).
+
+    Neighbouring pixels are connected unless their depths jump by more than ``edge_jump`` +
+    ``edge_jump_rel`` x depth: objects that only touch in the image (one in front of another) stay apart,
+    while a handle stays with the body it is attached to. Sensors that smooth depth leave ramps of
+    in-between heights around every object, which would join neighbours through the table: so the parts
+    are *seeded* where they stand more than ``seed_height`` above the table, and every other candidate pixel
+    of a seeded part goes to its nearest seed (a part too low for a seed stays whole).
+    """
+    z = depth.astype(np.float32)
+    tol = float(cfg["edge_jump"]) + float(cfg["edge_jump_rel"]) * z
+    jump = np.zeros(z.shape, dtype=bool)
+    hgt, wid = z.shape
+    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        ys = slice(0, hgt - dy)
+        xa = slice(max(0, -dx), wid - max(0, dx))
+        yb = slice(dy, hgt)
+        xb = slice(max(0, dx), wid + min(0, dx))
+        a, b = z[ys, xa], z[yb, xb]
+        j = (a > 0) & (b > 0) & (np.abs(a - b) > tol[ys, xa])
+        jump[ys, xa] |= j
+        jump[yb, xb] |= j
+    core = cand & ~jump
+    n, lab = cv2.connectedComponents(core.astype(np.uint8), connectivity=8)
+    lab = lab.astype(np.int32) - 1
+    with np.errstate(invalid="ignore"):
+        seeds = core & (height > float(cfg["seed_height"]))
+    seeds = cv2.erode(seeds.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    if seeds.any():
+        ns, slab = cv2.connectedComponents(seeds.astype(np.uint8), connectivity=8)
+        seeded = np.unique(lab[seeds])
+        in_seeded = np.isin(lab, seeded) & (lab >= 0)
+        out = np.where(in_seeded, -1, lab).astype(np.int32)
+        out[out >= 0] += ns  # unseeded parts keep their own labels, after the seeds'
+        dist, ny, nx = _nearest(seeds)
+        take = in_seeded & (dist <= float(cfg["seed_reach_px"]))
+        out[take] = slab[ny[take], nx[take]] - 1
+        lab = out
+    rest = cand & jump
+    if rest.any() and (lab >= 0).any():
+        dist, ny, nx = _nearest(lab >= 0)
+        take = rest & (dist <= 3.0) & (np.abs(z - z[ny, nx]) <= 2 * tol)
+        lab[take] = lab[ny[take], nx[take]]
+    return lab
+
+
+def _camera_cloud(frame: Frame, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame points (N, 3) of the valid pixels, and their flat pixel indices (N,)."""
+    cam = frame.camera
+    v, u = np.nonzero(depth > 0)
+    z = depth[v, u].astype(np.float64)
+    pts = np.stack([(u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z], axis=1)
+    return pts, v * frame.width + u
+
+
+def _subsample(pcd: Any, n: int) -> Any:
+    """Every k-th point of a cloud, for at most about ``n`` points (RANSAC needs no more)."""
+    k = max(1, len(pcd.points) // n)
+    return pcd.uniform_down_sample(k) if k > 1 else pcd
+
+
+def _extent(points: np.ndarray, n: np.ndarray) -> float:
+    """The smaller of the two in-plane extents (5th to 95th percentile, metres) of points on a plane."""
+    if len(points) < 10:
+        return 0.0
+    a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    q = points @ np.stack([a, b], axis=1)
+    ext = np.percentile(q, 95, axis=0) - np.percentile(q, 5, axis=0)
+    return float(ext.min())
+
+
+def _fit_plane(
+    pcd: Any, pixels: np.ndarray, up_prior: np.ndarray | None, cfg: dict[str, Any]
+) -> tuple[np.ndarray, float] | None:
+    """The support plane (unit normal toward the camera, offset) in camera coordinates, or None.
+
+    Up to ``plane_tries`` planes are found, largest first, each after removing the previous one's inliers.
+    Of those that hold ``plane_min_fraction`` of the valid *pixels* (``pixels``: (N, 3) camera points of a
+    subsample of them; voxel counts would favour far surfaces) and face the right way (the world-up prior, or
+    the camera), the one with the most pixels wins, unless a plane parallel to it lies more than 25 cm nearer the
+    camera: a table rather than the floor beyond it.
+    """
+    import open3d as o3d
+
+    n_all = len(pcd.points)
+    rest = pcd
+    found: list[tuple[float, float, np.ndarray]] = []
+    for _ in range(int(cfg["plane_tries"])):
+        if len(rest.points) < max(3, 0.02 * n_all):
+            break
+        try:
+            o3d.utility.random.seed(0)
+        except AttributeError:  # pragma: no cover - older open3d
+            pass
+        model, inl = rest.segment_plane(distance_threshold=cfg["plane_distance"], ransac_n=3, num_iterations=500)
+        if len(inl) < 3:
+            break
+        n = np.asarray(model[:3], dtype=np.float64)
+        d = float(model[3])
+        s = float(np.linalg.norm(n))
+        n, d = n / s, d / s
+        if d < 0:  # the camera (origin) on the positive side
+            n, d = -n, -d
+        if up_prior is not None:
+            ok = float(n @ up_prior) > np.cos(np.radians(cfg["max_tilt_deg"]))
+        else:
+            # Without a pose the table is seen from above: its normal points back along the optical axis.
+            ok = float(n[2]) < -0.2
+        on = np.abs(pixels @ n + d) < cfg["plane_distance"]
+        frac = float(np.mean(on))
+        if ok and frac >= cfg["plane_min_fraction"] and _extent(pixels[on], n) >= cfg["plane_min_extent"]:
+            found.append((frac, d, n))
+        rest = rest.select_by_index(inl, invert=True)
+    if not found:
+        return None
+    _, _, n_big = max(found, key=lambda f: f[0])
+    _, d_big, _ = max(found, key=lambda f: f[0])
+    # A table above a floor: parallel, and at least a table's height nearer (not an object's flat top).
+    parallel = [
+        f for f in found if float(f[2] @ n_big) > np.cos(np.radians(10.0)) and (f[1] == d_big or f[1] < d_big - 0.25)
+    ]
+    _, d, n = min(parallel, key=lambda f: f[1])
+    return n, d
+
+
+def _parse(frame: Frame, cfg: dict[str, Any]) -> SceneParse:
+    import open3d as o3d
+
+    h, w = frame.height, frame.width
+    depth = remove_flying_pixels(frame.require_depth(), float(cfg["flying_jump"]))
+    labels = np.full((h, w), -1, dtype=np.int32)
+    warnings: list[str] = []
+    pts, flat = _camera_cloud(frame, depth)
+    if len(pts) < cfg["min_pixels"]:
+        warnings.append(f"{frame.name}: only {len(pts)} pixels have depth; no object could be found")
+        return SceneParse(labels, [], None, 0.0, depth, np.zeros((h, w), bool), warnings)
+    # Voxelise by hand (one voxel id per pixel, for mapping labels back), then clean with Open3D.
+    lo = pts.min(axis=0)
+    keys = np.floor((pts - lo) / float(cfg["voxel"])).astype(np.int64)
+    span = keys.max(axis=0) + 1
+    _, inverse = np.unique((keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2], return_inverse=True)
+    inverse = inverse.reshape(-1)
+    n_vox = int(inverse.max()) + 1
+    cnt = np.bincount(inverse, minlength=n_vox).astype(np.float64)
+    centres = np.stack([np.bincount(inverse, pts[:, i], n_vox) for i in range(3)], axis=1) / cnt[:, None]
+    down = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(centres))
+    T = frame.camera.T_world_camera
+    has_pose = not np.allclose(T, np.eye(4))
+    up_prior = T[:3, :3].T @ np.array([0.0, 0.0, 1.0]) if has_pose else None
+    plane = _fit_plane(_subsample(down, 8000), pts[:: max(1, len(pts) // 20000)], up_prior, cfg)
+    if plane is None:
+        warnings.append(
+            f"{frame.name}: no support plane found; the whole valid cloud is treated as one object "
+            "(heights and the up axis are unknown)"
+        )
+        n_cam, d_cam = None, 0.0
+        above = np.ones(n_vox, dtype=bool)
+    else:
+        n_cam, d_cam = plane
+        hp = pts @ n_cam + d_cam
+        hv = centres @ n_cam + d_cam
+        above = (hv > cfg["min_height"]) & (hv < cfg["max_height"])
+    # Statistical outliers among what stands on the table (speckle that flying-pixel removal left).
+    ok_vox = np.zeros(n_vox, dtype=bool)
+    idx = np.nonzero(above)[0]
+    if len(idx) > int(cfg["outlier_neighbours"]):
+        sub = down.select_by_index(idx)
+        _, keep = sub.remove_statistical_outlier(int(cfg["outlier_neighbours"]), float(cfg["outlier_std"]))
+        ok_vox[idx[np.asarray(keep, dtype=np.int64)]] = True
+    ok = ok_vox[inverse]
+    if plane is not None:
+        ok &= (hp > cfg["min_height"]) & (hp < cfg["max_height"])
+    cand = np.zeros(h * w, dtype=bool)
+    cand[flat[ok]] = True
+    cand = cand.reshape(h, w)
+    if plane is None:
+        labels[cand] = 0
+    else:
+        height = np.full(h * w, np.nan, dtype=np.float32)
+        height[flat] = hp
+        labels[:] = split_objects(depth, height.reshape(h, w), cand, cfg)
+    objects = _objects(frame, depth, labels, pts, flat, n_cam, d_cam, cfg)
+    est = np.zeros((h, w), dtype=bool)
+    depth_f = depth.copy()
+    if objects:
+        labels, est, depth_f = _join_depthless(frame, depth, labels, objects, cfg)
+        for o in objects:
+            o.mask = labels == o.index
+            o.estimated = o.mask & est
+    if not objects and plane is not None:
+        warnings.append(f"{frame.name}: a support plane was found but nothing of at least {cfg['min_pixels']} px on it")
+    n_w = d_w = None
+    if n_cam is not None:
+        R, t = T[:3, :3], T[:3, 3]
+        n_w = R @ n_cam
+        d_w = float(d_cam - n_w @ t)
+    return SceneParse(labels, objects, n_w, float(d_w or 0.0), depth_f, est, warnings)
+
+
+def _objects(
+    frame: Frame,
+    depth: np.ndarray,
+    labels: np.ndarray,
+    pts: np.ndarray,
+    flat: np.ndarray,
+    n_cam: np.ndarray | None,
+    d_cam: float,
+    cfg: dict[str, Any],
+) -> list[SceneObject]:
+    """Relabel clusters as objects (largest first), dropping small and background-sized ones."""
+    h, w = labels.shape
+    lab_flat = labels.reshape(-1)
+    found: list[tuple[int, np.ndarray, np.ndarray, float]] = []
+    pix_lab = lab_flat[flat]
+    for c in np.unique(pix_lab[pix_lab >= 0]):
+        sel = pix_lab == c
+        if sel.sum() < cfg["min_pixels"]:
+            continue
+        p = pts[sel]
+        q = p - p.mean(axis=0)
+        _, vt = np.linalg.svd(q[:: max(1, len(q) // 4000)], full_matrices=False)[1:]
+        proj = q @ vt.T
+        ext = np.sort(np.quantile(proj, 0.99, axis=0) - np.quantile(proj, 0.01, axis=0))[::-1]
+        if ext[0] > cfg["max_extent"]:
+            continue
+        top = float(np.max(p @ n_cam + d_cam)) if n_cam is not None else float(ext[-1])
+        found.append((int(c), sel, ext, top))
+    found.sort(key=lambda f: -int(f[1].sum()))
+    lab_new = np.full(h * w, -1, dtype=np.int32)
+    lab = cv2.cvtColor(frame.color, cv2.COLOR_RGB2LAB).reshape(-1, 3)
+    T = frame.camera.T_world_camera
+    objects: list[SceneObject] = []
+    for k, (_, sel, ext, top) in enumerate(found):
+        idx = flat[sel]
+        lab_new[idx] = k
+        mask = (lab_new == k).reshape(h, w)
+        v, u = np.nonzero(mask)
+        cen = T[:3, :3] @ pts[sel].mean(axis=0) + T[:3, 3]
+        objects.append(
+            SceneObject(
+                k,
+                mask,
+                np.zeros((h, w), bool),
+                cen,
+                ext,
+                top,
+                (int(u.min()), int(v.min()), int(u.max()) + 1, int(v.max()) + 1),
+                np.median(lab[idx], axis=0).astype(np.float64),
+            )
+        )
+    labels[:] = lab_new.reshape(h, w)
+    return objects
+
+
+def _join_depthless(
+    frame: Frame, depth: np.ndarray, labels: np.ndarray, objects: list[SceneObject], cfg: dict[str, Any]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Depth-less pixels that continue an object's colour join it; their depth comes from its nearest pixel."""
+    h, w = labels.shape
+    nodepth = depth <= 0
+    lab = cv2.cvtColor(frame.color, cv2.COLOR_RGB2LAB).astype(np.float32)
+    on = (labels >= 0).astype(np.uint8)
+    dist, ny, nx = _nearest(on.astype(bool))
+    near_label = labels[ny, nx]
+    join = nodepth & (dist <= float(cfg["join_px"])) & (near_label >= 0)
+    if join.any():
+        # The object's colour near each candidate: a blurred colour of the object's own pixels.
+        objm = on.astype(np.float32)
+        k = 2 * int(cfg["join_px"]) + 1
+        num = cv2.blur(lab * objm[..., None], (k, k))
+        den = cv2.blur(objm, (k, k))[..., None]
+        local = num / np.maximum(den, 1e-6)
+        de = np.linalg.norm(lab - local[ny, nx], axis=-1)
+        join &= de <= float(cfg["join_delta_e"])
+        # Only pixels connected (through joined pixels) to the object they continue.
+        grown = (labels >= 0) | join
+        n, comp = cv2.connectedComponents(grown.astype(np.uint8), connectivity=8)
+        touching = np.unique(comp[labels >= 0])
+        join &= np.isin(comp, touching)
+    out = labels.copy()
+    out[join] = near_label[join]
+    filled = depth.copy()
+    filled[join] = depth[ny[join], nx[join]]
+    return out, join, filled
+
+
+__all__ = ["DEFAULT_PARSE", "SceneObject", "SceneParse", "clear_parse_cache", "parse_scene", "remove_flying_pixels"]

@@ -2,6 +2,7 @@
 
 - :func:`parse_targets`: ``--target OBJECT=DIR`` / bare ``DIR`` lists of ``gta preview`` and ``gta ground --task``.
 - :func:`warn_auto_fallback`: the loud ``--backbone auto`` fallback warning of ``gta ground`` and ``gta app``.
+- :func:`parse_pixel`, :func:`parse_target_objects`: ``--target-object U,V`` (``OBJECT=U,V`` for tasks).
 """
 
 from __future__ import annotations
@@ -9,7 +10,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from gta_core.errors import SchemaError
+from gta_core.errors import GTAError, SchemaError
 
 
 def parse_targets(values: list[str], object_names: list[str], where: str) -> dict[str, str]:
@@ -44,3 +45,38 @@ def warn_auto_fallback(asked: str, used: str, reason: str) -> None:
             f"WARNING: --backbone auto fell back to the weights-free 'geometry' backbone ({reason}); "
             "results are not SD-DINO quality; see `gta weights status`\n"
         )
+
+
+def parse_pixel(value: str, flag: str = "--target-object") -> tuple[float, float]:
+    """``"U,V"`` -> (u, v) pixel coordinates, or a one-line error naming the flag."""
+    parts = value.split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        u, v = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise GTAError(f"{flag} {value!r}: expected a pixel U,V (column,row), e.g. 320,240") from None
+    if not (u == u and v == v) or u < 0 or v < 0:
+        raise GTAError(f"{flag} {value!r}: expected non-negative pixel coordinates")
+    return u, v
+
+
+def parse_target_objects(values: list[str], object_names: list[str], where: str) -> dict[str, tuple[float, float]]:
+    """``{object: (u, v)}`` from ``OBJECT=U,V`` items, or one bare ``U,V`` for a single-object task."""
+    out: dict[str, tuple[float, float]] = {}
+    for v in values:
+        if "=" in v:
+            name, px = v.split("=", 1)
+            if name not in object_names:
+                raise SchemaError(
+                    f"--target-object {v}: unknown object '{name}'; {where} has {', '.join(object_names)}"
+                )
+        elif len(object_names) == 1:
+            name, px = object_names[0], v
+        else:
+            raise SchemaError(
+                f"--target-object {v}: {where} has {len(object_names)} objects ({', '.join(object_names)}); "
+                "use OBJECT=U,V"
+            )
+        out[name] = parse_pixel(px)
+    return out

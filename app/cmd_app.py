@@ -20,7 +20,7 @@ from app.cli_args import warn_auto_fallback
 from app.robot_args import add_robot_arguments, load_task_robot
 from gta_core.errors import GTAError
 
-BACKBONES = ("auto", "geometry", "dinov2", "sd", "sd-dino")
+BACKBONES = ("auto", "geometry", "geometry-sift", "sift", "dinov2", "sd", "sd-dino")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

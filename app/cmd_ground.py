@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from app.cli_args import parse_targets, warn_auto_fallback
+from app.cli_args import parse_pixel, parse_target_objects, parse_targets, warn_auto_fallback
 from gta_core.correspondence import ESTIMATORS
 from gta_core.errors import GTAError
 from gta_core.features.registry import NAMES
@@ -39,6 +39,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--combine", default="mean", choices=("mean", "max"), help="several references: how to combine")
     p.add_argument("--out", metavar="FILE", help="write the grounding JSON here")
     p.add_argument("--task", metavar="FILE", help="ground a whole task (YAML): axes and controllers too")
+    p.add_argument(
+        "--target-object",
+        action="append",
+        metavar="U,V",
+        help="a pixel on the target object in a scene of several (default: the best match to the reference "
+        "object); with --task, OBJECT=U,V (repeatable)",
+    )
+    p.add_argument("--strict", action="store_true", help="exit 2 when any keypoint does not ground")
 
 
 def _fail(msg: str) -> GTAError:
@@ -65,6 +73,9 @@ def run(args: argparse.Namespace) -> int:
     from gta_core.correspondence import transfer
     from gta_core.scene import load_frame, load_keypoints
 
+    if len(args.target_object or []) > 1:
+        raise _fail("give one --target-object U,V (a pixel on the target object)")
+    pick = parse_pixel(args.target_object[0]) if args.target_object else None
     ref_frames = [load_frame(r) for r in refs]
     kps = [load_keypoints(f, camera=fr.camera) for f, fr in zip(kps_files, ref_frames, strict=True)]
     target = load_frame(targets[0])
@@ -79,10 +90,17 @@ def run(args: argparse.Namespace) -> int:
         temperature=args.temperature,
         window=args.window,
         combine=args.combine,
+        target_object=pick,
     )
     warn_auto_fallback(args.backbone, result.backbone, result.backbone_reason)
+    if result.failures and args.strict:
+        name, why = next(iter(result.failures.items()))
+        more = f" (and {len(result.failures) - 1} more)" if len(result.failures) > 1 else ""
+        raise _fail(f"--strict: keypoint '{name}' did not ground{more}: {why}")
     doc: dict[str, Any] = {
         "keypoints": {n: _kp_json(result.matches[n]) for n in result.keypoints},
+        "failed": dict(result.failures),
+        "objects": result.objects_json(),
         "backbone": result.backbone,
         "backbone_reason": result.backbone_reason,
         "estimator": args.estimator,
@@ -92,12 +110,27 @@ def run(args: argparse.Namespace) -> int:
         "target": targets[0],
     }
     _print_table(doc["keypoints"], result.backbone, args.estimator)
+    _print_objects(result)
+    for name, why in result.failures.items():
+        sys.stderr.write(f"warning: keypoint '{name}' did not ground: {why}\n")
     if args.out:
         from gta_core.io import write_json
 
         write_json(Path(args.out), doc)
         print(f"wrote {args.out}")
     return 0
+
+
+def _print_objects(result: Any) -> None:
+    t = result.target_object
+    if t is None or t.index is None:
+        return
+    line = f"target object: #{t.index} of {t.n_objects} ({t.how}"
+    if t.score is not None:
+        line += f", score {t.score:.3f}"
+    if t.runner_up is not None:
+        line += f"; runner-up #{t.runner_up[0]} at {t.runner_up[1]:.3f}"
+    print(line + f"), centre [{t.center_px[0]:.0f}, {t.center_px[1]:.0f}]")
 
 
 def _kp_json(m: Any) -> dict[str, Any]:
@@ -107,6 +140,7 @@ def _kp_json(m: Any) -> dict[str, Any]:
         "score": round(float(m.score), 6),
         "low_confidence": bool(m.low_confidence),
         "spread": round(float(m.spread), 6),
+        "estimated": m.lift == "estimated",
     }
 
 
@@ -127,11 +161,13 @@ def _run_task(args: argparse.Namespace) -> int:
         raise _fail("--task brings its own references; drop --reference/--keypoints")
     task = load_task(Path(args.task))
     targets = parse_targets(list(args.target or []), list(task.objects), str(args.task))
+    picks = parse_target_objects(list(args.target_object or []), list(task.objects), str(args.task))
     grounded = ground_task(
         task,
         targets=targets or None,
         backbone=args.backbone,
         progress=False,
+        target_objects=picks or None,
         estimator=args.estimator,
         temperature=args.temperature,
         window=args.window,

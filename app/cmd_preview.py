@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from app.cli_args import parse_targets
+from app.cli_args import parse_target_objects, parse_targets
 from app.robot_args import add_robot_arguments, load_task_robot
 from gta_core.errors import GTAError
 
@@ -40,7 +40,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="target frame per object: OBJECT=DIR, or bare DIRs in the task's object order (default: the task's own)",
     )
     p.add_argument(
-        "--backbone", default="auto", help="feature backbone: auto|geometry|dinov2|sd|sd-dino (default auto)"
+        "--target-object",
+        action="append",
+        default=[],
+        metavar="[OBJECT=]U,V",
+        help="a pixel on an object's target in a scene of several (default: the best match to its reference)",
+    )
+    p.add_argument(
+        "--backbone",
+        default="auto",
+        help="feature backbone: auto|geometry|geometry-sift|sift|dinov2|sd|sd-dino (default auto)",
     )
     p.add_argument("--solver", default="daqp", help="QP solver: daqp (default), proxqp, osqp, quadprog")
     p.add_argument("--mode", default="strict", choices=["strict", "weighted"], help="priority mode (default strict)")
@@ -80,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
         raise GTAError(f"--task {task_path}: file not found")
     lifted = load_task(task_path)
     targets = parse_targets(list(args.target), list(lifted.objects), str(task_path))
+    picks = parse_target_objects(list(args.target_object), list(lifted.objects), str(task_path))
     if not (args.force_hold >= 0 and args.force_hold <= 10):
         raise GTAError(f"--force-hold {args.force_hold}: expected 0 to 10 seconds")
     cfg = RolloutConfig(
@@ -96,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
         export_kind(args.export)  # a bad name fails before the grounding runs
 
     t0 = time.perf_counter()
-    grounded = ground_task(lifted, targets, backbone=args.backbone, progress=False)
+    grounded = ground_task(lifted, targets, backbone=args.backbone, progress=False, target_objects=picks or None)
     t_ground = time.perf_counter() - t0
     write_json(out / "grounding.json", grounded.to_json())
     if getattr(grounded, "backbone_reason", ""):

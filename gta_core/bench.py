@@ -531,6 +531,18 @@ def bench_frame(seed: int = 0) -> Any:
     return Frame(color, cam, depth, name="bench")
 
 
+def real_frame() -> tuple[Any, str]:
+    """A real cluttered 640x480 RGB-D frame when ../shared/realdata is beside the checkout, else bench_frame()."""
+    from gta_core.errors import FrameError
+    from gta_core.scene import load_frame
+
+    d = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "uoc_0"
+    try:
+        return load_frame(d), "real frame uoc_0, 14 objects"
+    except FrameError:
+        return bench_frame(), "synthetic frame (no real frames beside the checkout)"
+
+
 def bench_features(quick: bool, repeats: int) -> list[Figure]:
     """``geometry`` extraction per 640x480 frame; DINOv2 ViT-B (random weights) at 448 px against it."""
     from gta_core.errors import GTAError
@@ -548,6 +560,21 @@ def bench_features(quick: bool, repeats: int) -> list[Figure]:
         return geo.extract(frame)
 
     fns: dict[str, Callable[[], Any]] = {"geometry": geometry}
+    real, real_name = real_frame()
+    hybrid = get_backbone("geometry-sift")
+
+    def parse_and_features() -> Any:
+        from gta_core.correspondence.objects import focused
+        from gta_core.parsing import clear_parse_cache, parse_scene
+
+        clear_parse_cache()
+        getattr(hybrid, "_cache", {}).clear()
+        parse = parse_scene(real)
+        if not parse.objects:
+            return hybrid.extract(real)
+        return hybrid.extract(focused(real, parse, 0))
+
+    fns["parse"] = parse_and_features
     if not quick:
         try:
             from gta_core.features.dinov2 import DINOv2Backbone, random_model
@@ -559,6 +586,17 @@ def bench_features(quick: bool, repeats: int) -> list[Figure]:
     t = interleaved(fns, repeats)
     out.insert(
         0, Figure("geometry_extract_ms", t["geometry"], "ms", "", f"one 640x480 RGB-D frame, median of {repeats}")
+    )
+    out.append(
+        Figure(
+            "parse_features_ms",
+            t["parse"],
+            "ms",
+            f"geometry {t['geometry']:.1f} ms",
+            f"{t['parse'] / t['geometry']:.1f}x the geometry backbone: scene parsing (plane, objects) plus "
+            f"geometry-sift features of its largest object, one 640x480 RGB-D frame ({real_name}), median of "
+            f"{repeats}; the target is 300 ms on a 2-core CPU",
+        )
     )
     if "dinov2" in t:
         out.append(

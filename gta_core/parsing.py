@@ -52,12 +52,12 @@ DEFAULT_PARSE: dict[str, Any] = {
     "plane_tries": 4,
     "plane_min_extent": 0.15,  # m: a support plane spans at least this much both ways (not a ball's rim)  # planes tried, largest first
     "max_tilt_deg": 35.0,  # with a world pose: the support plane's normal is this close to world up
-    "min_height": 0.004,  # m above the plane for a point to belong to an object
+    "min_height": 0.008,  # m above the plane for a point to belong to an object, at most ...
+    "min_height_floor": 0.002,  # ... and at least: between the two, 3 sigmas of the table's own depth noise
     "max_height": 0.45,  # m
     "edge_jump": 0.006,  # m: neighbouring pixels whose depths differ by more than this ...
     "edge_jump_rel": 0.015,  # ... plus this fraction of the depth belong to different objects
-    "seed_height": 0.015,  # m: objects are seeded where they stand this high above the table ...
-    "seed_reach_px": 40,  # ... and the lower pixels of their part join the nearest seed within this
+    "seed_height": 0.015,  # m: objects are seeded where they stand this high above the table
     "min_pixels": 150,  # smallest object (pixels)
     "max_extent": 0.6,  # m: wider clusters are background (walls, shelves), not objects
     "join_px": 24,  # depth-less pixels this close to an object may join it ...
@@ -251,8 +251,8 @@ def split_objects(depth: np.ndarray, height: np.ndarray, cand: np.ndarray, cfg: 
     ``edge_jump_rel`` x depth: objects that only touch in the image (one in front of another) stay apart,
     while a handle stays with the body it is attached to. Sensors that smooth depth leave ramps of
     in-between heights around every object, which would join neighbours through the table: so the parts
-    are *seeded* where they stand more than ``seed_height`` above the table, and every other candidate pixel
-    of a seeded part goes to its nearest seed (a part too low for a seed stays whole).
+    are *seeded* where they stand more than ``seed_height`` above the table, and a part that holds several
+    seeds is split between them, each pixel to its nearest seed (a part with one seed or none stays whole).
     """
     z = depth.astype(np.float32)
     tol = float(cfg["edge_jump"]) + float(cfg["edge_jump_rel"]) * z
@@ -272,16 +272,19 @@ def split_objects(depth: np.ndarray, height: np.ndarray, cand: np.ndarray, cfg: 
     lab = lab.astype(np.int32) - 1
     with np.errstate(invalid="ignore"):
         seeds = core & (height > float(cfg["seed_height"]))
-    seeds = cv2.erode(seeds.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    seeds = seeds.astype(bool)
     if seeds.any():
         ns, slab = cv2.connectedComponents(seeds.astype(np.uint8), connectivity=8)
-        seeded = np.unique(lab[seeds])
-        in_seeded = np.isin(lab, seeded) & (lab >= 0)
-        out = np.where(in_seeded, -1, lab).astype(np.int32)
-        out[out >= 0] += ns  # unseeded parts keep their own labels, after the seeds'
-        dist, ny, nx = _nearest(seeds)
-        take = in_seeded & (dist <= float(cfg["seed_reach_px"]))
-        out[take] = slab[ny[take], nx[take]] - 1
+        # Parts holding two or more seeds are split between them (each pixel to its nearest seed); a part
+        # with one seed or none stays whole.
+        pairs = np.unique(np.stack([lab[seeds], slab[seeds]], axis=1), axis=0)
+        parts, counts = np.unique(pairs[:, 0], return_counts=True)
+        multi = parts[counts > 1]
+        split = np.isin(lab, multi) & (lab >= 0)
+        out = lab.copy()
+        if split.any():
+            _, ny, nx = _nearest(seeds & split)
+            out[split] = n + slab[ny[split], nx[split]]  # after every part's own label
         lab = out
     rest = cand & jump
     if rest.any() and (lab >= 0).any():
@@ -408,7 +411,13 @@ def _parse(frame: Frame, cfg: dict[str, Any]) -> SceneParse:
         n_cam, d_cam = plane
         hp = pts @ n_cam + d_cam
         hv = centres @ n_cam + d_cam
-        above = (hv > cfg["min_height"]) & (hv < cfg["max_height"])
+        # The table's own noise sets how low an object point may be: 3 robust sigmas of the plane's inliers,
+        # within [min_height_floor, min_height].
+        near = np.abs(hp[:: max(1, len(hp) // 20000)])
+        near = near[near < cfg["plane_distance"]]
+        noise = 3.0 * 1.4826 * float(np.median(near)) if len(near) else float(cfg["min_height"])
+        min_h = float(np.clip(noise, cfg["min_height_floor"], cfg["min_height"]))
+        above = (hv > min_h) & (hv < cfg["max_height"])
     # Statistical outliers among what stands on the table (speckle that flying-pixel removal left).
     ok_vox = np.zeros(n_vox, dtype=bool)
     idx = np.nonzero(above)[0]
@@ -418,7 +427,7 @@ def _parse(frame: Frame, cfg: dict[str, Any]) -> SceneParse:
         ok_vox[idx[np.asarray(keep, dtype=np.int64)]] = True
     ok = ok_vox[inverse]
     if plane is not None:
-        ok &= (hp > cfg["min_height"]) & (hp < cfg["max_height"])
+        ok &= (hp > min_h) & (hp < cfg["max_height"])
     cand = np.zeros(h * w, dtype=bool)
     cand[flat[ok]] = True
     cand = cand.reshape(h, w)

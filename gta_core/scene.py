@@ -214,6 +214,12 @@ class Frame:
         depth: (H, W) float32 metres, 0 where there is no depth; None for RGB-only frames.
         name: a short label (the folder name when loaded).
         path: where it was loaded from, if anywhere.
+        focus: optional (H, W) bool mask of the object of interest in a scene of several (the reference object
+            under the clicked keypoints, or the chosen target object; :mod:`gta_core.parsing`). Backbones that
+            segment (``geometry``) describe this object, and matching searches only in it. None: the frame's
+            own single object.
+        support: optional support plane ``(normal (3,), offset)`` in world coordinates, ``normal . p + offset
+            = 0``, normal pointing up (toward the camera), found by the scene parser; None: the backbone's own.
     """
 
     color: np.ndarray
@@ -221,6 +227,8 @@ class Frame:
     depth: np.ndarray | None = None
     name: str = "frame"
     path: Path | None = None
+    focus: np.ndarray | None = None
+    support: tuple[np.ndarray, float] | None = None
 
     def __post_init__(self) -> None:
         c = np.asarray(self.color)
@@ -240,6 +248,13 @@ class Frame:
                 )
             d = np.where(np.isfinite(d) & (d > 0), d, 0).astype(np.float32)
             self.depth = d
+        if self.focus is not None:
+            f = np.asarray(self.focus, dtype=bool)
+            if f.shape != c.shape[:2]:
+                raise FrameError(
+                    f"{self.name}: focus mask is {f.shape[::-1]} but the image is {c.shape[1]}x{c.shape[0]}"
+                )
+            self.focus = f
 
     @property
     def width(self) -> int:

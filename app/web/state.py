@@ -31,7 +31,7 @@ from gta_core.scene import parse_keypoints
 
 ESTIMATORS = ("argmax", "soft-argmax", "windowed")
 #: Backbones the app offers (``auto`` resolves to the best one whose weights are present).
-BACKBONES = ("auto", "geometry", "dinov2", "sd", "sd-dino")
+BACKBONES = ("auto", "geometry", "geometry-sift", "sift", "dinov2", "sd", "sd-dino")
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
 _TOKEN_RE = re.compile(r"^[0-9a-f]{16,64}$")

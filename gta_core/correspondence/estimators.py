@@ -189,6 +189,8 @@ def _searched_pixels(frame: Frame | None, fm: FeatureMap) -> SearchSpace:
     h, w = fm.image_size
     if frame is not None and frame.depth is not None:
         mask = frame.valid
+        if frame.focus is not None:
+            mask &= frame.focus  # a scene of several objects: only the chosen target object
         if not mask.any():
             raise GroundingError(f"{frame.name}: the target has no valid depth pixel to match against")
         v, u = np.nonzero(mask)
@@ -225,7 +227,7 @@ def prepare_search(frame: Frame | None, fm: FeatureMap) -> SearchSpace:
             f"target feature map is for a {w}x{h} image but the target frame is {frame.width}x{frame.height}"
         )
     depth = None if frame is None else frame.depth
-    key = (id(frame), id(depth), h, w)
+    key = (id(frame), id(depth), h, w)  # a frame's focus is fixed with it: a new focus is a new Frame
     with _SEARCH_LOCK:
         hit = _SEARCH_CACHE.get(key)
         if hit is not None and hit[0] is frame and hit[1] is depth:

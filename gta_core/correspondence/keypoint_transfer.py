@@ -3,28 +3,51 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from gta_core.correspondence.estimators import Match
-from gta_core.correspondence.matching import KeypointSet, match
+from gta_core.correspondence.matching import SNAP_PX, KeypointSet, match
+from gta_core.correspondence.objects import ObjectChoice, choose_target, focus_reference
 from gta_core.errors import GroundingError, KeypointsError
 from gta_core.features.base import Backbone, FeatureMap
 from gta_core.grounding import GroundedKeypoint
 from gta_core.scene import Frame
 
+#: How far (pixels) a reference keypoint on the reference object may be moved to the nearest described cell.
+OBJECT_SNAP_PX = 40.0
+
 
 @dataclass
 class Transfer:
-    """Result of :func:`transfer`: the grounded keypoints and how they were obtained."""
+    """Result of :func:`transfer`: the grounded keypoints and how they were obtained.
+
+    Attributes:
+        keypoints, matches: the keypoints that grounded.
+        failures: ``{name: reason}`` of the keypoints that did not (never silently dropped).
+        reference_objects: per reference, the object under its keypoints (None: RGB-only or unparsed).
+        target_object: the target object the search was limited to, and why it was chosen.
+        target: the target frame as matched (focused on the target object).
+    """
 
     keypoints: dict[str, GroundedKeypoint]
     matches: dict[str, Match]
     backbone: str
     backbone_reason: str
     estimator: str
+    failures: dict[str, str] = field(default_factory=dict)
+    reference_objects: list[ObjectChoice | None] = field(default_factory=list)
+    target_object: ObjectChoice | None = None
+    target: Frame | None = None
+
+    def objects_json(self) -> dict[str, Any]:
+        """The reference and target objects, for the CLI's and the app's outputs."""
+        return {
+            "reference": [None if c is None else c.to_json() for c in self.reference_objects],
+            "target": None if self.target_object is None else self.target_object.to_json(),
+        }
 
 
 def resolve_backbone(backbone: str | Backbone, **options: Any) -> tuple[Backbone, str, str]:
@@ -45,16 +68,26 @@ def transfer(
     target: Frame,
     backbone: str | Backbone = "auto",
     backbone_options: dict[str, Any] | None = None,
+    target_object: Sequence[float] | np.ndarray | None = None,
+    objects: bool = True,
     **kw: Any,
 ) -> Transfer:
-    """Extract features (``extract_pair`` per reference), :func:`match`, and lift to 3D.
+    """Find the objects, extract features (``extract_pair`` per reference), :func:`match`, and lift to 3D.
+
+    With ``objects`` (the default) every RGB-D frame is parsed into its objects
+    (:mod:`gta_core.correspondence.objects`): each reference is focused on the object under its keypoints,
+    and the target on the object at ``target_object`` (a pixel ``[u, v]`` on it) or else on the one that best
+    matches the reference object. The search is limited to that object for every backbone. A keypoint that
+    cannot be grounded (off the reference object, an all-zero descriptor) is listed in
+    :attr:`Transfer.failures` and the others are still returned; only when none grounds is it an error.
 
     ``kw`` goes to :func:`match` (estimator, temperature, window, combine, ...). Points from the
     3-D soft-argmax estimators are the expectation itself; the others are lifted at their pixel,
     holes taking the nearest valid depth.
 
     Raises:
-        GroundingError: the target has no depth; KeypointsError: a keypoint is outside its reference.
+        GroundingError: the target has no depth, ``target_object`` is not on an object, or no keypoint
+            grounds. KeypointsError: a keypoint is outside its reference.
     """
     if target.depth is None:
         raise GroundingError(f"{target.name}: the target needs depth to ground keypoints in 3D")
@@ -72,15 +105,65 @@ def transfer(
     bb, name, reason = resolve_backbone(backbone, **(backbone_options or {}))
     if not refs:
         raise GroundingError("transfer needs at least one reference frame")
+    failures: dict[str, str] = {}
+    choices: list[ObjectChoice | None] = []
+    tchoice: ObjectChoice | None = None
+    if objects:
+        focused_refs, kept = [], []
+        for ref, kps in zip(refs, kpss, strict=True):
+            fref, choice, fails = focus_reference(ref, kps)
+            focused_refs.append(fref)
+            choices.append(choice)
+            kept.append({n: uv for n, uv in kps.items() if n not in fails})
+            for n, why in fails.items():
+                failures.setdefault(n, why)
+        refs, kpss = focused_refs, kept
+        first = next((i for i, c in enumerate(choices) if c is not None), 0)
+        target, tchoice = choose_target(refs[first], target, target_object, choices[first])
+        for n in [n for n in failures if any(n in k for k in kpss)]:
+            failures.pop(n)  # another reference has it
+        kw.setdefault("snap_px", OBJECT_SNAP_PX if any(c is not None for c in choices) else SNAP_PX)
+    elif target_object is not None:
+        raise GroundingError("target_object needs object parsing (objects=True)")
+    if not any(kpss):
+        raise GroundingError("no keypoint could be matched: " + "; ".join(failures.values()))
     ref_fms: list[FeatureMap] = []
     tgt_fms: list[FeatureMap] = []
     for ref in refs:
         rfm, tfm = bb.extract_pair(ref, target)
         ref_fms.append(rfm)
         tgt_fms.append(tfm)
-    matches = match(ref_fms, kpss, tgt_fms if len(tgt_fms) > 1 else tgt_fms[0], target, **kw)
+    live = [i for i, k in enumerate(kpss) if k]
+    match_fails: dict[str, str] = {}
+    matches = match(
+        [ref_fms[i] for i in live],
+        [kpss[i] for i in live],
+        [tgt_fms[i] for i in live] if len(live) > 1 else tgt_fms[live[0]],
+        target,
+        failures=match_fails,
+        **kw,
+    )
+    failures.update(match_fails)
+    if not matches:
+        raise GroundingError("no keypoint could be matched: " + "; ".join(failures.values()))
+    estimated = None if tchoice is None else tchoice.estimated
+    for m in matches.values():
+        if estimated is not None and m.point is not None:
+            u, v = int(round(float(m.pixel[0]))), int(round(float(m.pixel[1])))
+            if 0 <= v < target.height and 0 <= u < target.width and estimated[v, u]:
+                m.lift = "estimated"  # a depth-less part: its point is the nearest valid surface along it
     grounded = {n: m.to_grounded() for n, m in matches.items()}
-    return Transfer(grounded, matches, name, reason, str(kw.get("estimator", "soft-argmax")))
+    return Transfer(
+        grounded,
+        matches,
+        name,
+        reason,
+        str(kw.get("estimator", "soft-argmax")),
+        failures,
+        choices,
+        tchoice,
+        target,
+    )
 
 
 def transfer_keypoints(

@@ -31,12 +31,14 @@ def _combined_heatmaps(
     descriptor_window: int,
     snap_px: float = 0.0,
     snaps: dict[str, list[tuple[np.ndarray, np.ndarray, float]]] | None = None,
-) -> np.ndarray:
-    """(K, H, W) cosine maps, one per name, combining the references that have it.
+    failures: dict[str, str] | None = None,
+) -> tuple[np.ndarray, list[str]]:
+    """(K, H, W) cosine maps, one per matched name, combining the references that have it, and those names.
 
     A reference keypoint whose descriptor is all zeros is moved to the nearest reference cell with a
     descriptor within ``snap_px`` pixels (:func:`snap_to_valid`), recorded in ``snaps`` as
-    ``{name: [(original uv, snapped uv, distance px), ...]}``.
+    ``{name: [(original uv, snapped uv, distance px), ...]}``. When none is near, the keypoint is an error;
+    with a ``failures`` dict it is recorded there instead (``{name: reason}``) and left out.
     """
     shared = all(t is tgt_fms[0] for t in tgt_fms)
     per_ref: list[tuple[FeatureMap, list[str], np.ndarray]] = []  # (target map, names, unit descriptors)
@@ -54,27 +56,39 @@ def _combined_heatmaps(
                 continue
             snapped = snap_to_valid(fm, uv[i], snap_px)
             if snapped is None:
-                raise GroundingError(
+                why = (
                     f"reference keypoint '{n}' at {np.round(uv[i], 1).tolist()} has an all-zero descriptor and no "
                     f"reference cell with a descriptor lies within {snap_px:g} px (a featureless pixel, off the "
                     "object?); move it onto the object"
                 )
+                if failures is None:
+                    raise GroundingError(why)
+                failures[n] = why
+                continue
             desc[i] = reference_descriptors(fm, snapped[None], descriptor_window)[0]
             dn[i] = np.linalg.norm(desc[i])
             if not dn[i] > 0:  # pragma: no cover - a valid cell has a non-zero descriptor
                 raise GroundingError(f"reference keypoint '{n}': snapped descriptor is still all zeros")
             if snaps is not None:
                 snaps.setdefault(n, []).append((uv[i].copy(), snapped, float(np.linalg.norm(snapped - uv[i]))))
-        per_ref.append((tfm, present, desc / dn[:, None]))
+        ok = [i for i, n in enumerate(present) if dn[i] > 0]
+        if ok:
+            per_ref.append((tfm, [present[i] for i in ok], desc[ok] / dn[ok, None]))
+    names = [n for n in names if any(n in r for _, r, _ in per_ref)]
+    if failures is not None:
+        for n in names:
+            failures.pop(n, None)  # another reference has it
+    if not names:
+        return np.zeros((0, *tgt_fms[0].image_size), dtype=np.float32), names
     if combine == "mean" and shared:
         descs = np.stack([np.mean([d[r.index(name)] for _, r, d in per_ref if name in r], axis=0) for name in names])
-        return cosine_heatmap(tgt_fms[0], descs.astype(np.float32))
+        return cosine_heatmap(tgt_fms[0], descs.astype(np.float32)), names
     acc: dict[str, list[np.ndarray]] = {n: [] for n in names}
     for tfm, present, d in per_ref:
         for n, m in zip(present, cosine_heatmap(tfm, d.astype(np.float32)), strict=True):
             acc[n].append(m)
     reduce = np.mean if combine == "mean" else np.max
-    return np.stack([reduce(np.stack(acc[n]), axis=0).astype(np.float32) for n in names])
+    return np.stack([reduce(np.stack(acc[n]), axis=0).astype(np.float32) for n in names]), names
 
 
 #: match(lift_openings=True): radius (m) of the surface ring around a pixel that looks through a hole ...
@@ -134,6 +148,7 @@ def match(
     max_spread: float = LOW_CONFIDENCE_SPREAD,
     snap_px: float = SNAP_PX,
     lift_openings: bool = True,
+    failures: dict[str, str] | None = None,
 ) -> dict[str, Match]:
     """Match many keypoints in one call (one batched descriptor-grid product).
 
@@ -164,9 +179,12 @@ def match(
             hole): its point becomes the pixel's ray cut with that surface's plane
             (:func:`gta_core.grounding.lift_off_surface`, radius :data:`OPENING_RADIUS`) and ``Match.lift``
             says ``"surface-ring"``. Openings whose inside is a surface (a mug's inner bottom) are kept.
+        failures: when given, a keypoint that cannot be matched (an all-zero descriptor, nothing within
+            ``snap_px``) is recorded here as ``{name: reason}`` and left out, instead of failing the call.
 
     Raises:
-        GroundingError: a reference keypoint has an all-zero descriptor and nothing valid within ``snap_px``.
+        GroundingError: a reference keypoint has an all-zero descriptor and nothing valid within ``snap_px``
+            (without ``failures``).
 
     Returns:
         ``{name: Match}`` in the order of first appearance.
@@ -201,7 +219,11 @@ def match(
         raise KeypointsError("no reference keypoints to match")
 
     snaps: dict[str, list[tuple[np.ndarray, np.ndarray, float]]] = {}
-    maps = _combined_heatmaps(fms, kpss, tgt_fms, names, combine, descriptor_window, float(snap_px), snaps)
+    maps, names = _combined_heatmaps(
+        fms, kpss, tgt_fms, names, combine, descriptor_window, float(snap_px), snaps, failures
+    )
+    if not names:
+        return {}
 
     searched = prepare_search(tgt_frame, tgt_fm)
     has_depth = searched.has_depth

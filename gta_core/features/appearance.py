@@ -4,12 +4,13 @@ The geometry backbone says *where on the object* a pixel lies; it cannot tell tw
 same normalised position on objects that look different, nor read texture, print or colour. This branch
 does, in the way SD-DINO's second feature family complements the first:
 
-- **Dense SIFT** (:func:`cv2.SIFT.compute` on a regular grid of keypoints, one per ``stride`` pixels).
-  Each keypoint's size is a fixed *metric* patch, ``patch_m`` metres across, converted to pixels through
-  the pixel's depth and the focal length, so that the same part of an object seen from 40 cm and from 1 m
-  gets the same descriptor. RGB-only frames (no depth) use ``patch_frac`` of the described region's
-  diagonal. The orientation is the image's up (no rotation invariance: real captures are taken upright).
-  Descriptors are RootSIFT (L1-normalised, square-rooted), so the dot product is the Hellinger kernel.
+- **Dense SIFT** (:func:`dense_sift`: 4 x 4 cells x 8 gradient orientations around every ``stride``-th
+  pixel, the dense formulation built from OpenCV's Sobel and box filters). The patch is a fixed *metric*
+  size, ``patch_m`` metres across at the described region's median depth, converted to pixels through the
+  focal length, so that the same part of an object seen from 40 cm and from 1 m gets the same descriptor.
+  RGB-only frames (no depth) use ``patch_frac`` of the described region's diagonal. The orientation is the
+  image's up (no rotation invariance: real captures are taken upright). Descriptors are RootSIFT, so the dot
+  product is the Hellinger kernel.
 - **Colour**: the Lab chroma and lightness of a ``patch_m`` patch, whitened by ``color_sigma`` and
   embedded with random Fourier features, so that the dot product is a Gaussian kernel of the colour
   difference.
@@ -71,6 +72,43 @@ def grid_shape(frame: Frame, stride: int) -> tuple[int, int]:
     return -(-frame.height // stride), -(-frame.width // stride)
 
 
+def dense_sift(gray: np.ndarray, u: np.ndarray, v: np.ndarray, patch_px: float) -> np.ndarray:
+    """Dense SIFT descriptors (N, 128) at pixels ``(u, v)``: 4 x 4 cells x 8 orientations over a square patch.
+
+    The dense formulation (as in vlfeat's ``dsift``): gradient magnitudes are soft-binned into 8 orientation
+    maps, each map is box-filtered over one cell (``patch_px / 4`` pixels), and every descriptor reads the 16
+    cell sums around its pixel. Descriptors are L2-normalised, clipped at 0.2 and renormalised (Lowe's
+    normalisation), then made RootSIFT (square root of the L1-normalised values), unit-norm.
+    """
+    g = gray.astype(np.float32)
+    dx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
+    dy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    mag, ang = cv2.cartToPolar(dx, dy)
+    pos = ang * (8.0 / (2 * np.pi))
+    b0 = np.floor(pos).astype(np.int32) % 8
+    w1 = (pos - np.floor(pos)).astype(np.float32)
+    c = max(2, int(round(patch_px / 4.0)))
+    maps = np.zeros((8, *g.shape), dtype=np.float32)
+    for b in range(8):
+        m = np.where(b0 == b, mag * (1 - w1), 0) + np.where((b0 + 1) % 8 == b, mag * w1, 0)
+        maps[b] = cv2.boxFilter(m.astype(np.float32), -1, (c, c), normalize=False)
+    h, w = g.shape
+    desc = np.empty((len(u), 16, 8), dtype=np.float64)
+    k = 0
+    for j in range(4):
+        for i in range(4):
+            uu = np.clip(u + int(round((i - 1.5) * c)), 0, w - 1)
+            vv = np.clip(v + int(round((j - 1.5) * c)), 0, h - 1)
+            desc[:, k] = maps[:, vv, uu].T
+            k += 1
+    d = desc.reshape(len(u), 128)
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+    d = np.minimum(d, 0.2)
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+    d = np.sqrt(d / np.maximum(d.sum(axis=1, keepdims=True), 1e-12))
+    return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+
+
 def describe_cells(
     frame: Frame, cells: np.ndarray, config: dict[str, Any], depth: np.ndarray | None = None
 ) -> np.ndarray:
@@ -93,36 +131,24 @@ def describe_cells(
     out = np.zeros((n, 128 + 2 * nf), dtype=np.float32)
     if n == 0:
         return out
-    u = np.minimum(gx * s + (s - 1) / 2.0, frame.width - 1)
-    v = np.minimum(gy * s + (s - 1) / 2.0, frame.height - 1)
+    u = np.minimum(gx * s + (s - 1) // 2, frame.width - 1).astype(np.int64)
+    v = np.minimum(gy * s + (s - 1) // 2, frame.height - 1).astype(np.int64)
     z = depth if depth is not None else frame.depth
     f = 0.5 * (frame.camera.fx + frame.camera.fy)
     if z is not None:
-        zz = z[v.astype(int), u.astype(int)].astype(np.float64)
+        zz = z[v, u].astype(np.float64)
         good = zz > 0
-        fill = float(np.median(zz[good])) if good.any() else 1.0
-        zz = np.where(good, zz, fill)
-        size = f * float(config["patch_m"]) / zz
+        size = f * float(config["patch_m"]) / float(np.median(zz[good])) if good.any() else 24.0
     else:
-        diag = float(np.hypot(np.ptp(u) + s, np.ptp(v) + s))
-        size = np.full(n, float(config["patch_frac"]) * diag)
-    size = np.clip(size, float(config["min_patch_px"]), float(config["max_patch_px"]))
-    gray = cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY)
-    kps = [cv2.KeyPoint(float(a), float(b), float(c), 0.0) for a, b, c in zip(u, v, size, strict=True)]
-    sift = cv2.SIFT_create()
-    kept, desc = sift.compute(gray, kps)
-    if desc is None or len(kept) != n:  # pragma: no cover - OpenCV keeps every in-image keypoint
-        raise BackboneError(f"{frame.name}: dense SIFT dropped keypoints ({0 if desc is None else len(kept)} of {n})")
-    d = desc.astype(np.float64)
-    d /= np.maximum(d.sum(axis=1, keepdims=True), 1e-9)
-    d = np.sqrt(d)
-    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
-    out[:, :128] = float(config["w_sift"]) * d
+        size = float(config["patch_frac"]) * float(np.hypot(np.ptp(u) + s, np.ptp(v) + s))
+    size = float(np.clip(size, float(config["min_patch_px"]), float(config["max_patch_px"])))
+    desc = dense_sift(cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY), u, v, size)
+    out[:, :128] = float(config["w_sift"]) * desc
     if float(config["w_color"]) > 0:
         lab = cv2.cvtColor(frame.color, cv2.COLOR_RGB2LAB).astype(np.float32)
-        k = int(np.clip(np.median(size) / 2, 3, 31)) | 1
+        k = int(np.clip(size / 2, 3, 31)) | 1
         lab = cv2.blur(lab, (k, k))
-        c = lab[v.astype(int), u.astype(int)].astype(np.float64) / float(config["color_sigma"])
+        c = lab[v, u].astype(np.float64) / float(config["color_sigma"])
         rng = np.random.default_rng(int(config["seed"]) + 101)
         W = rng.normal(size=(3, nf))
         ph = c @ W

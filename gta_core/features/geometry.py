@@ -73,7 +73,7 @@ import numpy as np
 
 from gta_core.errors import BackboneError
 from gta_core.features.base import BaseBackbone, FeatureMap
-from gta_core.features.geometry_segment import Segment, crop, segment_color, segment_depth
+from gta_core.features.geometry_segment import Segment, crop, fill_near, segment_color, segment_depth
 from gta_core.scene import Frame
 
 #: Every setting that changes the output (it all goes into FeatureMap.config, so caches key on it).
@@ -89,6 +89,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "min_height": 0.003,  # m above the table for a depth pixel to be object
     "max_height": 0.40,  # m
     "min_pixels": 150,  # smallest object region (pixels)
+    "focus_px": 6,  # frames with a focus object: candidates this close to it (its low, thin parts)
     "open_px": 1,  # morphological opening radius (pixels)
     "border_px": 12,  # RGB-only: width of the border band that models the table colour
     "shadow_ratio": 0.45,  # RGB-only: darker than this fraction of the table's lightness is object, not shadow
@@ -579,7 +580,7 @@ class GeometryBackbone(BaseBackbone):
         vfull[gy : gy + hg, gx : gx + wg] = valid[: Hg - gy, : Wg - gx]
         valid = vfull
         if fill_px > 0:
-            grid, valid = _fill_near(grid, valid, fill_px / s)
+            grid, valid = fill_near(grid, valid, fill_px / s)
         if not np.isfinite(grid).all():  # pragma: no cover - guarded above; never hand NaNs on
             raise BackboneError(f"{frame.name}: geometry descriptor contains NaN")
         return FeatureMap(
@@ -676,19 +677,6 @@ def _relift_holes(frame: Frame, seg: Segment, box: tuple[int, int, int, int]) ->
     return pts, heights
 
 
-def _fill_near(grid: np.ndarray, valid: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """Copy each valid cell's descriptor to the invalid cells within ``radius`` cells of it (nearest first)."""
-    from scipy.ndimage import distance_transform_edt
-
-    if valid.all() or not valid.any():
-        return grid, valid
-    dist, (iy, ix) = distance_transform_edt(~valid, return_indices=True)
-    near = (~valid) & (dist <= radius)
-    grid = grid.copy()
-    grid[near] = grid[iy[near], ix[near]]
-    return grid, valid | near
-
-
 def _frame_digest(frame: Frame) -> str:
     """A short content hash of a frame (colour, depth, camera)."""
     h = hashlib.sha1(np.ascontiguousarray(frame.color).tobytes())
@@ -696,4 +684,8 @@ def _frame_digest(frame: Frame) -> str:
         h.update(np.ascontiguousarray(frame.depth).tobytes())
     h.update(np.ascontiguousarray(frame.camera.T_world_camera).tobytes())
     h.update(np.ascontiguousarray(frame.camera.K).tobytes())
+    if frame.focus is not None:
+        h.update(np.packbits(frame.focus).tobytes())
+    if frame.support is not None:
+        h.update(np.asarray([*frame.support[0], frame.support[1]], dtype=np.float64).tobytes())
     return h.hexdigest()[:16]

@@ -211,20 +211,45 @@ def crop(seg: Segment, box: tuple[int, int, int, int]) -> Segment:
     )
 
 
+def _snap_to_world(frame: Frame, n: np.ndarray, d: float, cfg: dict[str, Any]) -> tuple[np.ndarray, float, str]:
+    """A given plane, replaced by the exact world plane z = 0 when it agrees with it (``plane="auto"``)."""
+    n0, d0 = WORLD_PLANE
+    if cfg["plane"] == "world":
+        return n0.copy(), d0, "world"
+    if n @ frame.camera.position + d < 0:
+        n, d = -n, -d
+    if (
+        cfg["plane"] == "auto"
+        and n @ n0 > np.cos(np.radians(cfg["plane_max_tilt_deg"]))
+        and abs(d - d0) < cfg["plane_max_shift"]
+    ):
+        return n0.copy(), d0, "world"
+    return np.asarray(n, dtype=np.float64), float(d), "parsed"
+
+
 def segment_depth(frame: Frame, cfg: dict[str, Any]) -> Segment:
-    """Segment the object of an RGB-D frame by height above the support plane."""
+    """Segment the object of an RGB-D frame by height above the support plane.
+
+    A frame with a :attr:`~gta_core.scene.Frame.focus` (the object of interest of a scene of several, from
+    :mod:`gta_core.parsing`) keeps its candidates in that object's region (dilated by ``focus_px``), and uses
+    the frame's :attr:`~gta_core.scene.Frame.support` plane when it has one.
+    """
     points = points_map(frame)
-    n, d, src = support_plane(frame, points, cfg)
+    if frame.support is not None:
+        n, d, src = _snap_to_world(frame, np.asarray(frame.support[0], dtype=np.float64), frame.support[1], cfg)
+    else:
+        n, d, src = support_plane(frame, points, cfg)
     h = points @ n + d
     with np.errstate(invalid="ignore"):
         cand = np.isfinite(h) & (h > cfg["min_height"]) & (h < cfg["max_height"])
-    mask = _select_component(
-        cand,
-        cfg["min_pixels"],
-        cfg["open_px"],
-        frame.name,
-        f"no pixel between {cfg['min_height'] * 1000:.0f} mm and {cfg['max_height'] * 1000:.0f} mm above the table",
-    )
+    why = f"no pixel between {cfg['min_height'] * 1000:.0f} mm and {cfg['max_height'] * 1000:.0f} mm above the table"
+    if frame.focus is not None:
+        r = int(cfg["focus_px"])
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        near = cv2.dilate(frame.focus.astype(np.uint8), k).astype(bool)
+        cand &= near
+        why += " near the chosen object"
+    mask = _select_component(cand, cfg["min_pixels"], cfg["open_px"], frame.name, why)
     holes = fill_holes(mask) & ~mask & np.isfinite(h)
     region = mask | holes
     pts = np.where(region[..., None], points, np.nan).astype(np.float64)
@@ -392,3 +417,16 @@ def color_opening(frame: Frame, mask: np.ndarray, cfg: dict[str, Any]) -> np.nda
     k = float(cfg["opening_dark"])
     surround = mask & (L > k * lm) & (L < lm / k)
     return find_opening(surround, mask, cfg)
+
+
+def fill_near(grid: np.ndarray, valid: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Copy each valid cell's descriptor to the invalid cells within ``radius`` cells of it (nearest first)."""
+    from scipy.ndimage import distance_transform_edt
+
+    if valid.all() or not valid.any():
+        return grid, valid
+    dist, (iy, ix) = distance_transform_edt(~valid, return_indices=True)
+    near = (~valid) & (dist <= radius)
+    grid = grid.copy()
+    grid[near] = grid[iy[near], ix[near]]
+    return grid, valid | near

@@ -20,6 +20,8 @@ log = logging.getLogger(__name__)
 #: name -> "module:Class"
 BACKBONES: dict[str, str] = {
     "geometry": "gta_core.features.geometry:GeometryBackbone",
+    "geometry-sift": "gta_core.features.hybrid:GeometrySiftBackbone",
+    "sift": "gta_core.features.appearance:AppearanceBackbone",
     "dinov2": "gta_core.features.dinov2:DINOv2Backbone",
     "sd": "gta_core.features.sd:SDBackbone",
     "sd-dino": "gta_core.features.sd_dino:SDDINOBackbone",

@@ -54,6 +54,7 @@ def ground_task(
     targets: dict[str, str | Path | Frame] | None = None,
     backbone: Any = "auto",
     progress: bool = True,
+    target_objects: dict[str, Any] | None = None,
     **match_options: Any,
 ) -> GroundedTask:
     """Ground a lifted task on target frames.
@@ -70,6 +71,8 @@ def ground_task(
         targets: ``{object: frame dir | Frame}`` overriding the default targets.
         backbone: a backbone name (``auto``, ``geometry``...) or instance; shared by all objects.
         progress: show a progress bar per object.
+        target_objects: ``{object: [u, v]}``, a pixel on that object in its target frame, for scenes of several
+            objects (default: the target object that best matches the reference object).
         match_options: passed to the matcher (estimator, temperature...).
 
     Raises:
@@ -81,7 +84,7 @@ def ground_task(
     lt = task if isinstance(task, LiftedTask) else load_task(task)
     where = str(lt.path) if lt.path else lt.name
     targets = dict(targets or {})
-    for k in targets:
+    for k in [*targets, *(target_objects or {})]:
         if k not in lt.objects:
             raise SchemaError(f"{where}: targets: unknown object '{k}'; known objects: {one_of(lt.objects)}")
     bb, bb_name, bb_reason = resolve_backbone(backbone)
@@ -107,10 +110,14 @@ def ground_task(
         frame = tgt if isinstance(tgt, Frame) else load_frame(tgt)
         ref = load_frame(spec.reference_frame)
         kps = load_keypoints(spec.reference_keypoints, ref.camera)
+        pick = (target_objects or {}).get(name)
         try:
-            tr = transfer(ref, kps, frame, bb, **match_options)
+            tr = transfer(ref, kps, frame, bb, target_object=pick, **match_options)
         except GroundingError as e:
             raise GroundingError(f"{where}: object {name}: {e}") from None
+        if tr.failures:  # the controllers need every keypoint of the object
+            kn, why = next(iter(tr.failures.items()))
+            raise GroundingError(f"{where}: object {name}: keypoint '{kn}' did not ground: {why}")
         for kn, kp in tr.keypoints.items():
             if kp.low_confidence:
                 warn_list.append(f"{name}.{kn}: low-confidence match (score {kp.score:.2f}) in {frame.name}")

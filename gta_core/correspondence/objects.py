@@ -1,0 +1,254 @@
+"""The reference object and the target object of a transfer, in scenes of several objects.
+
+Real frames hold several objects on a table (:mod:`gta_core.parsing`). A transfer needs two of them:
+
+- **the reference object** is the one under the reference keypoints (:func:`focus_reference`), whatever the
+  parser made of the rest. A keypoint on the table, the background or a depth-less pixel off every object is a
+  per-keypoint failure that names the pixel and the nearest object; the other keypoints still transfer.
+- **the target object** is pointed at (a pixel on it, ``--target-object U,V`` or a click in the app), or else
+  the object whose *signature* best matches the reference object's (:func:`choose_target`): its colour
+  (a Hellinger kernel of Lab histograms) and its metric size (the three principal extents of its points).
+  The choice and the runner-up's score are reported.
+
+Either way the frame comes back *focused* (:attr:`gta_core.scene.Frame.focus`): the object's mask, its parsed
+support plane, and the depth of its depth-less parts estimated from the nearest valid surface of the same
+object. Backbones that segment describe that object; matching searches only in it, for every backbone.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import cv2
+import numpy as np
+
+from gta_core.errors import GroundingError
+from gta_core.parsing import SceneParse, parse_scene
+from gta_core.scene import Frame
+
+#: Object signature weights: colour and size.
+W_COLOR = 0.6
+W_SIZE = 0.4
+#: Size kernel width, in natural-log units of the extents' ratio.
+SIZE_SIGMA = 0.35
+
+
+@dataclass
+class ObjectChoice:
+    """Which object of a frame a transfer used, and why.
+
+    Attributes:
+        index: the object's index in the frame's parse (None: the whole frame).
+        how: ``"keypoints"`` (under the reference keypoints), ``"pointed"`` (a pixel on it was given),
+            ``"best match"`` (the best signature), ``"only object"``, or ``"whole frame"``.
+        center_px: (2,) [u, v] the mean pixel of the object.
+        bbox: (u0, v0, u1, v1) pixel box.
+        score: the signature similarity to the reference object (``best match``), in [0, 1].
+        runner_up: the second-best object and its score.
+        n_objects: how many objects the frame's parse found.
+        warnings: what could not be done as asked.
+        extent: (3,) metres, the object's principal extents (its size, for matching objects by signature).
+        estimated: (H, W) bool the object's pixels whose depth was estimated (depth-less parts).
+    """
+
+    index: int | None
+    how: str
+    center_px: np.ndarray | None = None
+    bbox: tuple[int, int, int, int] | None = None
+    score: float | None = None
+    runner_up: tuple[int, float] | None = None
+    n_objects: int = 0
+    warnings: list[str] = field(default_factory=list)
+    extent: np.ndarray | None = None
+    estimated: np.ndarray | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"index": self.index, "how": self.how, "objects_in_scene": self.n_objects}
+        if self.center_px is not None:
+            out["center_px"] = [round(float(x), 1) for x in self.center_px]
+        if self.bbox is not None:
+            out["bbox"] = list(self.bbox)
+        if self.score is not None:
+            out["score"] = round(self.score, 4)
+        if self.runner_up is not None:
+            out["runner_up"] = {"index": self.runner_up[0], "score": round(self.runner_up[1], 4)}
+        if self.warnings:
+            out["warnings"] = list(self.warnings)
+        return out
+
+
+def _support(frame: Frame, parse: SceneParse) -> tuple[np.ndarray, float]:
+    """The parsed support plane; without one, a plane facing the camera behind the farthest object point."""
+    if parse.normal is not None:
+        return np.asarray(parse.normal, dtype=np.float64), float(parse.offset)
+    cam = frame.camera
+    n = -(cam.T_world_camera[:3, :3] @ np.array([0.0, 0.0, 1.0]))  # toward the camera
+    pts = frame.points_map()[frame.valid]
+    d = -float(np.min(pts @ n)) if len(pts) else 0.0
+    return n, d
+
+
+#: Pixels around an object that no other object claims, up to this far (px), belong to its focus: the low,
+#: thin parts (a flat blade a millimetre above the table) that the parser's height threshold left out.
+FOCUS_MARGIN_PX = 25
+
+
+def focus_region(parse: SceneParse, index: int, margin_px: int = FOCUS_MARGIN_PX) -> np.ndarray:
+    """(H, W) bool: object ``index`` and the unclaimed pixels within ``margin_px`` of it or enclosed by it."""
+    obj = parse.objects[index].mask
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin_px + 1, 2 * margin_px + 1))
+    near = cv2.dilate(obj.astype(np.uint8), k).astype(bool)
+    inv = (~obj).astype(np.uint8)
+    _, lab = cv2.connectedComponents(inv, connectivity=4)
+    border = np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))
+    enclosed = ~obj & ~np.isin(lab, border)  # a pan's flat bottom inside its rim
+    region = obj | ((near | enclosed) & (parse.labels < 0))
+    for o in parse.objects:  # small fragments inside it (bits of that bottom) are its own
+        if o.index != index and o.n_pixels < 0.1 * obj.sum() and not (o.mask & ~enclosed).any():
+            region |= o.mask
+    return region
+
+
+def focused(frame: Frame, parse: SceneParse, index: int) -> Frame:
+    """The frame focused on object ``index``: its region, the support plane, and its estimated depths filled."""
+    obj = parse.objects[index]
+    depth = frame.depth
+    if depth is not None and obj.estimated.any():
+        depth = depth.copy()
+        depth[obj.estimated] = parse.depth[obj.estimated]
+    return replace(frame, depth=depth, focus=focus_region(parse, index), support=_support(frame, parse))
+
+
+def _choice(parse: SceneParse, index: int, how: str, **kw: Any) -> ObjectChoice:
+    o = parse.objects[index]
+    return ObjectChoice(
+        index, how, o.center_px, o.bbox, n_objects=len(parse.objects), extent=o.extent, estimated=o.estimated, **kw
+    )
+
+
+def _where(parse: SceneParse, uv: np.ndarray) -> str:
+    k, d = parse.nearest_object(uv)
+    if k is None:
+        return "no object was found in the frame"
+    c = parse.objects[k].center_px
+    return f"the nearest object is #{k}, {d:.0f} px away (centre [{c[0]:.0f}, {c[1]:.0f}])"
+
+
+def focus_reference(
+    frame: Frame, keypoints: Mapping[str, np.ndarray]
+) -> tuple[Frame, ObjectChoice | None, dict[str, str]]:
+    """Focus a reference on the object under its keypoints.
+
+    Returns:
+        (the focused frame, the choice, ``{keypoint: reason}`` for keypoints off that object). RGB-only
+        frames, and frames whose parse finds no object, come back unchanged with no choice.
+    """
+    if frame.depth is None or frame.focus is not None:
+        return frame, None, {}
+    parse = parse_scene(frame)
+    if not parse.objects:
+        return frame, None, {}
+    kps = {n: np.asarray(uv, dtype=np.float64).reshape(2) for n, uv in keypoints.items()}
+    k = parse.object_of_keypoints(kps)
+    if k is None:  # no keypoint on a parsed object: the nearest object, when they all lie beside it
+        near = [parse.nearest_object(uv) for uv in kps.values()]
+        if near and all(j == near[0][0] and d <= FOCUS_MARGIN_PX for j, d in near):
+            k = near[0][0]
+    failures: dict[str, str] = {}
+    region = None if k is None else focus_region(parse, k)
+    for n, uv in kps.items():
+        o = parse.object_at(uv)
+        at = f"[{uv[0]:.0f}, {uv[1]:.0f}]"
+        if o is None and region is not None and region[int(round(uv[1])), int(round(uv[0]))]:
+            continue  # a low, thin part of the reference object, beside what the parser kept
+        if o is None:
+            v, u = int(round(uv[1])), int(round(uv[0]))
+            what = "has no depth and is off every object" if frame.depth[v, u] <= 0 else "is on the table or background"
+            failures[n] = f"reference keypoint '{n}' at {at} {what}; {_where(parse, uv)}: click on the object"
+        elif o != k:
+            failures[n] = (
+                f"reference keypoint '{n}' at {at} is on object #{o}, not on the reference object #{k} that holds "
+                "most keypoints: give each object its own reference"
+            )
+    if k is None:
+        return frame, None, failures
+    warn = list(parse.warnings)
+    return focused(frame, parse, k), _choice(parse, k, "keypoints", warnings=warn), failures
+
+
+def _signature(frame: Frame, mask: np.ndarray, extent: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
+    """(colour histogram (unit, square-rooted), extents or None) of an object's pixels."""
+    lab = cv2.cvtColor(frame.color, cv2.COLOR_RGB2LAB)[mask].astype(np.float64)
+    hist = np.histogramdd(lab, bins=(4, 8, 8), range=((0, 256), (64, 192), (64, 192)))[0].ravel()
+    hist = np.sqrt(hist / max(hist.sum(), 1.0))
+    return hist, extent
+
+
+def _similarity(a: tuple[np.ndarray, np.ndarray | None], b: tuple[np.ndarray, np.ndarray | None]) -> float:
+    col = float(a[0] @ b[0])
+    if a[1] is None or b[1] is None:
+        return col
+    r = np.log(np.maximum(a[1], 0.005) / np.maximum(b[1], 0.005))
+    size = float(np.exp(-0.5 * float(np.mean(r**2)) / SIZE_SIGMA**2))
+    return W_COLOR * col + W_SIZE * size
+
+
+def choose_target(
+    reference: Frame,
+    target: Frame,
+    target_object: np.ndarray | list[float] | None = None,
+    reference_choice: ObjectChoice | None = None,
+) -> tuple[Frame, ObjectChoice | None]:
+    """Focus a target on the object pointed at, or on the one that best matches the reference object.
+
+    Args:
+        reference: the (focused) reference frame; its focus is the reference object.
+        target: the target RGB-D frame.
+        target_object: optional ``[u, v]``, a pixel on the target object.
+        reference_choice: the reference object (:func:`focus_reference`), for its size.
+
+    Raises:
+        GroundingError: ``target_object`` is not on an object of the target.
+    """
+    if target.depth is None or target.focus is not None:
+        return target, None
+    parse = parse_scene(target)
+    if target_object is not None:
+        uv = np.asarray(target_object, dtype=np.float64).reshape(2)
+        if not (0 <= uv[0] <= target.width - 1 and 0 <= uv[1] <= target.height - 1):
+            raise GroundingError(
+                f"target object pixel [{uv[0]:g}, {uv[1]:g}] is outside the {target.width}x{target.height} target"
+            )
+        k = parse.object_at(uv, radius=6)
+        if k is None:
+            raise GroundingError(
+                f"target object pixel [{uv[0]:.0f}, {uv[1]:.0f}] of {target.name} is not on an object; "
+                f"{_where(parse, uv)}"
+            )
+        return focused(target, parse, k), _choice(parse, k, "pointed", warnings=list(parse.warnings))
+    if not parse.objects:
+        return target, ObjectChoice(None, "whole frame", warnings=list(parse.warnings) or ["no object found"])
+    if len(parse.objects) == 1:
+        return focused(target, parse, 0), _choice(parse, 0, "only object", warnings=list(parse.warnings))
+    ref_sig = None
+    if reference.focus is not None:
+        ref_sig = _signature(reference, reference.focus, None if reference_choice is None else reference_choice.extent)
+    if ref_sig is None:
+        # An RGB-only reference without an object mask: the largest object.
+        return focused(target, parse, 0), _choice(parse, 0, "largest object", warnings=list(parse.warnings))
+    scores = [_similarity(ref_sig, _signature(target, o.mask, o.extent)) for o in parse.objects]
+    order = np.argsort(scores)[::-1]
+    best, second = int(order[0]), int(order[1])
+    return focused(target, parse, best), _choice(
+        parse,
+        best,
+        "best match",
+        score=float(scores[best]),
+        runner_up=(second, float(scores[second])),
+        warnings=list(parse.warnings),
+    )
+
+
+__all__ = ["ObjectChoice", "choose_target", "focus_reference", "focused"]

@@ -1,0 +1,138 @@
+"""``geometry-sift``: the weights-free geometry descriptor fused with the dense-SIFT appearance branch.
+
+The two families are fused the way SD-DINO fuses its two: each branch is L2-normalised per cell, weighted
+(``w_geometry``, ``w_appearance``) and concatenated, so the cosine of two fused descriptors is the weighted
+mean of the branches' cosines (weights squared, over their sum). The geometry branch
+(:mod:`gta_core.features.geometry`) says where on the object a cell lies; the appearance branch
+(:mod:`gta_core.features.appearance`: dense SIFT at a metric scale, plus colour) tells apart places at the same
+normalised position that look different, and reads print and texture. The exact heatmap and the estimators do
+not change: they see one more block of channels.
+
+It is for same-instance and look-alike real pairs (the same pan or bottle in another frame), where a
+normalised position alone is ambiguous. Between instances that look different (a white mug and a blue one)
+the appearance cosine is low everywhere and the geometry branch decides.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from gta_core.errors import BackboneError
+from gta_core.features.appearance import DEFAULT_APPEARANCE, describe_cells
+from gta_core.features.base import FeatureMap
+from gta_core.features.geometry import GeometryBackbone, ObjectGeometry, _fourier
+from gta_core.features.registration import register_objects
+from gta_core.scene import Frame
+
+#: The fusion's own settings; the appearance branch's are ``app_<name>`` (see DEFAULT_APPEARANCE).
+DEFAULT_FUSION: dict[str, Any] = {
+    "w_geometry": 1.0,
+    "w_appearance": 1.0,
+    "w_registered": 2.0,  # the registered-position block, scaled by the registration's quality
+    "sigma_registered": 0.015,  # m: its kernel width ...
+    "registered_frequencies": 64,  # ... approximated by this many random Fourier frequencies
+    "register": True,  # RGB-D pairs with focus objects: align the reference object onto the target's
+    **{f"app_{k}": v for k, v in DEFAULT_APPEARANCE.items() if k != "stride"},
+}
+
+
+class GeometrySiftBackbone(GeometryBackbone):
+    """The geometry descriptor and dense SIFT + colour, each unit-norm, weighted and concatenated.
+
+    Args:
+        **config: geometry options (:data:`gta_core.features.geometry.DEFAULT_CONFIG`) and fusion options
+            (:data:`DEFAULT_FUSION`).
+    """
+
+    name = "geometry-sift"
+
+    def __init__(self, **config: Any) -> None:
+        fusion = {k: config.pop(k) for k in list(config) if k in DEFAULT_FUSION}
+        super().__init__(**config)
+        cfg = {**DEFAULT_FUSION, **fusion}
+        for k in ("w_geometry", "w_appearance"):
+            if not float(cfg[k]) >= 0:
+                raise BackboneError(f"geometry-sift backbone: '{k}' must be a non-negative weight, got {cfg[k]!r}")
+        if float(cfg["w_geometry"]) + float(cfg["w_appearance"]) <= 0:
+            raise BackboneError("geometry-sift backbone: at least one of w_geometry, w_appearance must be positive")
+        self.config.update(cfg)
+
+    def extract_pair(self, reference: Frame, target: Frame) -> tuple[FeatureMap, FeatureMap]:
+        """Fused features of a pair; RGB-D pairs with focus objects add the registered-position block.
+
+        The reference object is registered onto the target's (:func:`~gta_core.features.registration.
+        register_objects`); a reference cell's block embeds its point, a target cell's block embeds its point
+        carried back into the reference's frame, so their dot product is a Gaussian kernel (``sigma_registered``)
+        of the distance between where a keypoint lands and the target's surface. The block's weight is
+        ``w_registered`` times the registration's quality, so a poor alignment says little. Frames without
+        depth or focus get a zero block (same channels, no effect on their cosines' order).
+        """
+        fr, ft = super().extract_pair(reference, target)
+        nf, seed = int(self.config["registered_frequencies"]), int(self.config["seed"])
+        width = 2 * nf
+        blocks = [np.zeros((width, *fr.grid_size), np.float32), np.zeros((width, *ft.grid_size), np.float32)]
+        info: dict[str, Any] = {"registered": False}
+        reg = None
+        if self.config["register"] and reference.focus is not None and target.focus is not None:
+            reg = register_objects(reference, target)
+        if reg is not None and float(self.config["w_registered"]) > 0:
+            w = float(self.config["w_registered"]) * reg.quality
+            sig = np.full(3, float(self.config["sigma_registered"]))
+            s = int(self.config["stride"])
+            Tinv = np.linalg.inv(reg.T)
+            for i, (fm, frame) in enumerate(((fr, reference), (ft, target))):
+                valid = fm.valid if fm.valid is not None else np.any(fm.grid != 0, axis=0)
+                p = _cell_points(frame, valid, s)
+                if i == 1:
+                    p = p @ Tinv[:3, :3].T + Tinv[:3, 3]
+                emb = _fourier(p, sig, nf, seed, 7) * w
+                blocks[i][:, valid] = emb.T.astype(np.float32)
+            info = {"registered": True, "fitness": round(reg.fitness, 4), "rmse_m": round(reg.rmse, 5)}
+        out = []
+        for fm, b in zip((fr, ft), blocks, strict=True):
+            cfg = {**fm.config, "registration": info}
+            out.append(
+                FeatureMap(np.concatenate([fm.grid, b]), fm.image_size, fm.scale, fm.offset, self.name, cfg, fm.valid)
+            )
+        return out[0], out[1]
+
+    def extract(self, frame: Frame) -> FeatureMap:
+        """Fused features of one frame (a zero registered block: registration needs a pair)."""
+        fm = super().extract(frame)
+        width = 2 * int(self.config["registered_frequencies"])
+        zero = np.zeros((width, *fm.grid_size), np.float32)
+        return FeatureMap(
+            np.concatenate([fm.grid, zero]), fm.image_size, fm.scale, fm.offset, self.name, fm.config, fm.valid
+        )
+
+    def _appearance_config(self) -> dict[str, Any]:
+        cfg = {k[4:]: v for k, v in self.config.items() if k.startswith("app_")}
+        cfg["stride"] = int(self.config["stride"])
+        return cfg
+
+    def _describe(
+        self, frame: Frame, geo: ObjectGeometry, planar_local: np.ndarray | None = None, fill_px: int = 0
+    ) -> FeatureMap:
+        fm = super()._describe(frame, geo, planar_local, fill_px)
+        valid = fm.valid if fm.valid is not None else np.any(fm.grid != 0, axis=0)
+        g = fm.grid[:, valid].T.astype(np.float64)
+        g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
+        a = describe_cells(frame, valid, self._appearance_config()).astype(np.float64)
+        a /= np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
+        fused = np.concatenate([float(self.config["w_geometry"]) * g, float(self.config["w_appearance"]) * a], axis=1)
+        grid = np.zeros((fused.shape[1], *valid.shape), dtype=np.float32)
+        grid[:, valid] = fused.T
+        return FeatureMap(grid, fm.image_size, fm.scale, fm.offset, self.name, dict(self.config), valid)
+
+
+__all__ = ["DEFAULT_FUSION", "GeometrySiftBackbone"]
+
+
+def _cell_points(frame: Frame, valid: np.ndarray, stride: int) -> np.ndarray:
+    """(N, 3) world point at the centre pixel of each valid cell (nearest valid depth in a hole)."""
+    gy, gx = np.nonzero(valid)
+    u = np.minimum(gx * stride + (stride - 1) // 2, frame.width - 1).astype(np.float64)
+    v = np.minimum(gy * stride + (stride - 1) // 2, frame.height - 1).astype(np.float64)
+    return frame.lift(np.stack([u, v], axis=1), max_radius=4 * stride)

@@ -1,0 +1,85 @@
+"""Scenes of several objects: the reference object under the clicks, the target object found or pointed at,
+per-keypoint failures, and `gta ground --target-object / --strict`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gta_core.correspondence import transfer
+from gta_core.errors import GroundingError
+from gta_core.scene import Camera, Frame, save_frame
+
+K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
+RED, BLUE = (200, 40, 40), (40, 60, 200)
+
+
+def _scene(boxes: list[tuple[int, int, int, int, float, tuple[int, int, int]]], name: str) -> Frame:
+    """A camera looking down at a table 0.8 m away with coloured boxes ``(u0, v0, u1, v1, height, rgb)``."""
+    depth = np.full((480, 640), 0.8, dtype=np.float32)
+    color = np.full((480, 640, 3), 150, dtype=np.uint8)
+    rng = np.random.default_rng(0)
+    color = np.clip(color + rng.integers(-6, 7, color.shape), 0, 255).astype(np.uint8)
+    for u0, v0, u1, v1, h, rgb in boxes:
+        depth[v0:v1, u0:u1] = 0.8 - h
+        color[v0:v1, u0:u1] = rgb
+        color[v0 + 5 : v0 + 15, u0 + 5 : u0 + 15] = (240, 240, 240)  # a mark in one corner
+    return Frame(color, Camera(640, 480, K, 0.0001), depth, name=name)
+
+
+REF = _scene([(100, 100, 220, 200, 0.06, RED), (380, 260, 480, 380, 0.09, BLUE)], "ref")
+TGT = _scene([(350, 80, 470, 180, 0.06, RED), (120, 250, 220, 370, 0.09, BLUE)], "tgt")
+
+
+def test_the_target_object_is_the_best_match_and_the_search_stays_on_it() -> None:
+    res = transfer(REF, {"corner": np.array([110.0, 110.0]), "far": np.array([210.0, 190.0])}, TGT, "geometry")
+    assert not res.failures
+    t = res.target_object
+    assert t is not None and t.how == "best match" and t.n_objects == 2
+    assert 350 <= t.center_px[0] <= 470 and 80 <= t.center_px[1] <= 180  # the red box
+    assert t.runner_up is not None and t.runner_up[1] < t.score
+    for m in res.matches.values():
+        assert 345 <= m.pixel[0] <= 475 and 75 <= m.pixel[1] <= 185, m.pixel
+    ref = res.reference_objects[0]
+    assert ref is not None and ref.how == "keypoints"
+
+
+def test_pointing_at_the_other_object_moves_the_match_there() -> None:
+    res = transfer(REF, {"corner": np.array([110.0, 110.0])}, TGT, "geometry", target_object=[170, 300])
+    assert res.target_object.how == "pointed"
+    assert 115 <= res.matches["corner"].pixel[0] <= 225 and 245 <= res.matches["corner"].pixel[1] <= 375
+    with pytest.raises(GroundingError, match=r"not on an object.*nearest object"):
+        transfer(REF, {"corner": np.array([110.0, 110.0])}, TGT, "geometry", target_object=[600, 460])
+
+
+def test_a_click_off_every_object_fails_alone_with_the_nearest_object_named() -> None:
+    res = transfer(REF, {"corner": np.array([110.0, 110.0]), "table": np.array([600.0, 40.0])}, TGT, "geometry")
+    assert set(res.keypoints) == {"corner"}
+    assert "table" in res.failures and "nearest object" in res.failures["table"]
+    with pytest.raises(GroundingError, match="no keypoint could be matched"):
+        transfer(REF, {"table": np.array([600.0, 40.0])}, TGT, "geometry")
+
+
+def test_gta_ground_lists_what_failed_and_strict_refuses(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from app.cli import main
+
+    ref, tgt = save_frame(REF, tmp_path / "ref"), save_frame(TGT, tmp_path / "tgt")
+    kp = tmp_path / "kp.json"
+    kp.write_text(json.dumps({"keypoints": {"corner": {"pixel": [110, 110]}, "table": {"pixel": [600, 40]}}}))
+    out = tmp_path / "g.json"
+    argv = ["ground", "--reference", str(ref), "--keypoints", str(kp), "--target", str(tgt), "--backbone", "geometry"]
+    assert main([*argv, "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert set(doc["keypoints"]) == {"corner"} and "table" in doc["failed"]
+    assert doc["objects"]["target"]["how"] == "best match"
+    assert "target object: #" in capsys.readouterr().out
+    assert main([*argv, "--strict"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error:") and "table" in err[0]
+    assert main([*argv, "--target-object", "170,300", "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["objects"]["target"]["how"] == "pointed"
+    assert main([*argv, "--target-object", "17x"]) == 2
+    assert "expected a pixel U,V" in capsys.readouterr().err

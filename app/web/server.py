@@ -35,6 +35,7 @@ from typing import Any
 
 import viser
 
+from app.web.bridge import Bridge
 from app.web.catalog import Catalog, LoadedFrame
 from app.web.heatmap_view import FeatureStore
 from app.web.panels import (
@@ -50,7 +51,10 @@ from app.web.panels import (
     ScenesPanel,
     StatusBar,
 )
+from app.web.panels.quickstart import Progress, QuickStart
+from app.web.panels.target_pick import TargetPicker
 from app.web.state import BACKBONES, ClientState, StateStore
+from app.web.tasks_menu import TaskMenu, required_names
 from gta_core.errors import GTAError
 
 log = logging.getLogger("gta.app")
@@ -104,6 +108,7 @@ class GTAApp:
         self.task_error: str | None = None
         self.task_path = cfg.task or self._default_task()
         self._load_task()
+        self.task_menu = TaskMenu(cfg.sample_root, cfg.task)
         self.urdf: Any = None
         self.sessions: dict[int, ClientSession] = {}
         self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label="GTA Studio", verbose=False)
@@ -133,20 +138,7 @@ class GTAApp:
 
     def required_names(self, lf: LoadedFrame | None) -> list[str]:
         """Keypoint names the reference needs: from the task's object of that class, else from gt.json."""
-        cls = lf.entry.cls if lf else ""
-        if self.task is not None:
-            objs = getattr(self.task, "objects", None) or {}
-            items = objs.items() if isinstance(objs, dict) else ((getattr(o, "name", ""), o) for o in objs)
-            for oname, obj in items:
-                ocls = str(getattr(obj, "cls", getattr(obj, "class_name", oname)))
-                names = getattr(obj, "keypoint_names", None) or getattr(obj, "keypoints", None)
-                if names and cls and cls in (ocls, oname):
-                    return [str(n) for n in names]
-        if lf is not None:
-            kps = lf.gt.get("keypoints") if isinstance(lf.gt, dict) else None
-            if isinstance(kps, dict):
-                return [str(k) for k in kps]
-        return []
+        return required_names(self.task, lf)
 
     def backbone_status(self, requested: str) -> tuple[str, str]:
         """(resolved name, why) for a requested backbone."""
@@ -247,20 +239,26 @@ class ClientSession:
             update_probe=self.update_probe,
         )
         self.ctx = ctx
+        self.quickstart = QuickStart(gui, self._progress)
+        # The first tab is the one that opens: Annotate, unless this session comes back with keypoints.
+        annotate_first = not (self.restored and self.state.annotation.keypoints)
         tabs = gui.add_tab_group()
-        with tabs.add_tab(*ScenesPanel.tab):
-            scenes = ScenesPanel(ctx)
-        with tabs.add_tab(*AnnotatePanel.tab):
+        tab_scenes = tabs.add_tab(ScenesPanel.tab[0]) if not annotate_first else None
+        with tabs.add_tab(AnnotatePanel.tab[0]):
             annotate = AnnotatePanel(ctx)
-        with tabs.add_tab(*HeatmapPanel.tab):
+        with tab_scenes or tabs.add_tab(ScenesPanel.tab[0]):
+            scenes = ScenesPanel(ctx)
+        with tabs.add_tab(HeatmapPanel.tab[0]):
             heatmap = HeatmapPanel(ctx)
-        with tabs.add_tab(*GroundingPanel.tab):
+        with tabs.add_tab(GroundingPanel.tab[0]):
             grounding = GroundingPanel(ctx)
-        with tabs.add_tab(*PreviewPanel.tab):
+        with tabs.add_tab(PreviewPanel.tab[0]):
             preview = PreviewPanel(ctx, ground=grounding.ground)
         self.panels = [scenes, annotate, heatmap, grounding, preview]
         scenes.reference_image_click = annotate.on_image_click
+        annotate.target_click = TargetPicker(ctx).pick
         gui.add_button("Help", icon=viser.Icon.HELP).on_click(lambda _: self._help())
+        self.bridge = Bridge(gui, on_time=preview.jump_to, on_tab=preview.on_tab)
         self.probe_md = gui.add_markdown("", visible=self.app.cfg.test_hooks)
         heatmap.show_backbone()
         client.scene.set_up_direction("+z")
@@ -269,6 +267,18 @@ class ClientSession:
         scenes.open_first(self.restored)
         if self.app.cfg.test_hooks:
             client.camera.on_update(lambda _: self.update_probe())
+        self.quickstart.refresh()
+
+    def _progress(self) -> Progress:
+        """How far this tab got through the quick start's four steps."""
+        p = {type(x).__name__: x for x in self.panels}
+        heat, ground, prev = p.get("HeatmapPanel"), p.get("GroundingPanel"), p.get("PreviewPanel")
+        return Progress(
+            keypoints=len(self.state.annotation.keypoints),
+            heatmaps=heat.count if heat is not None else 0,
+            grounded=ground is not None and ground.data is not None,
+            rolled_out=prev is not None and prev.trajectory is not None,
+        )
 
     # ------------------------------------------------------------------ services
 
@@ -343,10 +353,20 @@ class ClientSession:
         text = p.read_text(encoding="utf-8") if p.is_file() else "GTA Studio help is missing (static/help.md)."
         with self.client.gui.add_modal("GTA Studio help") as modal:
             self.client.gui.add_markdown(text)
+            again = self.client.gui.add_button("Show the quick start", icon=viser.Icon.LIST_CHECK)
             self.client.gui.add_button("Close").on_click(lambda _: modal.close())
 
+        def show_quickstart(_: Any) -> None:
+            self.quickstart.show(True)
+            modal.close()
+
+        again.on_click(show_quickstart)
+
     def update_probe(self) -> None:
-        """With GTA_APP_TEST_HOOKS=1: publish what the browser tests check, from every panel."""
+        """Re-mark the quick start; with GTA_APP_TEST_HOOKS=1, publish what the browser tests check."""
+        qs = getattr(self, "quickstart", None)
+        if qs is not None and self.panels:
+            qs.refresh()
         if not self.app.cfg.test_hooks or self.probe_md is None:
             return
         info: dict[str, Any] = {}

@@ -2,7 +2,9 @@
 
 A click on the reference (its cloud or its image) arrives as a ray; :mod:`app.web.annotate` turns
 it into a reference pixel, which becomes the next keypoint the task requires (or moves the selected
-one). Every edit is undoable, autosaved, and announced with
+one). A placed keypoint's marker can be dragged (:mod:`app.web.panels.keypoint_drag`): the keypoint follows
+the pointer over the reference and the heatmap follows it as it moves. A click on the target goes to ``target_click`` (the target object).
+Every edit is undoable, autosaved, and announced with
 :class:`~app.web.panels.events.KeypointsChanged`; this panel redraws its list and its markers
 (``/reference/kps``) on that event and on :class:`~app.web.panels.events.ReferenceChanged`.
 """
@@ -10,6 +12,7 @@ one). Every edit is undoable, autosaved, and announced with
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -18,7 +21,9 @@ import viser
 from app.web.annotate import ClickDeduper, pick_cloud, pick_image
 from app.web.panels.context import Panel, PanelContext
 from app.web.panels.events import KeypointsChanged, ReferenceChanged
+from app.web.panels.keypoint_drag import KeypointDrag
 from app.web.panels.widgets import remove_node, safe_name
+from app.web.tasks_menu import required_names
 from app.web.uploads import check_type
 from gta_core.errors import GTAError
 from gta_core.io import write_json
@@ -36,6 +41,9 @@ class AnnotatePanel(Panel):
     def __init__(self, ctx: PanelContext) -> None:
         super().__init__(ctx)
         self.dedupe = ClickDeduper()
+        #: Called with a click ray (origin, direction) that missed the reference (set by the session).
+        self.target_click: Callable[[np.ndarray, np.ndarray], None] | None = None
+        self.drag = KeypointDrag(ctx)
         gui = ctx.client.gui
         self.required_md = gui.add_markdown("")
         self.kp_dd = gui.add_dropdown("Keypoint", ("(none)",), initial_value="(none)")
@@ -92,6 +100,8 @@ class AnnotatePanel(Panel):
             if idx is not None:
                 uv = ref.cloud.pixels[idx].astype(np.float64)
         if uv is None:  # on the target or nothing: not an annotation
+            if self.target_click is not None:
+                self.target_click(o, d)
             return
         self.place_keypoint(uv)
 
@@ -104,7 +114,7 @@ class AnnotatePanel(Panel):
                 name = str(ctx.state.selected)
                 ann.move(name, uv)
             else:
-                name = ann.next_required(ctx.app.required_names(ctx.frames.ref)) or self._fresh_name()
+                name = ann.next_required(required_names(ctx.frames.task, ctx.frames.ref)) or self._fresh_name()
                 ann.set(name, uv)
             ctx.state.selected = name
             ctx.autosave()
@@ -206,7 +216,7 @@ class AnnotatePanel(Panel):
         """Redraw the required-names checklist, the keypoint list and the markers on the reference."""
         ctx = self.ctx
         ann, ref = ctx.state.annotation, ctx.frames.ref
-        required = ctx.app.required_names(ref)
+        required = required_names(ctx.frames.task, ref)
         nxt = ann.next_required(required)
         lines = []
         for n in required:
@@ -230,7 +240,10 @@ class AnnotatePanel(Panel):
             "\n".join(f"- `{n}`: [{v[0]:.1f}, {v[1]:.1f}]" for n, v in ann.keypoints.items()) or "_no keypoints_"
         )
         sc = ctx.client.scene
+        if self.drag.dragging is not None:  # the dragged marker must survive: redraw at the drag's end
+            return
         remove_node(sc, "/reference/kps")
+        markers = self.drag.markers = {}
         if ref is None:
             return
         # Markers on the reference image, and on the cloud when the reference has depth.
@@ -240,15 +253,25 @@ class AnnotatePanel(Panel):
             safe = safe_name(n)
             if ctx.frames.ref_plane is not None:
                 p = ctx.frames.ref_plane.pixel_to_scene(uv)[0] + [0, 0, 0.002]
-                sc.add_icosphere(f"/reference/kps/img_{safe}", 0.004, col, position=tuple(p))
+                h = sc.add_icosphere(f"/reference/kps/img_{safe}", 0.006 if sel else 0.005, col, position=tuple(p))
+                h.on_drag(lambda e, n=n: ctx.guarded("Drag", self.drag.on_drag, n, True, e))
+                markers[f"img_{safe}"] = h
             if ref.frame.has_depth:
                 try:
                     p3 = ref.frame.lift(uv)[0] + ctx.frames.ref_offset
                 except GTAError:
                     continue
-                sc.add_icosphere(f"/reference/kps/pt_{safe}", 0.006 if sel else 0.005, col, position=tuple(p3))
+                h = sc.add_icosphere(f"/reference/kps/pt_{safe}", 0.008 if sel else 0.007, col, position=tuple(p3))
+                h.on_drag(lambda e, n=n: ctx.guarded("Drag", self.drag.on_drag, n, False, e))
+                markers[f"pt_{safe}"] = h
                 sc.add_label(f"/reference/kps/lbl_{safe}", n, position=tuple(p3 + [0, 0, 0.012]))
         ctx.update_probe()
 
     def probe(self) -> dict[str, Any]:
-        return {"keypoints": list(self.ctx.state.annotation.keypoints)}
+        ann = self.ctx.state.annotation
+        return {
+            "keypoints": list(ann.keypoints),
+            "keypoint_px": {n: [float(v[0]), float(v[1])] for n, v in ann.keypoints.items()},
+            "drags": self.drag.drags,
+            "kp_screen": self.drag.selected_screen(),
+        }

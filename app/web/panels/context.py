@@ -51,6 +51,9 @@ class FrameView:
         ref_offset: (3,) metres: the shift that puts the reference cloud beside the target.
         ref_plane: where the reference image lies in the scene.
         tgt_plane: where the target image lies in the scene.
+        tgt_object: the target object chosen by a click (:class:`app.web.target_object.TargetObject`), or None.
+        task: the task chosen for these frames (a lifted task), or None: keypoint transfer only.
+        task_label: that task's entry in the task menu.
     """
 
     ref: LoadedFrame | None = None
@@ -58,6 +61,9 @@ class FrameView:
     ref_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
     ref_plane: ImagePlane | None = None
     tgt_plane: ImagePlane | None = None
+    tgt_object: Any = None
+    task: Any = None
+    task_label: str = "(none)"
 
 
 class SceneGroups:

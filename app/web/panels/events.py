@@ -1,7 +1,7 @@
 """The events panels send one another, and the bus that carries them.
 
 A panel never calls another panel. When it changes something others show, it updates the
-session state (:class:`~app.web.state.ClientState`) and emits one of the four events below;
+session state (:class:`~app.web.state.ClientState`) and emits one of the events below;
 the panels that care subscribe to it. Handlers run synchronously, in the order they subscribed,
 on the thread that emitted (viser runs callbacks on its thread pool), so an emit inside the
 session lock keeps the lock for the whole reaction.
@@ -11,7 +11,9 @@ Key concepts:
 - :class:`ReferenceChanged`: a new reference frame is loaded and laid out, its keypoints restored;
 - :class:`TargetChanged`: a new target frame is loaded and laid out;
 - :class:`KeypointsChanged`: the annotation or the selected keypoint changed;
-- :class:`GroundingDone`: the task (or the keypoint transfer) was grounded on the target.
+- :class:`GroundingDone`: the task (or the keypoint transfer) was grounded on the target;
+- :class:`TargetObjectChanged`: a click chose (or cleared) the target object;
+- :class:`TaskChanged`: the task chosen for the frames changed.
 """
 
 from __future__ import annotations
@@ -56,8 +58,22 @@ class GroundingDone:
     data: GroundingViewData
 
 
-Event = ReferenceChanged | TargetChanged | KeypointsChanged | GroundingDone
-E = TypeVar("E", ReferenceChanged, TargetChanged, KeypointsChanged, GroundingDone)
+@dataclass(frozen=True)
+class TargetObjectChanged:
+    """``frames.tgt_object`` changed: the object of the target frame the task means (None: the whole frame)."""
+
+    index: int | None
+
+
+@dataclass(frozen=True)
+class TaskChanged:
+    """``frames.task`` changed; ``label`` is the task menu's entry (``(none)`` for no task)."""
+
+    label: str
+
+
+Event = ReferenceChanged | TargetChanged | KeypointsChanged | GroundingDone | TargetObjectChanged | TaskChanged
+E = TypeVar("E", ReferenceChanged, TargetChanged, KeypointsChanged, GroundingDone, TargetObjectChanged, TaskChanged)
 
 
 class EventBus:

@@ -1,9 +1,10 @@
 """Grounding tab: the loaded task grounded on the target, drawn as keypoints and axes.
 
-With a task loaded, this tab's frames take part: its target stands in for the task object of that
+With a task chosen (Scenes tab), this tab's frames take part: its target stands in for the task object of that
 class, and its annotation becomes that object's reference once every required keypoint is placed.
 Without a task (or without task grounding) the tab shows the plain keypoint transfer instead. The
-panel owns ``/grounding`` and emits :class:`~app.web.panels.events.GroundingDone`.
+panel owns ``/grounding`` and emits :class:`~app.web.panels.events.GroundingDone`. A target object chosen by a
+click limits grounding to that object; choosing another one grounds again when the tab had grounded.
 """
 
 from __future__ import annotations
@@ -28,8 +29,9 @@ from app.web.grounding_view import (
     from_transfer,
 )
 from app.web.panels.context import Panel, PanelContext
-from app.web.panels.events import GroundingDone
+from app.web.panels.events import GroundingDone, TargetObjectChanged, TaskChanged
 from app.web.panels.widgets import remove_node, safe_name
+from app.web.target_object import object_frame
 from gta_core.errors import GTAError
 from gta_core.io import write_json
 
@@ -58,14 +60,25 @@ class GroundingPanel(Panel):
         b_ground = gui.add_button("Ground task on the targets", icon=viser.Icon.PLAYER_PLAY)
         b_ground.on_click(lambda _: ctx.background("Grounding", self.ground))
         self.ground_md = gui.add_markdown("_Not grounded yet._")
+        ctx.events.subscribe(TargetObjectChanged, self._on_target_object)
+        ctx.events.subscribe(TaskChanged, lambda _e: self._forget())
+
+    def _forget(self) -> None:
+        self.data = None
+        remove_node(self.ctx.client.scene, "/grounding")
+        self.ground_md.content = "_Not grounded yet._"
+
+    def _on_target_object(self, _event: TargetObjectChanged) -> None:
+        if self.data is not None:  # grounding follows the chosen object
+            self.ctx.background("Grounding", self.ground)
 
     def ground(self) -> GroundingViewData:
         """Ground the task (else transfer the keypoints) on the target, draw it and announce it."""
         ctx = self.ctx
         ctx.groups.set_visible(True)
-        app, hs = ctx.app, ctx.state.heatmap
+        hs = ctx.state.heatmap
         data: GroundingViewData | None = None
-        if app.task is not None:
+        if ctx.frames.task is not None:
             try:
                 from gta_core.skills.tasks import ground_task
 
@@ -84,7 +97,7 @@ class GroundingPanel(Panel):
                 data = None
         if data is None:
             data = self._transfer()
-            why = app.task_error or "no task loaded"
+            why = "no task chosen for these frames (Scenes tab: Task)"
             ctx.notify("Grounding", f"Task grounding unavailable ({why}); showing keypoint transfer.", "yellow", 6)
         self.data = data
         self._draw(data)
@@ -104,6 +117,18 @@ class GroundingPanel(Panel):
         from gta_core.correspondence import match
 
         matches = match(pair.ref, dict(kps), pair.tgt, tgt.frame, estimator=hs.estimator, temperature=hs.temperature)
+        obj = ctx.frames.tgt_object
+        if obj is not None:  # the match on the chosen object: the same heatmaps, limited to it
+            from app.web.heatmap_view import compute_heatmap
+            from app.web.panels.heatmap import on_object
+
+            for name, m in list(matches.items()):
+                res = on_object(
+                    compute_heatmap(pair, name, kps[name], tgt.frame, hs.estimator, hs.temperature), tgt.frame, obj
+                )
+                matches[name] = dataclasses.replace(
+                    m, pixel=res.pixel, point=res.point, score=res.score, low_confidence=res.low_confidence
+                )
         return from_transfer(matches)
 
     def _task_for_grounding(self) -> tuple[Any, dict[str, Any], list[str]]:
@@ -111,13 +136,13 @@ class GroundingPanel(Panel):
         annotation as that object's reference when every required keypoint is placed."""
         ctx = self.ctx
         ref, tgt = ctx.frames.ref, ctx.frames.tgt
-        task = ctx.app.task
+        task = ctx.frames.task
         targets: dict[str, Any] = {}
         notes: list[str] = []
         objs = dict(task.objects)
         for name, spec in task.objects.items():
             if tgt is not None and tgt.frame.has_depth and _cls_of(tgt) == spec.cls:
-                targets[name] = tgt.frame
+                targets[name] = object_frame(tgt.frame, ctx.frames.tgt_object)
             if ref is not None and _cls_of(ref) == spec.cls:
                 kps = ctx.state.annotation.keypoints
                 missing = [k for k in spec.keypoint_names if k not in kps]

@@ -4,11 +4,13 @@ The map is the exact fast cosine map of :mod:`app.web.heatmap_view`; features ar
 per (backbone, reference, target) in the background and cached. The panel recolours the Scenes
 panel's ``/target/cloud`` and ``/target/image`` with the map and owns ``/target/pred``, the match.
 It recomputes on :class:`~app.web.panels.events.KeypointsChanged` (unless only names changed), on
-:class:`~app.web.panels.events.TargetChanged`, and when its settings change.
+:class:`~app.web.panels.events.TargetChanged` and :class:`~app.web.panels.events.TargetObjectChanged`
+(a clicked target object limits the map to that object), and when its settings change.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from typing import Any
@@ -17,11 +19,13 @@ import numpy as np
 import viser
 
 from app.web.grounding_view import LOW_CONF_RGB
-from app.web.heatmap_view import colorize, compute_heatmap, heat_range, legend_html, warm_target
+from app.web.heatmap_view import HeatmapResult, colorize, compute_heatmap, heat_range, legend_html, warm_target
 from app.web.panels.context import Panel, PanelContext
-from app.web.panels.events import KeypointsChanged, TargetChanged
+from app.web.panels.events import KeypointsChanged, TargetChanged, TargetObjectChanged
 from app.web.panels.widgets import draw_image, image_step
 from app.web.state import BACKBONES, ESTIMATORS
+from app.web.target_object import TargetObject, peak_pixel, restrict_heatmap
+from gta_core.errors import GTAError
 
 log = logging.getLogger("gta.app")
 
@@ -47,6 +51,8 @@ class HeatmapPanel(Panel):
         self.heat_img = gui.add_image(np.zeros((8, 8, 3), np.uint8), label="Target similarity")
         ctx.events.subscribe(KeypointsChanged, lambda e: self.refresh() if e.moved else None)
         ctx.events.subscribe(TargetChanged, lambda _e: self.refresh())
+        ctx.events.subscribe(TargetObjectChanged, lambda _e: self.refresh())
+        self.last_pixel: list[float] | None = None
 
     def show_backbone(self) -> None:
         """Show the backbone the settings resolve to in the status line."""
@@ -97,7 +103,9 @@ class HeatmapPanel(Panel):
         assert ref is not None and tgt is not None
         uv = ctx.state.annotation.keypoints[sel]
         t0 = time.perf_counter()
-        res = compute_heatmap(pair, sel, uv, tgt.frame, hs.estimator, hs.temperature)
+        res = on_object(
+            compute_heatmap(pair, sel, uv, tgt.frame, hs.estimator, hs.temperature), tgt.frame, ctx.frames.tgt_object
+        )
         valid = tgt.frame.valid if tgt.frame.has_depth else None
         lo, hi = heat_range(res.heatmap, valid)
         sc = ctx.client.scene
@@ -117,6 +125,7 @@ class HeatmapPanel(Panel):
         self.heat_img.image = blend
         server_ms = (time.perf_counter() - t0) * 1000.0
         self.last_ms = res.ms
+        self.last_pixel = [float(res.pixel[0]), float(res.pixel[1])]
         self.count += 1
         col = LOW_CONF_RGB if res.low_confidence else (255, 255, 255)
         if res.point is not None:
@@ -139,4 +148,27 @@ class HeatmapPanel(Panel):
         ctx.update_probe()
 
     def probe(self) -> dict[str, Any]:
-        return {"heatmaps": self.count, "heatmap_ms": self.last_ms}
+        return {"heatmaps": self.count, "heatmap_ms": self.last_ms, "heatmap_px": self.last_pixel}
+
+
+def on_object(res: HeatmapResult, frame: Any, obj: TargetObject | None) -> HeatmapResult:
+    """``res`` limited to the target object: the map outside it masked, the match at the peak inside it."""
+    if obj is None:
+        return res
+    heat = restrict_heatmap(res.heatmap, obj)
+    px = peak_pixel(heat)
+    if np.hypot(*(px - res.pixel)) < 1.0 or obj.mask[int(round(res.pixel[1])), int(round(res.pixel[0]))]:
+        return dataclasses.replace(res, heatmap=heat)
+    try:
+        point = frame.lift(px)[0]
+    except GTAError:
+        point = None
+    score = float(heat[int(px[1]), int(px[0])])
+    return dataclasses.replace(
+        res,
+        heatmap=heat,
+        pixel=px,
+        point=point,
+        score=score,
+        low_confidence=res.low_confidence or score < res.score - 0.2,
+    )

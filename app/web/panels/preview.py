@@ -1,7 +1,10 @@
-"""Preview tab: the grounded task rolled out on the GP4 arm, played back in the scene, and its plot.
+"""Preview tab: the grounded task rolled out on the robot, played back in the scene, and its plots.
 
-The panel owns ``/robot`` (a :class:`viser.extras.ViserUrdf` of ``sample_data/robot/gp4.urdf``) and
-``/preview``: the grounded objects' clouds, which follow the gripper after a grasp. It keeps the
+The panel owns the robot cell (:mod:`app.web.robot_cell`: the loaded arm under ``/robot`` and its table),
+shown from the moment the Grounding or Preview tab opens and hidden on the others, and ``/preview``: the
+grounded objects' clouds, which follow the gripper after a grasp. The plots are interactive Plotly
+figures (:mod:`app.web.rollout_plots`); a hover or a click on a sample moves the time there
+(:mod:`app.web.bridge`), and a vertical line follows the time slider. It keeps the
 latest grounding from :class:`~app.web.panels.events.GroundingDone`; a rollout without one grounds
 first, through the ``ground`` callable the session hands it. A player thread advances the time at
 30 Hz while playing; the slider scrubs.
@@ -13,17 +16,17 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import viser
 
-from app.web import scene_views
+from app.web import rollout_plots, scene_views
 from app.web.grounding_view import GroundingViewData
 from app.web.panels.context import Panel, PanelContext
 from app.web.panels.events import GroundingDone
 from app.web.panels.widgets import safe_name
+from app.web.robot_cell import RobotCell
 from gta_core.errors import GTAError
 
 log = logging.getLogger("gta.app")
@@ -53,7 +56,12 @@ class PreviewPanel(Panel):
         self._ground = ground
         self.grounding: GroundingViewData | None = None
         self.trajectory: Any = None
-        self.urdf_view: Any = None
+        self.cell = RobotCell(ctx.client, ctx.notify)
+        self.figures: list[Any] = []
+        self.jumps = 0
+        self._line_at = -1.0
+        self._line_time = 0.0
+        self._cell_camera_done = False
         self.object_nodes: dict[str, Any] = {}
         self.frames_shown = 0
         self.tool_moved = 0.0
@@ -68,7 +76,11 @@ class PreviewPanel(Panel):
         self.frames_cb = gui.add_checkbox("Show camera frames during preview", False)
         self.frames_cb.on_update(lambda _: ctx.groups.set_visible(bool(self.frames_cb.value)))
         self.steps_md = gui.add_markdown("_No rollout yet._")
-        self.plot_img = gui.add_image(np.full((8, 8, 3), 255, np.uint8), label="Task errors and forces")
+        self.plots: list[Any] = []
+        with gui.add_folder("Plots (hover or click a sample to jump there)", expand_by_default=True):
+            self.plots_md = gui.add_markdown("_Run the rollout to plot its joints, errors and forces._")
+            for title in rollout_plots.TITLES:
+                self.plots.append(gui.add_plotly(_empty_figure(title), aspect=0.6, visible=False))
         ctx.events.subscribe(GroundingDone, self._on_grounding)
 
     def _on_grounding(self, event: GroundingDone) -> None:
@@ -76,24 +88,29 @@ class PreviewPanel(Panel):
 
     # ------------------------------------------------------------------ rollout
 
-    def _ensure_robot(self) -> None:
-        if self.urdf_view is not None:
-            return
-        app = self.ctx.app
-        urdf_path = app.cfg.sample_root / "robot" / "gp4.urdf"
-        if not urdf_path.is_file():
-            raise GTAError(f"{urdf_path}: robot description missing")
-        import yourdfpy
-        from viser.extras import ViserUrdf
+    def on_tab(self, title: str) -> None:
+        """The user opened tab ``title``: the robot cell shows on Grounding and Preview only."""
+        on = title in ("Grounding", "Preview")
+        self.ctx.guarded("Robot", self.cell.show, on)
+        if on and not self._cell_camera_done and self.trajectory is None:
+            self._cell_camera_done = True
+            self._camera()
+        self.ctx.update_probe()
 
-        if app.urdf is None:
-            app.urdf = yourdfpy.URDF.load(str(urdf_path))
-        self.urdf_view = ViserUrdf(self.ctx.client, app.urdf, root_node_name="/robot")
-        self.urdf_view.update_cfg(np.zeros(len(self.urdf_view.get_actuated_joint_names())))
+    def jump_to(self, t: float) -> None:
+        """Move the preview to time t seconds (a plot hover or click): pause, pose, move the slider."""
+        if self.trajectory is None:
+            return
+        t_end = float(self.trajectory.t[-1])
+        t = float(np.clip(t, 0.0, t_end))
+        self.ctx.state.playing = False
+        self.jumps += 1
+        self.ctx.guarded("Preview", self.show_time, t)
+        self.time_sl.value = round(t, 3)
 
     def rollout(self) -> None:
         """Roll the grounded task out on the robot (grounding first if needed) and start playing it."""
-        self._ensure_robot()
+        self.cell.show(True)
         try:
             from gta_core.robot import rollout as rollout_mod
         except ImportError:
@@ -106,7 +123,7 @@ class PreviewPanel(Panel):
         traj = None
         raw = self.grounding.raw
         if raw is not None and hasattr(rollout_mod, "rollout_task"):
-            traj = rollout_mod.rollout_task(raw)
+            traj = rollout_mod.rollout_task(raw, robot=self.cell.robot)
         if traj is None:
             traj = self._fallback_rollout(rollout_mod)
         self.trajectory = traj
@@ -127,7 +144,7 @@ class PreviewPanel(Panel):
         self.ctx.notify(
             "Preview", "task rollout unavailable: previewing an approach to the first keypoint", "yellow", 6
         )
-        return rollout_mod.rollout([step], [obj])
+        return rollout_mod.rollout([step], [obj], robot=self.cell.robot)
 
     def _show_rollout(self, traj: Any) -> None:
         ctx = self.ctx
@@ -144,7 +161,7 @@ class PreviewPanel(Panel):
             ctx.notify("Step failed", f"{failed.name}: {failed.reason}", "red", None)
         self.steps_md.content = "**Steps**\n\n" + "\n".join(lines) + f"\n\nduration {t[-1]:.2f} s, {len(t)} samples"
         try:
-            self.plot_img.image = self._plot(traj)
+            self._plot(traj)
         except Exception as e:  # noqa: BLE001 - a plot failure must not hide the rollout
             log.warning("plot failed: %s", e)
         self._draw_object_clouds()
@@ -154,19 +171,25 @@ class PreviewPanel(Panel):
         ctx.state.playing = True
         self._start_player()
 
-    @staticmethod
-    def _plot(traj: Any) -> np.ndarray:
-        """The trajectory's error and force plot, (H/2, W/2, 3) uint8 RGB."""
-        import tempfile
+    def _plot(self, traj: Any) -> None:
+        """The trajectory's four interactive figures (joints, speeds, errors, forces)."""
+        self.figures = rollout_plots.rollout_figures(traj)
+        for handle, fig in zip(self.plots, self.figures, strict=True):
+            handle.figure = rollout_plots.with_time_line(fig, 0.0)
+            handle.visible = True
+        self._line_at = 0.0
+        self.plots_md.content = "Hover or click a sample: the preview jumps to its time."
 
-        import cv2
-
-        from gta_core.robot.plot import plot_trajectory
-
-        with tempfile.TemporaryDirectory() as d:
-            png = plot_trajectory(traj, Path(d) / "plot.png", title="rollout")
-            img = cv2.cvtColor(cv2.imread(str(png)), cv2.COLOR_BGR2RGB)
-        return img[::2, ::2]
+    def _move_time_line(self, t: float) -> None:
+        """The plots' time line at t seconds: at most 3 times a second, and not while playing."""
+        now = time.perf_counter()
+        if not self.figures or self.ctx.state.playing or abs(t - self._line_at) < 1e-3:
+            return
+        if now - self._line_time < 0.33:
+            return
+        self._line_time, self._line_at = now, t
+        for handle, fig in zip(self.plots, self.figures, strict=True):
+            handle.figure = rollout_plots.with_time_line(fig, t)
 
     def _camera(self) -> None:
         """Look at the robot and the task objects from the front left."""
@@ -236,20 +259,13 @@ class PreviewPanel(Panel):
         """Pose the robot and the carried objects at time t, seconds."""
         self.ctx.state.preview_time = float(t)
         traj = self.trajectory
-        if traj is None or self.urdf_view is None:
+        if traj is None or self.cell.view is None:
             return
         ts = np.asarray(traj.t, dtype=float)
         i = int(np.clip(np.searchsorted(ts, t), 0, len(ts) - 1))
-        names = list(self.urdf_view.get_actuated_joint_names())
-        cfg = np.zeros(len(names))
-        for j, jn in enumerate(traj.joint_names):
-            if jn in names:
-                cfg[names.index(jn)] = traj.q[i, j]
         grip = getattr(traj, "gripper", None)
-        for k, jn in enumerate(names):
-            if "finger" in jn and grip is not None:
-                cfg[k] = float(grip[i])
-        self.urdf_view.update_cfg(cfg)
+        self.cell.pose(np.asarray(traj.q[i], dtype=np.float64), float(grip[i]) if grip is not None else 0.0)
+        self._move_time_line(float(t))
         for name, poses in (getattr(traj, "objects", {}) or {}).items():
             h = self.object_nodes.get(name)
             if h is not None:
@@ -267,4 +283,14 @@ class PreviewPanel(Panel):
             "preview_frames": self.frames_shown,
             "playing": state.playing,
             "tool_moved": self.tool_moved,
+            "plots": sum(1 for h in self.plots if h.visible),
+            "jumps": self.jumps,
+            "cell_visible": self.cell.visible,
+            **self.cell.probe(),
         }
+
+
+def _empty_figure(title: str) -> Any:
+    import plotly.graph_objects as go
+
+    return go.Figure(layout=go.Layout(title={"text": title, "font": {"size": 12}}, margin={"t": 30}))

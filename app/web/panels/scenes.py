@@ -1,32 +1,35 @@
 """Scenes tab: which reference and target the tab shows, frame uploads, and the scene layout.
 
-The panel owns the ``/reference`` and ``/target`` clouds, images and labels (laid out by
-:mod:`app.web.scene_views`), and ``/context``: the task's other objects. Choosing a frame loads it,
+The panel owns the ``/reference`` and ``/target`` clouds, images, coloured plates and labels (laid out by
+:mod:`app.web.scene_views` and :mod:`app.web.scene_dress`), ``/target/object`` (the outline of the target
+object a click chose) and ``/context``: the chosen task's other objects. One dropdown chooses the task
+for the frames (the sample tasks and any ``--task`` file); the user's own frames open with none. Choosing a frame loads it,
 restores this session's keypoints on a new reference, redraws, and emits
 :class:`~app.web.panels.events.ReferenceChanged` or :class:`~app.web.panels.events.TargetChanged`.
 
 Key concepts:
 
 - dropdown values are catalog labels; only labels the server offered map to a frame (never a path);
-- an upload collects a frame file by file (or as a zip) before it becomes a catalog entry;
-- the first frames come from the command line, the restored session, the task, or the spatula sample.
+- the user's own frames come in through :mod:`app.web.panels.sources` (uploads, bags, a camera capture);
+- the first frames come from the command line, the restored session, the task, or the spatula sample;
+- a task's objects are drawn only with that task, under its name.
 """
 
 from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import viser
 
-from app.web import scene_views
+from app.web import scene_dress, scene_views
 from app.web.panels.context import Panel, PanelContext
-from app.web.panels.events import KeypointsChanged, ReferenceChanged, TargetChanged
-from app.web.panels.widgets import draw_image, remove_node, safe_name
-from app.web.uploads import PendingFrame, store_frame
+from app.web.panels.events import KeypointsChanged, ReferenceChanged, TargetChanged, TaskChanged
+from app.web.panels.sources import FrameSources
+from app.web.panels.widgets import draw_image, remove_node
+from app.web.tasks_menu import NO_TASK
 from gta_core.errors import GTAError
 
 log = logging.getLogger("gta.app")
@@ -39,24 +42,23 @@ class ScenesPanel(Panel):
 
     def __init__(self, ctx: PanelContext) -> None:
         super().__init__(ctx)
-        self.pending = PendingFrame()
         #: Called with viser's click event on the reference image (set by the session: annotation).
         self.reference_image_click: Callable[[Any], None] | None = None
         gui, cat = ctx.client.gui, ctx.app.catalog
         ref_opts = [cat.label(k) for k in cat.choices("reference")] or ["(none)"]
         tgt_opts = [cat.label(k) for k in cat.choices("target")] or ["(none)"]
+        self.legend = gui.add_html(scene_dress.legend_html())
+        menu = ctx.app.task_menu
+        self.task_dd = gui.add_dropdown("Task", tuple(menu.labels()), initial_value=NO_TASK)
+        self.task_dd.on_update(self.on("Task", self._pick_task))
         self.ref_dd = gui.add_dropdown("Reference", ref_opts, initial_value=ref_opts[0])
         self.tgt_dd = gui.add_dropdown("Target", tgt_opts, initial_value=tgt_opts[0])
         self.ref_dd.on_update(self.on("Loading reference", self._pick_reference))
         self.tgt_dd.on_update(self.on("Loading target", self._pick_target))
-        self.upload_role = gui.add_dropdown("Upload as", ("target", "reference"), initial_value="target")
-        self.upload_btn = gui.add_upload_button(
-            "Upload frame file or .zip",
-            icon=viser.Icon.UPLOAD,
-            hint="color.png, depth.png/.npy, camera.json or a zip",
-        )
-        self.upload_btn.on_upload(self.on("Upload", self._on_upload))
-        self.upload_md = gui.add_markdown("")
+        with gui.add_folder("Your own frames", expand_by_default=True):
+            self.sources = FrameSources(ctx, self.use)
+        #: (lo, hi) world bounds of what is drawn, by part (``reference``, ``target``, ``context``).
+        self.boxes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
     def add_groups(self) -> None:
         """Create the scene groups this panel draws into (so the preview can hide them)."""
@@ -68,6 +70,8 @@ class ScenesPanel(Panel):
     def _task_default_keys(self) -> tuple[str | None, str | None]:
         """Catalog keys of the task's tool object's reference and target (e.g. the spatula)."""
         objs = getattr(self.ctx.app.task, "objects", None) or {}
+        if not isinstance(objs, dict):
+            return None, None
         specs = sorted(objs.values(), key=lambda o: getattr(o, "role", "") != "tool")
         for spec in specs:
             ref = self.ctx.app.catalog.key_for_path(spec.reference_frame)
@@ -108,6 +112,7 @@ class ScenesPanel(Panel):
         self.ref_dd.value = cat.label(ref_key)
         self.tgt_dd.value = cat.label(tgt_key)
         selected = ctx.state.selected if restored else None
+        self._choose_first_task(ref_key, tgt_key)
         ctx.guarded("Loading reference", self.set_reference, ref_key)
         ctx.guarded("Loading target", self.set_target, tgt_key)
         self.default_camera()
@@ -117,24 +122,33 @@ class ScenesPanel(Panel):
         if restored:
             ctx.notify("Session restored", "your frames, settings and keypoints are back", "green", 4)
 
+    def _choose_first_task(self, ref_key: str, tgt_key: str) -> None:
+        """The first task: ``--task``, else the sample task that names the target frame, else none.
+
+        The user's own target (command line, upload) opens with no task: its scene shows alone.
+        """
+        menu, cat = self.ctx.app.task_menu, self.ctx.app.catalog
+        label = menu.extra_label
+        entry = cat.entries.get(tgt_key)
+        if label is None and entry is not None and tgt_key.startswith("sample:"):
+            label = menu.label_naming(entry.path)
+        self.task_dd.value = label or NO_TASK
+        self.ctx.guarded("Task", self.set_task, label or NO_TASK)
+        del ref_key
+
     def default_camera(self) -> None:
-        frames = self.ctx.frames
-        pts = []
-        if frames.tgt and frames.tgt.cloud is not None:
-            pts.append(frames.tgt.cloud.points)
-        if frames.ref and frames.ref.cloud is not None:
-            pts.append(frames.ref.cloud.points + frames.ref_offset)
-        if not pts:
+        """Frame every cloud and image on show (with a margin), in the canvas left of the panel."""
+        boxes = list(self.boxes.values())
+        if not boxes:
             return
-        allp = np.concatenate(pts)
-        lo, hi = scene_views.bounds(allp, np.zeros(3))
-        c = (lo + hi) / 2
-        span = 0.75 * (float(np.max(hi - lo)) + 0.25)
-        camera = self.ctx.client.camera
-        # Position first: viser's position setter also translates look_at.
-        camera.up_direction = (0.0, 0.0, 1.0)
-        camera.position = (float(c[0]) + 0.8 * span, float(c[1]) + 0.3 * span, 0.85 * span)
-        camera.look_at = (float(c[0]) + 0.1 * span, float(c[1]) + 0.3 * span, 0.0)
+        lo, hi = scene_dress.plate_bounds(boxes)
+        cam = self.ctx.client.camera
+        fov, aspect = 1.3, 1.6
+        try:
+            fov, aspect = float(cam.fov), float(cam.aspect)
+        except Exception:  # noqa: BLE001 - the browser has not reported its camera yet: viser's defaults
+            pass
+        scene_dress.frame_camera(cam, lo, hi, fov=fov, aspect=max(aspect, 1.0))
 
     # ------------------------------------------------------------------ choosing frames
 
@@ -142,6 +156,25 @@ class ScenesPanel(Panel):
         key = self.ctx.app.catalog.key_for_label(str(self.ref_dd.value))
         if key and key != self.ctx.state.reference:
             self.set_reference(key)
+
+    def _pick_task(self) -> None:
+        label = str(self.task_dd.value)
+        if label != self.ctx.frames.task_label:
+            self.set_task(label)
+
+    def set_task(self, label: str) -> None:
+        """Choose the task for the frames (``NO_TASK``: none); redraw its objects, tell the panels."""
+        ctx = self.ctx
+        with ctx.lock:
+            try:
+                task = ctx.app.task_menu.get(label)
+            except Exception:
+                self.task_dd.value = ctx.frames.task_label
+                raise
+            ctx.frames.task, ctx.frames.task_label = task, label if task is not None else NO_TASK
+            if ctx.frames.tgt is not None:
+                ctx.guarded("Task objects", self._draw_context)
+            ctx.events.emit(TaskChanged(ctx.frames.task_label))
 
     def _pick_target(self) -> None:
         key = self.ctx.app.catalog.key_for_label(str(self.tgt_dd.value))
@@ -171,6 +204,8 @@ class ScenesPanel(Panel):
         with ctx.lock:
             ctx.frames.tgt = ctx.app.catalog.get(key)
             ctx.state.target = key
+            ctx.frames.tgt_object = None
+            remove_node(ctx.client.scene, "/target/object")
             self.layout()
             ctx.guarded("Task objects", self._draw_context)
             ctx.autosave()
@@ -195,7 +230,9 @@ class ScenesPanel(Panel):
                 )
             frames.tgt_plane = scene_views.image_plane(f.width, f.height, lo, hi)
             draw_image(sc, "/target/image", f.color, frames.tgt_plane)
-            sc.add_label("/target/label", "target: " + tgt.entry.label, position=hi + [0, 0, 0.03])
+            plo, phi = scene_dress.plate_bounds([(lo, hi), scene_dress.image_box(frames.tgt_plane)])
+            self.boxes["target"] = (plo, phi)
+            scene_dress.draw_plate(sc, "/target", plo, phi, scene_dress.TARGET_RGB, "target: " + tgt.entry.label)
         if ref is not None:
             f = ref.frame
             pts = ref_pts + frames.ref_offset if ref_pts is not None else None
@@ -208,66 +245,61 @@ class ScenesPanel(Panel):
             h = draw_image(sc, "/reference/image", f.color, frames.ref_plane)
             if self.reference_image_click is not None:
                 h.on_click(self.reference_image_click)
-            sc.add_label("/reference/label", "reference: " + ref.entry.label, position=hi + [0, 0, 0.03])
+            plo, phi = scene_dress.plate_bounds([(lo, hi), scene_dress.image_box(frames.ref_plane)])
+            self.boxes["reference"] = (plo, phi)
+            scene_dress.draw_plate(
+                sc, "/reference", plo, phi, scene_dress.REFERENCE_RGB, "reference: " + ref.entry.label
+            )
         ctx.groups.set_visible(True)
         ctx.update_probe()
 
     def _draw_context(self) -> None:
-        """The task's other objects (e.g. the pan next to the spatula), as clouds of their target frames."""
+        """The chosen task's other objects (e.g. the pan next to the spatula), under the task's name."""
         ctx = self.ctx
-        sc = ctx.client.scene
-        remove_node(sc, "/context")
+        remove_node(ctx.client.scene, "/context")
         ctx.groups.add("/context")
-        objs = getattr(ctx.app.task, "objects", None) or {}
-        shown = ctx.frames.tgt.entry.path.resolve() if ctx.frames.tgt else None
-        for name, spec in objs.items():
-            if spec.target is None or Path(spec.target).resolve() == shown:
-                continue
-            key = ctx.app.catalog.key_for_path(spec.target)
-            if key is None:
-                continue
-            lf = ctx.app.catalog.get(key)
-            if lf.cloud is None:
-                continue
-            keep = lf.cloud.points[:, 2] > 0.003  # the object, not the table around it
-            if not keep.any():
-                continue
-            pts = lf.cloud.points[keep]
-            safe = safe_name(name)
-            sc.add_point_cloud(f"/context/{safe}", pts, lf.cloud.colors[keep], point_size=0.003, point_shape="rounded")
-            top = pts[np.argmax(pts[:, 2])]
-            sc.add_label(f"/context/{safe}_label", f"{name} (task object)", position=tuple(top + [0, 0, 0.04]))
+        self.boxes.pop("context", None)
+        shown = ctx.frames.tgt.entry.path if ctx.frames.tgt else None
+        box = scene_dress.draw_task_objects(ctx.client.scene, ctx.app.catalog, ctx.frames.task, shown)
+        if box is not None:
+            self.boxes["context"] = box
 
     # ------------------------------------------------------------------ uploads
 
-    def _on_upload(self) -> None:
-        ctx = self.ctx
-        f = self.upload_btn.value
-        held = self.pending.add(f.name, f.content)
-        if not self.pending.complete:
-            self.upload_md.content = f"Have {', '.join(held)}; still need {', '.join(self.pending.missing())}."
-            return
-        files, self.pending = self.pending.files, PendingFrame()
-        path, frame = store_frame(files, ctx.app.workspace, label=Path(f.name.replace("\\", "/")).stem)
-        entry = ctx.app.catalog.add_upload(path, frame)
+    def use(self, entry: Any, frame: Any, role: str) -> None:
+        """Offer a new frame (an upload, a bag frame, a capture) in both menus and load it as ``role``."""
         for dd in (self.ref_dd, self.tgt_dd):
             dd.options = tuple(dict.fromkeys([*dd.options, entry.label]))
-        self.upload_md.content = f"Uploaded **{entry.label}** ({frame.width}x{frame.height}, depth: {frame.has_depth})."
-        ctx.notify("Upload", f"{entry.label} is ready", "green", 4)
-        if self.upload_role.value == "reference":
+        if role == "reference":
             self.ref_dd.value = entry.label
             self.set_reference(entry.key)
-        else:
-            if not frame.has_depth:
-                raise GTAError(f"{entry.label}: a target needs depth (upload depth.png or depth.npy with it)")
-            self.tgt_dd.value = entry.label
-            self.set_target(entry.key)
+            return
+        if not frame.has_depth:
+            raise GTAError(f"{entry.label}: a target needs depth (upload depth.png or depth.npy with it)")
+        self.tgt_dd.value = entry.label
+        self.set_target(entry.key)
 
     # ------------------------------------------------------------------ test probe
 
     def probe(self) -> dict[str, Any]:
         ctx = self.ctx
-        info: dict[str, Any] = {"target": ctx.state.target}
+        obj = ctx.frames.tgt_object
+        info: dict[str, Any] = {
+            "target": ctx.state.target,
+            "task": ctx.frames.task_label,
+            "target_object": None if obj is None else obj.index,
+            "context": sorted(n for n in self.boxes if n == "context"),
+        }
+        try:
+            cam = ctx.client.camera
+            info["camera"] = {
+                "position": [float(x) for x in cam.position],
+                "wxyz": [float(x) for x in cam.wxyz],
+                "fov": float(cam.fov),
+                "aspect": float(cam.aspect),
+            }
+        except Exception:  # noqa: BLE001 - before the browser reported its camera
+            pass
         ref = ctx.frames.ref
         if ref and ref.cloud is not None:
             pts = ref.cloud.points + ctx.frames.ref_offset

@@ -1,0 +1,52 @@
+"""The target object picked by click: a click ray on the target selects the object under it.
+
+The picker owns ``/target/object`` (the selected object's outline), sets ``frames.tgt_object`` and
+announces :class:`~app.web.panels.events.TargetObjectChanged`; the heatmap and grounding follow.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from app.web import target_object
+from app.web.annotate import pick_cloud, pick_image
+from app.web.panels.context import PanelContext
+from app.web.panels.events import TargetObjectChanged
+from app.web.panels.widgets import remove_node
+
+
+class TargetPicker:
+    """Selects the target object under a click ray and draws its outline."""
+
+    def __init__(self, ctx: PanelContext) -> None:
+        self.ctx = ctx
+
+    def pick(self, o: np.ndarray, d: np.ndarray) -> None:
+        """A click ray (origin o, direction d (3,)) on the target: select the object under it, show its outline."""
+        ctx = self.ctx
+        tgt = ctx.frames.tgt
+        if tgt is None or not tgt.frame.has_depth:
+            return
+        uv = None
+        if ctx.frames.tgt_plane is not None:
+            uv = pick_image(o, d, ctx.frames.tgt_plane)
+        if uv is None and tgt.cloud is not None:
+            idx = pick_cloud(o, d, tgt.cloud.points)
+            if idx is not None:
+                uv = tgt.cloud.pixels[idx].astype(np.float64)
+        if uv is None:
+            return
+        obj = target_object.object_at(tgt.frame, uv)
+        if obj is None:
+            ctx.notify("Target object", "no object there: click on an object of the target", "yellow", 4)
+            return
+        with ctx.lock:
+            ctx.frames.tgt_object = obj
+            segs = target_object.outline_segments(tgt.frame, obj)
+            sc = ctx.client.scene
+            remove_node(sc, "/target/object")
+            if len(segs):
+                sc.add_line_segments("/target/object/outline", segs, (255, 235, 0), thickness=0.004)
+            ctx.notify("Target object", f"object {obj.index + 1} of {obj.count} selected", "blue", 3)
+            ctx.events.emit(TargetObjectChanged(obj.index))
+            ctx.update_probe()

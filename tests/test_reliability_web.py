@@ -194,6 +194,7 @@ def _fake_session(tmp_path: Path) -> SimpleNamespace:
         pending=PendingFrame(),
         app=SimpleNamespace(workspace=tmp_path / "ws", catalog=None),
         upload_md=SimpleNamespace(content=""),
+        md=SimpleNamespace(content=""),
         state=ClientState(7),
     )
     sess.notify = lambda *a, **k: ClientSession.notify(sess, *a, **k)
@@ -213,14 +214,14 @@ def _fake_session(tmp_path: Path) -> SimpleNamespace:
     ],
 )
 def test_upload_handler_notifies_and_keeps_running(name: str, content: bytes, tmp_path: Path) -> None:
-    from app.web.panels import ScenesPanel
+    from app.web.panels.sources import FrameSources
 
     sess = _fake_session(tmp_path)
     sess.upload_btn = SimpleNamespace(value=SimpleNamespace(name=name, content=content))
     files = _frame_files(tmp_path)
     # the rest of the frame is already held, so the bad file completes it and reaches decoding
     sess.pending.files = {k: v for k, v in files.items() if k != name and k != "depth.png"}
-    out = sess.guarded("Upload", ScenesPanel._on_upload, sess)
+    out = sess.guarded("Upload", FrameSources._on_upload, sess)
     assert out is None
     assert len(sess.client.notes) == 1, sess.client.notes
     title, body, color = sess.client.notes[0]

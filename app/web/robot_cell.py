@@ -1,4 +1,5 @@
-"""The robot cell of one tab: the loaded arm (``gta app --urdf``, else the bundled GP4) and its table.
+"""The robot cell of one tab: the loaded arm (``gta app --urdf``, else the bundled GP4) and its table
+(the description's own ``table`` link when it has one, as the GP4 cell does; else a plain box).
 
 The arm is drawn from the loaded description's own meshes with viser's URDF support
 (:class:`viser.extras.ViserUrdf` of :meth:`gta_core.robot.model.RobotModel.display_urdf`, built once
@@ -50,10 +51,11 @@ class RobotCell:
         robot = current_robot()
         self.robot = robot
         self.view = ViserUrdf(self.client, robot.display_urdf(), root_node_name="/robot")
-        w, d, h = TABLE_SIZE
-        self.table = self.client.scene.add_box(
-            "/cell/table", color=TABLE_RGB, dimensions=(w, d, h), position=(*TABLE_CENTRE, -h / 2 - 0.001)
-        )
+        if "table" not in getattr(robot.display_urdf(), "link_map", {}):  # the GP4 cell brings its own
+            w, d, h = TABLE_SIZE
+            self.table = self.client.scene.add_box(
+                "/cell/table", color=TABLE_RGB, dimensions=(w, d, h), position=(*TABLE_CENTRE, -h / 2 - 0.001)
+            )
         for warning in getattr(robot, "warnings", ()) or ():
             self.notify("Robot description", str(warning), "yellow", 10)
         self.pose(np.asarray(robot.q_home, dtype=np.float64), float(getattr(robot, "finger_max", 0.0)))

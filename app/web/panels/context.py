@@ -85,6 +85,11 @@ class SceneGroups:
         for handle in self._nodes.values():
             handle.visible = on
 
+    def show(self, name: str, on: bool) -> None:
+        """Show or hide one group (nothing happens for a group not created yet)."""
+        if name in self._nodes:
+            self._nodes[name].visible = on
+
 
 @dataclass
 class PanelContext:

@@ -92,6 +92,9 @@ class PreviewPanel(Panel):
         """The user opened tab ``title``: the robot cell shows on Grounding and Preview only."""
         on = title in ("Grounding", "Preview")
         self.ctx.guarded("Robot", self.cell.show, on)
+        if self.trajectory is None or not on:  # the cell view: the target and the task objects, not the reference
+            self.ctx.groups.set_visible(True)
+            self.ctx.groups.show("/reference", not on)
         if on and not self._cell_camera_done and self.trajectory is None:
             self._cell_camera_done = True
             self._camera()

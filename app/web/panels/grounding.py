@@ -76,6 +76,7 @@ class GroundingPanel(Panel):
         """Ground the task (else transfer the keypoints) on the target, draw it and announce it."""
         ctx = self.ctx
         ctx.groups.set_visible(True)
+        ctx.groups.show("/reference", False)  # the robot cell's view: the target and the task objects
         hs = ctx.state.heatmap
         data: GroundingViewData | None = None
         if ctx.frames.task is not None:

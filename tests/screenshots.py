@@ -1,0 +1,123 @@
+"""Retake the README's four quick-start screenshots from a running app (headless Debian Chromium).
+
+    python tests/screenshots.py [--out static/screenshots]
+
+It starts ``gta app`` on the bundled scraping scene with the test probe on, walks the four steps as a new
+user would (one real click on the reference, the heatmap, grounding, the rollout paused mid-way with the
+robot in view), and writes ``step1-keypoints.png`` ... ``step4-preview.png``. Not a test: the browser
+tests check the same steps; this only takes the pictures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from tests.browser_util import CHROMIUM, FLAGS, free_port, gta_executable, wait_port  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _probe(pg, until, timeout: float = 120.0) -> dict:
+    t0, last = time.time(), {}
+    while time.time() - t0 < timeout:
+        loc = pg.get_by_text("PROBE ", exact=False)
+        if loc.count():
+            try:
+                last = json.loads(loc.first.inner_text().split("PROBE ", 1)[1])
+            except (ValueError, IndexError):
+                last = {}
+            if until(last):
+                return last
+        time.sleep(0.25)
+    raise TimeoutError(f"probe condition not met; last: {last}")
+
+
+def _close_notifications(pg) -> None:
+    for button in pg.locator(".mantine-Notification-closeButton").all():
+        try:
+            button.click(timeout=1000)
+        except Exception:  # noqa: BLE001 - a notification may close itself meanwhile
+            pass
+    time.sleep(0.3)
+
+
+def _hide_probe(pg) -> None:
+    pg.evaluate(
+        "() => document.querySelectorAll('p, div').forEach(e => {"
+        " if (e.childElementCount === 0 && e.textContent.startsWith('PROBE ')) e.style.display = 'none'; })"
+    )
+
+
+def _shot(pg, path: Path) -> None:
+    _close_notifications(pg)
+    _hide_probe(pg)
+    time.sleep(1.0)
+    pg.screenshot(path=str(path))
+    print("wrote", path)
+
+
+def take(out: Path) -> None:
+    from playwright.sync_api import sync_playwright
+
+    out.mkdir(parents=True, exist_ok=True)
+    port = free_port()
+    tmp = Path(tempfile.mkdtemp(prefix="gta-shots-"))
+    env = dict(os.environ, GTA_APP_TEST_HOOKS="1", PYTHONUNBUFFERED="1")
+    cmd = [gta_executable(), "app", "--port", str(port), "--max-points", "20000", "--workspace", str(tmp / "ws")]
+    log = open(tmp / "app.log", "w")  # noqa: SIM115 - closed below
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+    try:
+        wait_port(port, proc)
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+            pg = browser.new_page(viewport={"width": 1400, "height": 860})
+            pg.goto(f"http://127.0.0.1:{port}")
+            pg.wait_for_selector("canvas", timeout=30_000)
+            d = _probe(pg, lambda d: d.get("ref_screen"))
+            time.sleep(2.0)
+            box = pg.locator("canvas").first.bounding_box()
+            pg.mouse.click(box["x"] + d["ref_screen"][0] * box["width"], box["y"] + d["ref_screen"][1] * box["height"])
+            _probe(pg, lambda d: d.get("keypoints") and d.get("heatmaps", 0) >= 1)
+            _shot(pg, out / "step1-keypoints.png")
+            pg.get_by_role("tab", name="Heatmap").click()
+            _shot(pg, out / "step2-heatmap.png")
+            pg.get_by_role("tab", name="Annotate").click()
+            pg.get_by_role("button", name="Load the reference's keypoints").click()
+            _probe(pg, lambda d: len(d.get("keypoints", [])) >= 3)
+            pg.get_by_role("tab", name="Grounding").click()
+            _probe(pg, lambda d: d.get("robot_meshes", 0) > 0)
+            pg.get_by_role("button", name="Ground task on the targets").click()
+            _probe(pg, lambda d: d.get("axes", 0) >= 1)
+            _shot(pg, out / "step3-grounding.png")
+            pg.get_by_role("tab", name="Preview").click()
+            pg.get_by_role("button", name="Run rollout").click()
+            _probe(pg, lambda d: d.get("tool_moved", 0) > 0.05 and d.get("plots", 0) == 4, timeout=240)
+            pg.get_by_role("button", name="Play / pause").click()
+            pg.get_by_role("button", name="Hide quick start").click()
+            pg.locator(".js-plotly-plot").first.scroll_into_view_if_needed()
+            _shot(pg, out / "step4-preview.png")
+            browser.close()
+    finally:
+        proc.terminate()
+        proc.wait(10)
+        log.close()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=ROOT / "static" / "screenshots")
+    take(ap.parse_args().out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -20,7 +20,7 @@ from gta_core.errors import UploadError
 from gta_core.io import atomic_write_bytes
 
 #: Largest recording accepted from a browser (the browser sends it whole; the server holds it in memory once).
-MAX_BAG_BYTES = 1024 * 1024 * 1024
+MAX_BAG_BYTES = 512 * 1024 * 1024
 #: Largest unpacked ROS 2 bag folder.
 MAX_BAG_UNPACKED = 2 * MAX_BAG_BYTES
 MAX_BAG_MEMBERS = 64

@@ -117,6 +117,11 @@ def test_first_view_teaches(page) -> None:
     assert p["context"] == []
     time.sleep(1.0)
     shot(page, "15-first-view")
+    page.get_by_role("button", name="Hide quick start").click()
+    page.get_by_text("Place keypoints on the reference", exact=False).wait_for(state="hidden", timeout=10_000)
+    page.get_by_role("button", name="Help").last.click()
+    page.get_by_role("button", name="Show the quick start").click()
+    page.get_by_text("Place keypoints on the reference", exact=False).wait_for(timeout=10_000)
 
 
 def test_click_places_keypoint_and_drag_moves_it(page) -> None:

@@ -241,7 +241,7 @@ class ClientSession:
         self.ctx = ctx
         self.quickstart = QuickStart(gui, self._progress)
         # The first tab is the one that opens: Annotate, unless this session comes back with keypoints.
-        annotate_first = not (self.restored and self.state.annotation.keypoints)
+        annotate_first = not self._comes_back_with_keypoints()
         tabs = gui.add_tab_group()
         tab_scenes = tabs.add_tab(ScenesPanel.tab[0]) if not annotate_first else None
         with tabs.add_tab(AnnotatePanel.tab[0]):
@@ -268,6 +268,17 @@ class ClientSession:
         if self.app.cfg.test_hooks:
             client.camera.on_update(lambda _: self.update_probe())
         self.quickstart.refresh()
+
+    def _comes_back_with_keypoints(self) -> bool:
+        """Whether this (restored) session's reference already has keypoints: then the Scenes tab opens first."""
+        ref = self.state.reference
+        if not self.restored or not ref:
+            return False
+        try:
+            kps = self.state.work.get(ref) or self.app.store.restore(ref, self.state.token)
+        except (GTAError, OSError):
+            return False
+        return bool(kps)
 
     def _progress(self) -> Progress:
         """How far this tab got through the quick start's four steps."""

@@ -34,6 +34,7 @@ class AppServices(Protocol):
     store: StateStore
     features: FeatureStore
     task: Any
+    task_menu: Any  # app.web.tasks_menu.TaskMenu
     sessions: dict[int, Any]
 
     def required_names(self, lf: LoadedFrame | None) -> list[str]: ...

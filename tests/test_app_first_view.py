@@ -226,3 +226,42 @@ def test_plates_frame_each_side_and_labels_stand_off_the_clouds(ctx) -> None:  #
     assert ctx.frames.task is None and "context" not in scenes.boxes  # no task: the frames show alone
     pos, look = scene_dress.frame_camera(ctx.client.camera, *scene_dress.plate_bounds(list(scenes.boxes.values())))
     assert pos[2] > look[2] and pos[0] > look[0]  # in front of the scene, above it
+
+
+# --------------------------------------------------------------------------- grounding and the robot cell
+
+
+def test_grounding_keeps_to_the_chosen_object_and_the_cell_view_follows_the_tabs(tmp_path: Path) -> None:
+    from app.web.panels import GroundingPanel, PreviewPanel
+    from app.web.server import AppConfig, GTAApp
+
+    gta = GTAApp(AppConfig(port=0, workspace=tmp_path / "ws", backbone="geometry", max_points=3000))
+    try:
+        c = _context(gta, FakeClient(gta.server))
+        scenes = ScenesPanel(c)
+        scenes.add_groups()
+        scenes.set_task("scraping (sample)")
+        scenes.set_target("sample:spatula/target_v1_c0")
+        assert "context" in scenes.boxes  # the chosen task's pan, under the task's name
+        assert "/context/pan_label" in c.client.scene.nodes
+        frame = c.frames.tgt.frame
+        obj = target_object.object_at(frame, np.array(target_object.peak_pixel(frame.points_map()[..., 2])))
+        assert obj is not None
+        c.frames.tgt_object = obj
+        _task, targets, _notes = GroundingPanel(c)._task_for_grounding()
+        depth = targets["spatula"].depth
+        assert depth[obj.mask & frame.valid].all()
+        grown = target_object.object_frame(frame, obj).depth > 0
+        assert (depth > 0).sum() == grown.sum() < frame.valid.sum()  # only the chosen object is left to ground on
+        preview = PreviewPanel(c, ground=lambda: None)  # type: ignore[arg-type, return-value]
+        preview.on_tab("Grounding")
+        nodes = c.client.scene.nodes
+        assert preview.cell.visible and preview.cell.view is not None
+        assert not nodes["/reference"].visible and nodes["/target"].visible and nodes["/context"].visible
+        preview.on_tab("Annotate")
+        assert not preview.cell.visible and nodes["/reference"].visible
+        scenes.set_task(NO_TASK)
+        assert "context" not in scenes.boxes and c.frames.task is None
+    finally:
+        gta.server.stop()
+        gta.pool.shutdown(wait=False)

@@ -89,12 +89,24 @@ class PreviewPanel(Panel):
     # ------------------------------------------------------------------ rollout
 
     def on_tab(self, title: str) -> None:
-        """The user opened tab ``title``: the robot cell shows on Grounding and Preview only."""
+        """The user opened tab ``title``: the robot cell shows on Grounding and Preview only.
+
+        There the reference is hidden (the target and the task objects stand where grounding puts them);
+        on Preview after a rollout, the camera frames follow their checkbox and the carried objects show.
+        """
         on = title in ("Grounding", "Preview")
+        groups = self.ctx.groups
         self.ctx.guarded("Robot", self.cell.show, on)
-        if self.trajectory is None or not on:  # the cell view: the target and the task objects, not the reference
-            self.ctx.groups.set_visible(True)
-            self.ctx.groups.show("/reference", not on)
+        playing_view = title == "Preview" and self.trajectory is not None
+        if not on:
+            groups.set_visible(True)
+        elif playing_view:
+            groups.set_visible(bool(self.frames_cb.value))
+        else:
+            groups.set_visible(True)
+            groups.show("/reference", False)
+        for handle in self.object_nodes.values():
+            handle.visible = playing_view
         if on and not self._cell_camera_done and self.trajectory is None:
             self._cell_camera_done = True
             self._camera()

@@ -76,11 +76,10 @@ class PreviewPanel(Panel):
         self.frames_cb = gui.add_checkbox("Show camera frames during preview", False)
         self.frames_cb.on_update(lambda _: ctx.groups.set_visible(bool(self.frames_cb.value)))
         self.steps_md = gui.add_markdown("_No rollout yet._")
-        self.plots: list[Any] = []
-        with gui.add_folder("Plots (hover or click a sample to jump there)", expand_by_default=True):
+        self.plots: list[Any] = []  # made with the first rollout (viser sends plotly.js with the first plot)
+        self.plots_folder = gui.add_folder("Plots (hover or click a sample to jump there)", expand_by_default=True)
+        with self.plots_folder:
             self.plots_md = gui.add_markdown("_Run the rollout to plot its joints, errors and forces._")
-            for title in rollout_plots.TITLES:
-                self.plots.append(gui.add_plotly(_empty_figure(title), aspect=0.6, visible=False))
         ctx.events.subscribe(GroundingDone, self._on_grounding)
 
     def _on_grounding(self, event: GroundingDone) -> None:
@@ -189,6 +188,11 @@ class PreviewPanel(Panel):
     def _plot(self, traj: Any) -> None:
         """The trajectory's four interactive figures (joints, speeds, errors, forces)."""
         self.figures = rollout_plots.rollout_figures(traj)
+        if not self.plots:
+            gui = self.ctx.client.gui
+            with self.plots_folder:
+                for fig in self.figures:
+                    self.plots.append(gui.add_plotly(rollout_plots.with_time_line(fig, 0.0), aspect=0.6))
         for handle, fig in zip(self.plots, self.figures, strict=True):
             handle.figure = rollout_plots.with_time_line(fig, 0.0)
             handle.visible = True
@@ -303,9 +307,3 @@ class PreviewPanel(Panel):
             "cell_visible": self.cell.visible,
             **self.cell.probe(),
         }
-
-
-def _empty_figure(title: str) -> Any:
-    import plotly.graph_objects as go
-
-    return go.Figure(layout=go.Layout(title={"text": title, "font": {"size": 12}}, margin={"t": 30}))

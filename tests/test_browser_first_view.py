@@ -9,6 +9,7 @@ the app publishes in its probe (``GTA_APP_TEST_HOOKS=1``).
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import time
 from collections.abc import Iterator
@@ -34,13 +35,16 @@ def _serve(tmp: Path, *extra: str) -> tuple[subprocess.Popen, str, object]:
     return proc, f"http://127.0.0.1:{port}", log
 
 
-def _stop(proc: subprocess.Popen, log: object) -> None:
+def _stop(proc: subprocess.Popen, log: object, keep_as: str = "") -> None:
     proc.terminate()
     try:
         proc.wait(10)
     except subprocess.TimeoutExpired:
         proc.kill()
     log.close()  # type: ignore[attr-defined]
+    if keep_as:
+        ARTIFACTS.mkdir(exist_ok=True)
+        shutil.copy(log.name, ARTIFACTS / keep_as)  # type: ignore[attr-defined]
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +75,7 @@ def page(scene, tmp_path_factory: pytest.TempPathFactory) -> Iterator[object]:
             yield pg
             browser.close()
     finally:
-        _stop(proc, log)
+        _stop(proc, log, "browser-first-view.log")
 
 
 def _screen(cam: dict, p: np.ndarray) -> tuple[float, float]:

@@ -34,6 +34,7 @@ class AppServices(Protocol):
     store: StateStore
     features: FeatureStore
     task: Any
+    task_menu: Any  # app.web.tasks_menu.TaskMenu
     sessions: dict[int, Any]
 
     def required_names(self, lf: LoadedFrame | None) -> list[str]: ...
@@ -51,6 +52,9 @@ class FrameView:
         ref_offset: (3,) metres: the shift that puts the reference cloud beside the target.
         ref_plane: where the reference image lies in the scene.
         tgt_plane: where the target image lies in the scene.
+        tgt_object: the target object chosen by a click (:class:`app.web.target_object.TargetObject`), or None.
+        task: the task chosen for these frames (a lifted task), or None: keypoint transfer only.
+        task_label: that task's entry in the task menu.
     """
 
     ref: LoadedFrame | None = None
@@ -58,6 +62,9 @@ class FrameView:
     ref_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
     ref_plane: ImagePlane | None = None
     tgt_plane: ImagePlane | None = None
+    tgt_object: Any = None
+    task: Any = None
+    task_label: str = "(none)"
 
 
 class SceneGroups:
@@ -78,6 +85,11 @@ class SceneGroups:
     def set_visible(self, on: bool) -> None:
         for handle in self._nodes.values():
             handle.visible = on
+
+    def show(self, name: str, on: bool) -> None:
+        """Show or hide one group (nothing happens for a group not created yet)."""
+        if name in self._nodes:
+            self._nodes[name].visible = on
 
 
 @dataclass

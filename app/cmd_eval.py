@@ -33,6 +33,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", default=None, help="with --pairs: the frames folder (default: the file's frames_root)")
     p.add_argument("--backbone", default="auto", help="with --pairs: the backbone to score (default auto)")
     p.add_argument(
+        "--point-targets",
+        action="store_true",
+        help="with --pairs: point at each target object (its first annotated pixel, as one click would) "
+        "instead of letting the transfer choose it",
+    )
+    p.add_argument(
         "--backbones",
         default="geometry",
         help="comma-separated backbones: geometry, dinov2, sd, sd-dino (missing weights: skipped with a note)",
@@ -112,7 +118,12 @@ def run_pairs(args: argparse.Namespace) -> int:
     if args.data is not None:
         raise GTAError("give either --data or --pairs, not both")
     res = evaluate_pairs(
-        args.pairs, args.out, backbone=args.backbone, frames=args.frames, progress=not args.no_progress
+        args.pairs,
+        args.out,
+        backbone=args.backbone,
+        frames=args.frames,
+        progress=not args.no_progress,
+        point_targets=args.point_targets,
     )
     warn_auto_fallback(args.backbone, res.method, res.backbone_reason)
     print(method_table(res.summaries))

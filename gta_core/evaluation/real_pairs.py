@@ -315,7 +315,13 @@ def check_pairs(pf: PairsFile, frames: Callable[[str], Frame]) -> dict[tuple[int
 
 
 def _run_pair(
-    p: AnnotatedPair, ref: Frame, tgt: Frame, gt: dict[str, np.ndarray], backbone: Any, method: str
+    p: AnnotatedPair,
+    ref: Frame,
+    tgt: Frame,
+    gt: dict[str, np.ndarray],
+    backbone: Any,
+    method: str,
+    point_target: bool = False,
 ) -> tuple[list[Row], PairOutcome]:
     out = PairOutcome(p, gt)
     rows: list[Row] = []
@@ -328,7 +334,10 @@ def _run_pair(
     matches: dict[str, Any] = {}
     failures: dict[str, str] = {}
     try:
-        res = transfer(ref, dict(p.reference_keypoints), tgt, backbone=backbone, return_heatmaps=True)
+        pick = next(iter(p.target_keypoints.values())) if point_target else None  # one click on the target object
+        res = transfer(
+            ref, dict(p.reference_keypoints), tgt, backbone=backbone, return_heatmaps=True, target_object=pick
+        )
         matches = dict(res.matches)
         failures = {str(k): str(v) for k, v in (getattr(res, "failures", None) or {}).items()}
     except GTAError as e:
@@ -377,6 +386,7 @@ def evaluate_pairs(
     frames: str | Path | None = None,
     progress: bool = True,
     images: bool = True,
+    point_targets: bool = False,
 ) -> RealPairsResult:
     """Score the transfer and the identity baseline on every pair of a pairs file; write the outputs.
 
@@ -405,6 +415,8 @@ def evaluate_pairs(
     else:
         bb, reason = backbone, "given"
         method = str(getattr(backbone, "registry_name", getattr(backbone, "name", type(backbone).__name__)))
+    if point_targets:
+        method += " (target pointed)"
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rows: list[Row] = []
@@ -412,7 +424,7 @@ def evaluate_pairs(
     outcomes: list[PairOutcome] = []
     for p in tqdm(pf.pairs, desc=f"pairs {method}", unit="pair", disable=not progress, dynamic_ncols=True):
         ref, tgt = frame_of(p.reference), frame_of(p.target)
-        r, o = _run_pair(p, ref, tgt, {n: gt[(p.index, n)] for n in p.target_keypoints}, bb, method)
+        r, o = _run_pair(p, ref, tgt, {n: gt[(p.index, n)] for n in p.target_keypoints}, bb, method, point_targets)
         rows += r
         refused += bool(o.refused)
         outcomes.append(o)

@@ -3,7 +3,12 @@
 With no arguments it opens sample_data/tasks/scraping.yaml: the spatula reference
 (sample_data/spatula/reference_0), the task's spatula target, and the pan beside it.
 
-Binds to loopback (127.0.0.1) unless ``--host`` asks for another address. Uploads,
+Binds to loopback (127.0.0.1) unless ``--host`` asks for another address. Beyond loopback it
+requires an access token (``--token T``, else ``GTA_APP_TOKEN``, else a random one printed in the
+serving line; ``--no-token`` opts out, loudly): see :mod:`app.web.access`. The SSH tunnel
+(``ssh -L 8080:localhost:8080 robot-pc``, the app on loopback) is the recommended way in.
+Heavy jobs run ``--workers`` at a time (one server-wide queue, :mod:`app.web.jobs`); the
+feature, cloud and robot caches share ``--cache-mb`` MiB (:mod:`app.web.memory`). Uploads,
 autosaves and saved keypoints live in the workspace folder (``--workspace``).
 Environment: ``GTA_APP_MAX_POINTS`` caps the points per cloud (default 30000, at most
 100000); ``GTA_APP_TEST_HOOKS=1`` publishes screen probes for the browser tests.
@@ -18,6 +23,8 @@ from pathlib import Path
 
 from app.cli_args import warn_auto_fallback
 from app.robot_args import add_robot_arguments, load_task_robot
+from app.web.access import choose_token, warn_no_token
+from app.web.memory import DEFAULT_CACHE_MB
 from gta_core.errors import GTAError
 
 BACKBONES = ("auto", "geometry", "dinov2", "sd", "sd-dino")
@@ -32,6 +39,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", type=Path, help="a task YAML (default: sample_data/tasks/scraping.yaml)")
     p.add_argument("--workspace", type=Path, default=Path(".gta_cache/app"), help="where uploads and saves go")
     p.add_argument("--max-points", type=int, default=None, help="points per cloud sent to the browser (<= 100000)")
+    g = p.add_argument_group("serving beyond this machine")
+    g.add_argument("--token", default=None, help="the access token (default: $GTA_APP_TOKEN, else a random one)")
+    g.add_argument("--no-token", action="store_true", help="no access token even beyond loopback (warns loudly)")
+    g.add_argument("--workers", type=int, default=None, help="heavy jobs at once (default: 1 on CPU, 2 on a GPU)")
+    g.add_argument(
+        "--cache-mb",
+        type=float,
+        default=DEFAULT_CACHE_MB,
+        help=f"memory for the caches, MiB (default {DEFAULT_CACHE_MB})",
+    )
     add_robot_arguments(p)
 
 
@@ -69,6 +86,13 @@ def run(args: argparse.Namespace) -> int:
     max_points = args.max_points or (int(env_points) if env_points and env_points.isdigit() else 30_000)
     if not (100 <= max_points <= 100_000):
         raise GTAError(f"--max-points {max_points}: must be between 100 and 100000")
+    if args.workers is not None and not (1 <= args.workers <= 64):
+        raise GTAError(f"--workers {args.workers}: must be between 1 and 64")
+    if not (16 <= args.cache_mb <= 1_048_576):
+        raise GTAError(f"--cache-mb {args.cache_mb:g}: must be between 16 and 1048576 MiB")
+    choice = choose_token(args.host, args.token, args.no_token, os.environ)
+    if args.no_token:
+        warn_no_token(args.host)
     _load_robot(args)
     if args.backbone == "auto":
         from gta_core.features.registry import resolve_auto
@@ -87,6 +111,10 @@ def run(args: argparse.Namespace) -> int:
         workspace=args.workspace,
         max_points=max_points,
         test_hooks=os.environ.get("GTA_APP_TEST_HOOKS") == "1",
+        token=choice.token,
+        token_source=choice.source,
+        workers=args.workers,
+        cache_mb=args.cache_mb,
     )
     run_app(cfg)
     return 0

@@ -3,8 +3,11 @@
 Clients pick frames by an opaque *key* from a dropdown (``sample:spatula/reference_0``,
 ``cli:reference``, ``upload:3``); they never send a server path. The catalog is built
 from ``sample_data/index.json`` (or a scan of ``sample_data`` when there is no index),
-the frame directories given on the command line, and uploads. Frames are loaded once
-and cached; clouds are downsampled to at most ``max_points`` points (uint8 colours).
+the frame directories given on the command line, and uploads. Loaded frames and their clouds
+are cached in the app's memory budget (:class:`app.web.memory.ByteBudget`, under
+``("frame", key)``), least recently used out first; an evicted frame (an upload too) is loaded
+again from its directory on its next use. Clouds are downsampled to at most ``max_points``
+points (uint8 colours).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from app.web.memory import DEFAULT_CACHE_MB, MIB, ByteBudget
 from gta_core.errors import FrameError
 from gta_core.scene import Frame, load_frame
 
@@ -136,10 +140,10 @@ def _display_mask(frame: Frame) -> np.ndarray | None:
 class Catalog:
     """Selectable frames and their loaded, downsampled data (thread-safe, shared)."""
 
-    def __init__(self, sample_root: Path | None, max_points: int = 30_000) -> None:
+    def __init__(self, sample_root: Path | None, max_points: int = 30_000, budget: ByteBudget | None = None) -> None:
         self.max_points = int(min(max(max_points, 100), MAX_POINTS_LIMIT))
         self.entries: dict[str, FrameEntry] = {}
-        self._loaded: dict[str, LoadedFrame] = {}
+        self.budget = budget if budget is not None else ByteBudget(DEFAULT_CACHE_MB * MIB)
         self._lock = threading.RLock()
         self._uploads = 0
         if sample_root is not None:
@@ -151,7 +155,7 @@ class Catalog:
         entry = FrameEntry(key, label or path.name, path, role)
         with self._lock:
             self.entries[key] = entry
-            self._loaded.pop(key, None)
+            self.budget.discard(("frame", key))
         return entry
 
     def add_upload(self, path: Path, frame: Frame) -> FrameEntry:
@@ -160,7 +164,7 @@ class Catalog:
             key = f"upload:{self._uploads}"
             entry = FrameEntry(key, f"upload {self._uploads}: {frame.name}", path, "any")
             self.entries[key] = entry
-            self._loaded[key] = self._make(entry, frame)
+        self.budget.put(("frame", key), self._make(entry, frame))
         return entry
 
     def choices(self, role: str) -> list[str]:
@@ -190,17 +194,14 @@ class Catalog:
 
     def get(self, key: str) -> LoadedFrame:
         """The loaded frame for ``key`` (raises FrameError for an unknown key or a bad frame)."""
+        hit = self.budget.get(("frame", key))
+        if hit is not None:
+            return hit
         with self._lock:
-            if key in self._loaded:
-                return self._loaded[key]
             entry = self.entries.get(key)
         if entry is None:
             raise FrameError(f"unknown frame '{key}': pick one from the list")
-        frame = load_frame(entry.path)
-        loaded = self._make(entry, frame)
-        with self._lock:
-            self._loaded[key] = loaded
-        return loaded
+        return self.budget.put(("frame", key), self._make(entry, load_frame(entry.path)))
 
     def _make(self, entry: FrameEntry, frame: Frame) -> LoadedFrame:
         cloud = None

@@ -1,8 +1,8 @@
 """Similarity heatmaps: features per (backbone, reference, target), cached; colours and legend.
 
 :class:`FeatureStore` extracts feature pairs once per (backbone, reference, target)
-and shares them read-only between clients (extraction runs in a background thread
-owned by the caller). :func:`compute_heatmap` matches one reference keypoint on the
+and shares them read-only between clients, within the app's memory budget (extraction runs
+as a job of the caller's, on the app's queue). :func:`compute_heatmap` matches one reference keypoint on the
 target with :func:`gta_core.correspondence.match` (exact fast heatmap) and times it;
 :func:`colorize` maps cosine values to uint8 colours for the cloud and the image.
 """
@@ -11,17 +11,14 @@ from __future__ import annotations
 
 import threading
 import time
-from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from app.web.memory import DEFAULT_CACHE_MB, MIB, ByteBudget
 from gta_core.errors import BackboneError, GroundingError, GTAError
 from gta_core.scene import Frame
-
-#: Feature pairs kept in memory.
-CACHE_PAIRS = 8
 
 
 def _turbo_lut() -> np.ndarray:
@@ -66,29 +63,29 @@ class FeaturePair:
 
 
 class FeatureStore:
-    """Feature pairs keyed by (backbone, reference key, target key); LRU, thread-safe, shared."""
+    """Feature pairs keyed by (backbone, reference key, target key); thread-safe, shared between clients.
 
-    def __init__(self, max_pairs: int = CACHE_PAIRS) -> None:
-        self.max_pairs = max_pairs
-        self._pairs: OrderedDict[tuple[str, str, str], FeaturePair] = OrderedDict()
+    The pairs live in the app's one :class:`~app.web.memory.ByteBudget` (``--cache-mb``) under
+    ``("features", backbone, reference key, target key)``, least recently used out first; an
+    evicted pair is extracted again on its next use.
+    """
+
+    def __init__(self, budget: ByteBudget | None = None) -> None:
+        self.budget = budget if budget is not None else ByteBudget(DEFAULT_CACHE_MB * MIB)
         self._lock = threading.Lock()
         self._building: dict[tuple[str, str, str], threading.Event] = {}
 
     def cached(self, backbone: str, ref_key: str, tgt_key: str) -> FeaturePair | None:
-        with self._lock:
-            pair = self._pairs.get((backbone, ref_key, tgt_key))
-            if pair is not None:
-                self._pairs.move_to_end((backbone, ref_key, tgt_key))
-            return pair
+        return self.budget.get(("features", backbone, ref_key, tgt_key))
 
     def get(self, backbone: str, ref_key: str, ref: Frame, tgt_key: str, tgt: Frame) -> FeaturePair:
         """Extract (or reuse) the pair; concurrent callers for one key wait for one extraction."""
         key = (backbone, ref_key, tgt_key)
         while True:
             with self._lock:
-                if key in self._pairs:
-                    self._pairs.move_to_end(key)
-                    return self._pairs[key]
+                pair = self.cached(*key)
+                if pair is not None:
+                    return pair
                 ev = self._building.get(key)
                 if ev is None:
                     ev = threading.Event()
@@ -96,12 +93,7 @@ class FeatureStore:
                     break
             ev.wait(timeout=600)
         try:
-            pair = _extract(backbone, ref, tgt)
-            with self._lock:
-                self._pairs[key] = pair
-                while len(self._pairs) > self.max_pairs:
-                    self._pairs.popitem(last=False)
-            return pair
+            return self.budget.put(("features", *key), _extract(backbone, ref, tgt))
         finally:
             with self._lock:
                 self._building.pop(key, None)

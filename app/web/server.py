@@ -5,13 +5,15 @@ cached features, the loaded task, the robot description); each connected client 
 a :class:`ClientSession` with its own scene, GUI and :class:`~app.web.state.ClientState`.
 The session builds one panel per tab (:mod:`app.web.panels`: scenes, annotate, heatmap,
 grounding, preview) and wires them together; the panels hold the GUI, the handlers and
-the scene nodes. Long work (feature extraction, grounding, rollouts) runs on a thread
-pool with a progress bar and notifications, so the UI never freezes; every user error
-becomes a notification and the server keeps running.
+the scene nodes. Heavy work (feature extraction, grounding, rollouts) goes through one
+server-wide queue (:mod:`app.web.jobs`) with its place in line and a progress bar, so the UI
+never freezes; every user error becomes a notification and the server keeps running. The
+feature, cloud and robot caches share one byte budget (:mod:`app.web.memory`).
 
 Key concepts:
 
-- a tab's life: claim its session (browser token), build the panels, show the first view;
+- a tab's life: give the access token where the server asks for one (:mod:`app.web.access`),
+  claim its session (browser token), build the panels, show the first view;
 - panels talk through the session state and four events (:mod:`app.web.panels.events`);
 - the session's services reach the panels through a :class:`~app.web.panels.PanelContext`:
   ``notify``, ``guarded``, ``background``, ``autosave`` and the test probe;
@@ -28,15 +30,17 @@ import os
 import threading
 import time
 import traceback
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import viser
 
+from app.web.access import AccessGate, AccessPrompt, client_address
 from app.web.catalog import Catalog, LoadedFrame
 from app.web.heatmap_view import FeatureStore
+from app.web.jobs import QUEUED, RUNNING, Job, JobQueue, default_workers
+from app.web.memory import DEFAULT_CACHE_MB, MIB, ByteBudget, deep_nbytes
 from app.web.panels import (
     AnnotatePanel,
     EventBus,
@@ -77,6 +81,13 @@ class AppConfig:
     max_points: int = 30_000
     sample_root: Path = SAMPLE_DATA
     test_hooks: bool = False
+    #: The access token (None: no gate; see :mod:`app.web.access`) and where it came from.
+    token: str | None = None
+    token_source: str = "loopback"
+    #: Heavy jobs that run at once, server-wide (None: 1 on CPU, 2 with a CUDA GPU).
+    workers: int | None = None
+    #: The one byte budget of the feature, cloud and robot caches, MiB.
+    cache_mb: float = DEFAULT_CACHE_MB
 
 
 def _data_url_svg(path: Path) -> str | None:
@@ -92,19 +103,21 @@ class GTAApp:
         self.cfg = cfg
         self.workspace = Path(cfg.workspace).resolve()
         self.workspace.mkdir(parents=True, exist_ok=True)
-        self.catalog = Catalog(cfg.sample_root, cfg.max_points)
+        self.cache = ByteBudget(int(cfg.cache_mb * MIB))
+        self.gate = AccessGate(cfg.token)
+        self.catalog = Catalog(cfg.sample_root, cfg.max_points, self.cache)
         if cfg.reference is not None:
             self.catalog.add_dir("cli:reference", cfg.reference, "reference", f"{Path(cfg.reference).name} (cli)")
         if cfg.target is not None:
             self.catalog.add_dir("cli:target", cfg.target, "target", f"{Path(cfg.target).name} (cli)")
         self.store = StateStore(self.workspace)
-        self.features = FeatureStore()
-        self.pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix="gta-work")
+        self.features = FeatureStore(self.cache)
+        self.jobs = JobQueue(cfg.workers or default_workers())
+        self.pool = self.jobs  # the older name, for callers that wait on it (``pool.shutdown(wait=True)``)
         self.task: Any = None
         self.task_error: str | None = None
         self.task_path = cfg.task or self._default_task()
         self._load_task()
-        self.urdf: Any = None
         self.sessions: dict[int, ClientSession] = {}
         self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label="GTA Studio", verbose=False)
         self._configure_theme(self.server)
@@ -113,6 +126,18 @@ class GTAApp:
         self.server.on_client_disconnect(self._on_disconnect)
 
     # ------------------------------------------------------------------ shared
+
+    @property
+    def urdf(self) -> Any:
+        """The robot description the preview draws (a yourdfpy URDF), kept in the memory budget."""
+        return self.cache.get(("robot", "display"))
+
+    @urdf.setter
+    def urdf(self, value: Any) -> None:
+        if value is None:
+            self.cache.discard(("robot", "display"))
+        else:
+            self.cache.put(("robot", "display"), value, deep_nbytes(value))
 
     def _default_task(self) -> Path | None:
         p = self.cfg.sample_root / "tasks" / "scraping.yaml"
@@ -190,14 +215,26 @@ class GTAApp:
             log.exception("client %s: setup failed", client.client_id)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        self.jobs.cancel_owner(client.client_id)
         sess = self.sessions.pop(client.client_id, None)
         if sess is not None:
             sess.autosave()
         self.store.drop(client.client_id)
 
+    def serving_line(self) -> str:
+        """``GTA Studio serving on http://H:P/``, with ``(access token: T)`` when there is a gate."""
+        line = f"GTA Studio serving on http://{self.cfg.host}:{self.server.get_port()}/"
+        if self.cfg.token is not None:
+            shown = self.cfg.token if self.cfg.token_source != "GTA_APP_TOKEN" else "from GTA_APP_TOKEN"
+            line += f" (access token: {shown})"
+        return line
+
     def serve_forever(self) -> None:
-        url = f"http://{self.cfg.host}:{self.server.get_port()}"
-        print(f"GTA Studio serving on {url}  (workspace: {self.workspace})", flush=True)
+        print(self.serving_line(), flush=True)
+        print(
+            f"workspace: {self.workspace}; {self.jobs.workers} worker(s); cache budget {self.cfg.cache_mb:g} MB",
+            flush=True,
+        )
         try:
             while True:
                 time.sleep(3600)
@@ -220,11 +257,23 @@ class ClientSession:
         self.client = client
         self.state: ClientState = app.store.get(client.client_id)
         self.state.heatmap.backbone = app.cfg.backbone
-        self.restored = self._claim_token()
         self.lock = threading.RLock()
         self.panels: list[Panel] = []
         self.probe_md: Any = None
-        # Whatever must happen before the tab sees any panel (e.g. an access gate) goes here.
+        self.ctx: PanelContext | None = None
+        self.restored = False
+        self.prompt: AccessPrompt | None = None
+        self._live_jobs: list[Job] = []  # this tab's queued and running jobs, oldest first
+        self._jobs_lock = threading.RLock()
+        if app.gate.required:  # nothing of the app (no scene, panel, upload or job) before the token
+            self.prompt = AccessPrompt(client, app.gate, client_address(app.server, client.client_id), self._start)
+        else:
+            self._start()
+
+    def _start(self) -> None:
+        """Claim the tab's session and open the app (right away, or once the access token was given)."""
+        self.prompt = None
+        self.restored = self._claim_token()
         self._open()
 
     def _open(self) -> None:
@@ -318,20 +367,34 @@ class ClientSession:
             self.notify(f"{what} failed", f"{type(e).__name__}: {e}")
         return None
 
-    def background(self, what: str, fn: Any, *args: Any) -> None:
-        """Run fn on the pool with a progress bar; errors become notifications."""
+    def background(self, what: str, fn: Any, *args: Any) -> Job:
+        """Queue fn as one of this tab's heavy jobs (the server-wide queue); its place in line and a
+        progress bar show above the tabs; errors become notifications."""
+        assert self.ctx is not None
         status = self.ctx.status
-        status.busy(what)
 
-        def job() -> None:
-            try:
-                self.guarded(what, fn, *args)
-            finally:
+        def on_change(job: Job) -> None:
+            with self._jobs_lock:
+                if job.state not in (QUEUED, RUNNING) and job in self._live_jobs:
+                    self._live_jobs.remove(job)
+                shown = job if job.state in (QUEUED, RUNNING) else next(iter(self._live_jobs), None)
+            if shown is None:
                 status.idle()
+            elif shown.state == RUNNING:
+                status.busy(shown.what)
+            else:
+                status.queued(shown.what, shown.position)
 
-        self.app.pool.submit(job)
+        status.queued(what, 0)
+        with self._jobs_lock:  # a job that ends meanwhile reports only after it is listed
+            job = self.app.jobs.submit(self.client.client_id, what, lambda: self.guarded(what, fn, *args), on_change)
+            if job.state in (QUEUED, RUNNING):
+                self._live_jobs.append(job)
+        return job
 
     def autosave(self) -> None:
+        if self.ctx is None:  # never opened (no access token given): nothing to save
+            return
         try:
             self.app.store.autosave(self.state)
             self.app.store.save_session(self.state)
@@ -352,6 +415,7 @@ class ClientSession:
         info: dict[str, Any] = {}
         for panel in self.panels:
             info.update(panel.probe())
+        info["cache"] = self.app.cache.stats()
         self.probe_md.content = "PROBE " + json.dumps(info)
 
 

@@ -2,7 +2,8 @@
 
 Key concepts:
 
-- :class:`StatusBar`: the lines above the tabs (active backbone, fallback banner, busy text, progress);
+- :class:`StatusBar`: the lines above the tabs (active backbone, fallback banner, the job's place in the
+  queue or busy text, progress);
 - :func:`draw_image`: a frame's image lying on its :class:`~app.web.annotate.ImagePlane`, sent as JPEG
   at most 480 px wide;
 - :func:`remove_node`: remove a scene node (and its children) that may not exist;
@@ -79,6 +80,15 @@ class StatusBar:
             )
         else:
             self.banner_md.content = ""
+
+    def queued(self, what: str, place: int) -> None:
+        """A job waits in the server's queue: its place in line (0: just asked for), an empty bar."""
+        bar = self.progress
+        bar.visible = True
+        bar.animated = False
+        bar.value = 0.0
+        where = f"place {place} in the queue" if place > 0 else "queued"
+        self.busy_md.content = f"*{what}: waiting, {where}...*"
 
     def busy(self, what: str) -> None:
         bar = self.progress

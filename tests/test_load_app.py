@@ -12,6 +12,13 @@ that page's own clicks made. A failure the app reports to a page (a ``... failed
 also in its log) ends the run at once with that message instead of a timeout. At the end the app
 is killed with SIGKILL and every session's autosave must still parse.
 
+Bounded work: one more page, the *extractor*, keeps the server's job queue busy the whole run. It
+places one keypoint, then uploads a target frame again and again; each upload is a new catalog
+entry, so its features are extracted anew, as a job on the queue (``gta app --workers 1``). An
+extraction window runs from the upload to the extractor's probe showing its heatmap. The clicking
+pages' features are already extracted, so their clicks bypass the queue: the figures split their
+click latencies into those made while an extraction ran and the others.
+
 CI size: ``pytest tests/test_load_app.py`` (3 clients, 15 s of clicking, ~60 s in all). The
 figures for docs/reliability.md:
 
@@ -128,8 +135,69 @@ def _check_isolation(s: ClientStats, probe: dict) -> None:
         s.errors.append(f"after {s.clicks} own clicks: {heat} heatmaps, {len(kps)} keypoints {kps}")
 
 
-def run_load(clients: int, seconds: float, workdir: Path, click_timeout: float = 30.0) -> dict:
-    """Start ``gta app`` on its default scene, drive it with ``clients`` pages for ``seconds``, return the figures."""
+EXTRACT_FRAME = ROOT / "sample_data" / "spatula" / "target_v0_c0"
+_JOB_RE = re.compile(r"job done: (.+?) for client (\d+), waited ([\d.]+) s, ran ([\d.]+) s")
+
+
+def _frame_zip(frame: Path) -> bytes:
+    """A frame directory (color, depth, camera) as the bytes of a zip, the way a user uploads one."""
+    import io
+    import zipfile
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for name in ("color.png", "depth.png", "camera.json"):
+            z.write(frame / name, name)
+    return buf.getvalue()
+
+
+class Extractor:
+    """The page that keeps extractions on the queue (see the module docstring), ``pause_s`` apart."""
+
+    def __init__(self, pg, pause_s: float = 3.0) -> None:  # noqa: ANN001 - a Playwright page
+        self.pg = pg
+        self.data = _frame_zip(EXTRACT_FRAME)
+        self.pause_s = pause_s
+        self.uploads = 0
+        self.heatmaps = 1  # after its warm-up click
+        self.started: float | None = None
+        self.next_at = 0.0
+        self.windows: list[tuple[float, float]] = []  # (start, end), perf_counter seconds
+
+    def step(self) -> None:
+        """Close the running extraction's window once its heatmap shows; start the next after the pause."""
+        now = time.perf_counter()
+        if self.started is not None:
+            d = _probe(self.pg)
+            if not d or int(d.get("heatmaps", 0)) <= self.heatmaps:
+                return
+            self.heatmaps = int(d["heatmaps"])
+            self.windows.append((self.started, time.perf_counter()))
+            self.started, self.next_at = None, time.perf_counter() + self.pause_s
+            return
+        if now < self.next_at:
+            return
+        self.uploads += 1
+        self.started = now
+        upload = self.pg.locator('input[type="file"]:not([accept=".json"])').first
+        upload.set_input_files(
+            files=[{"name": f"t{self.uploads}.zip", "mimeType": "application/zip", "buffer": self.data}]
+        )
+
+    def busy(self, t: float) -> bool:
+        """Whether an extraction window (done or still running) covers perf_counter time ``t``."""
+        if self.started is not None and t >= self.started:
+            return True
+        return any(a <= t <= b for a, b in self.windows)
+
+    def busy_seconds(self, t0: float, t1: float) -> float:
+        """Seconds of [t0, t1] covered by extraction windows."""
+        return sum(max(0.0, min(b, t1) - max(a, t0)) for a, b in self.windows)
+
+
+def run_load(clients: int, seconds: float, workdir: Path, click_timeout: float = 30.0, extract: bool = True) -> dict:
+    """Start ``gta app`` on its default scene, drive it with ``clients`` pages (and, with ``extract``, the
+    extractor page) for ``seconds``, return the figures."""
     from playwright.sync_api import sync_playwright
 
     port = _free_port()
@@ -140,7 +208,7 @@ def run_load(clients: int, seconds: float, workdir: Path, click_timeout: float =
     log = open(log_path, "w")  # noqa: SIM115 - closed below
     t_all = time.perf_counter()
     proc = subprocess.Popen(
-        [gta, "app", "--port", str(port), "--workspace", str(ws)],
+        [gta, "app", "--port", str(port), "--workspace", str(ws), "--workers", "1"],
         stdout=log,
         stderr=subprocess.STDOUT,
         env=env,
@@ -148,6 +216,7 @@ def run_load(clients: int, seconds: float, workdir: Path, click_timeout: float =
     )
     url = f"http://127.0.0.1:{port}"
     stats = [ClientStats() for _ in range(clients)]
+    click_at: list[list[float]] = [[] for _ in range(clients)]  # perf_counter time of each timed click
     http_ms: list[float] = []
     http_errors: list[str] = []
     stop = threading.Event()
@@ -184,12 +253,13 @@ def run_load(clients: int, seconds: float, workdir: Path, click_timeout: float =
                 args=FLAGS,  # launch() gives the browser a fresh temporary profile of its own
             )
             pages = []
-            for _ in range(clients):
+            for _ in range(clients + int(extract)):
                 ctx = browser.new_context(viewport={"width": 1000, "height": 700})
                 pg = ctx.new_page()
                 pg.goto(url)
                 pages.append(pg)
-            for pg in pages:
+            extractor = Extractor(pages.pop()) if extract else None
+            for pg in pages + ([extractor.pg] if extractor else []):
                 pg.wait_for_selector("canvas", timeout=60_000)
                 _wait(pg, lambda d: d.get("ref_screen") is not None, 60, log_path)
             time.sleep(1.0)  # the default camera lands; ref_screen follows the client's camera
@@ -204,6 +274,11 @@ def run_load(clients: int, seconds: float, workdir: Path, click_timeout: float =
                 after = _wait(pg, lambda d: int(d.get("heatmaps", 0)) >= 1, 120, log_path)
                 warm_ms.append((time.perf_counter() - t) * 1000)
                 _check_isolation(stats[i], after)
+            if extractor is not None:  # one keypoint of its own, on the features the warm-up extracted
+                before = _wait(extractor.pg, lambda d: d.get("ref_screen") is not None, 30, log_path)
+                _click_ref(extractor.pg, before)
+                _wait(extractor.pg, lambda d: int(d.get("heatmaps", 0)) >= 1, 60, log_path)
+                extractor.step()
             threading.Thread(target=pinger, daemon=True).start()
             rng = np.random.default_rng(0)
             rounds = 0
@@ -218,11 +293,14 @@ def run_load(clients: int, seconds: float, workdir: Path, click_timeout: float =
                         before = _probe(pg)
                         _click_ref(pg, before, rng)
                         clicked[i] = time.perf_counter()
+                        click_at[i].append(clicked[i])
                         stats[i].clicks += 1
                     except Exception as e:  # noqa: BLE001 - count it and go on
                         stats[i].errors.append(f"click: {type(e).__name__}: {str(e)[:200]}")
                 pending = dict(clicked)
                 while pending:
+                    if extractor is not None:
+                        extractor.step()
                     for i in list(pending):
                         s = stats[i]
                         d = _probe(pages[i])
@@ -240,6 +318,11 @@ def run_load(clients: int, seconds: float, workdir: Path, click_timeout: float =
                     break
             duration = time.perf_counter() - t_start
             stop.set()
+            if extractor is not None:  # let the last extraction finish, so its window closes
+                t_end = time.perf_counter()
+                while extractor.started is not None and time.perf_counter() - t_end < 60:
+                    extractor.step()
+                    time.sleep(0.1)
             # the app survives the load: a fresh page still renders
             fresh = browser.new_context().new_page()
             fresh.goto(url)
@@ -264,6 +347,14 @@ def run_load(clients: int, seconds: float, workdir: Path, click_timeout: float =
             ok = store.load_session(f.stem, ClientState(0)) and (kps is not None or not saved)
             session_kps.append(len(kps or {}) if ok else None)
         lat = [x for s in stats for x in s.latencies_ms]
+        during: list[float] = []
+        between: list[float] = []
+        for i, s in enumerate(stats):
+            for t_click, ms in zip(click_at[i], s.latencies_ms, strict=False):
+                (during if extractor is not None and extractor.busy(t_click) else between).append(ms)
+        jobs = [(m[1], float(m[3]), float(m[4])) for m in _JOB_RE.finditer(log_path.read_text(errors="replace"))]
+        extract_s = [ran for what, waited, ran in jobs if what == "Extracting features"]
+        windows = [b - a for a, b in extractor.windows] if extractor is not None else []
         text = log_path.read_text(errors="replace")
         server = [(float(m[2]), float(m[3])) for m in _HEAT_RE.finditer(text)]
         result = {
@@ -275,6 +366,18 @@ def run_load(clients: int, seconds: float, workdir: Path, click_timeout: float =
             "warmup_click_ms": warm_ms,
             "heatmaps_observed": len(lat),
             "click_to_heatmap_ms": {"p50": _pct(lat, 50), "p95": _pct(lat, 95), "max": max(lat) if lat else None},
+            "clicks_during_extraction": len(during),
+            "click_ms_during_extraction": {"p50": _pct(during, 50), "p95": _pct(during, 95)},
+            "click_ms_without_extraction": {"p50": _pct(between, 50), "p95": _pct(between, 95)},
+            "extractions": len(extractor.windows) if extractor is not None else 0,
+            "extraction_busy_fraction": (
+                round(extractor.busy_seconds(t_start, t_start + duration) / max(duration, 1e-9), 2)
+                if extractor
+                else 0.0
+            ),
+            "extraction_window_s": {"p50": _pct(windows, 50), "max": max(windows) if windows else None},
+            "extraction_job_ran_s_max": max(extract_s) if extract_s else None,
+            "jobs_done": len(jobs),
             "server_match_ms": {"p50": _pct([a for a, _ in server], 50), "p95": _pct([a for a, _ in server], 95)},
             "server_update_ms": {"p50": _pct([b for _, b in server], 50), "p95": _pct([b for _, b in server], 95)},
             "client_errors": [f"page {i}: {e}" for i, s in enumerate(stats) for e in s.errors],
@@ -311,7 +414,10 @@ def summary(r: dict) -> str:
         f"click->heatmap p50 {c['p50']:.0f} ms p95 {c['p95']:.0f} ms max {c['max']:.0f} ms, "
         f"warm-up {[round(x) for x in r['warmup_click_ms']]} ms, errors {len(r['client_errors'])}, "
         f"HTTP {r['http_requests']} GETs p95 {r['http_ms']['p95'] or 0:.0f} ms, heatmaps per page "
-        f"{r['per_client_heatmaps']}, isolation {'ok' if r['isolation_ok'] else 'BROKEN'}"
+        f"{r['per_client_heatmaps']}, isolation {'ok' if r['isolation_ok'] else 'BROKEN'}; "
+        f"{r['extractions']} extractions (busy {r['extraction_busy_fraction']:.0%} of the run), clicks meanwhile "
+        f"p50 {r['click_ms_during_extraction']['p50'] or 0:.0f} ms p95 {r['click_ms_during_extraction']['p95'] or 0:.0f}"
+        f" ms ({r['clicks_during_extraction']}), otherwise p50 {r['click_ms_without_extraction']['p50'] or 0:.0f} ms"
     )
 
 
@@ -343,6 +449,9 @@ def test_concurrent_clients_get_their_own_heatmaps_fast(tmp_path: Path) -> None:
     assert len(kps) >= r["clients"] and all(n is not None for n in kps), r
     assert sorted(kps, reverse=True)[: r["clients"]] == sorted(r["per_client_keypoints"], reverse=True), r
     assert r["fresh_page_restored_keypoints"] == 0, r  # no client sees another's work
+    # bounded work: another client's extractions kept the queue busy, and clicks on extracted features stayed fast
+    assert r["extractions"] >= 1 and r["clicks_during_extraction"] >= 3, r
+    assert r["click_ms_during_extraction"]["p50"] < 3_000, r
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -350,9 +459,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--clients", type=int, default=4)
     ap.add_argument("--seconds", type=float, default=90)
     ap.add_argument("--out", type=Path, default=ROOT / "test-artifacts" / "load.json")
+    ap.add_argument("--no-extract", action="store_true", help="without the extractor page")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="gta-load-") as d:
-        r = run_load(args.clients, args.seconds, Path(d))
+        r = run_load(args.clients, args.seconds, Path(d), extract=not args.no_extract)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(r, indent=2) + "\n")
     print(json.dumps(r, indent=2))

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field
 from typing import Any
@@ -58,6 +59,8 @@ class Job:
     position: int = 0
     error: BaseException | None = None
     stop_requested: bool = False
+    queued_at: float = field(default_factory=time.monotonic)
+    started_at: float | None = None
     _done: threading.Event = field(default_factory=threading.Event, repr=False)
 
     @property
@@ -191,6 +194,7 @@ class JobQueue:
                     job = self._next()
                 self._queue.remove(job)
                 job.state, job.position = RUNNING, 0
+                job.started_at = time.monotonic()
                 self._running[job.owner] = job
                 changed = [job, *self._renumber()]
             self._tell(changed)
@@ -205,4 +209,7 @@ class JobQueue:
                 changed = [job, *self._renumber()]
                 self._cond.notify_all()
             job._done.set()
+            t1 = time.monotonic()
+            waited, ran = job.started_at - job.queued_at, t1 - job.started_at
+            log.info("job done: %s for client %s, waited %.2f s, ran %.2f s", job.what, job.owner, waited, ran)
             self._tell(changed)

@@ -14,11 +14,15 @@ Key concepts:
   ``("robot", path)``), so :meth:`ByteBudget.stats` can report each kind;
 - an entry larger than the whole budget is still returned to its caller, but not kept;
 - a caller that still holds a value (a tab showing a frame) keeps it alive: the budget bounds what
-  the caches hold, and the tabs' own frames are part of the fixed overhead per session.
+  the caches hold, and the tabs' own frames are part of the fixed overhead per session;
+- an evicted array's memory must go back to the system, not stay in the allocator's arenas: the app
+  asks glibc to serve every large block with ``mmap`` (:func:`return_large_blocks`), so the
+  process's resident memory follows the budget (tests/test_load_memory.py measures it).
 """
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import logging
 import threading
@@ -35,6 +39,24 @@ DEFAULT_CACHE_MB = 2048
 MIB = 1024 * 1024
 
 T = TypeVar("T")
+
+#: glibc's ``mallopt`` parameter for the mmap threshold.
+_M_MMAP_THRESHOLD = -3
+
+
+def return_large_blocks(threshold_bytes: int = MIB) -> bool:
+    """Have glibc serve every allocation of ``threshold_bytes`` or more with ``mmap`` (returns whether it could).
+
+    glibc otherwise raises its mmap threshold after the first large ``free`` (up to 32 MiB), so frames and
+    feature maps end up in per-thread heap arenas whose freed memory stays resident: the process would
+    grow past the budget although the caches keep to it. A fixed threshold turns that off; each freed
+    large array is unmapped at once. Elsewhere than glibc this does nothing and returns False.
+    """
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        return bool(libc.mallopt(_M_MMAP_THRESHOLD, int(threshold_bytes)))
+    except (OSError, AttributeError):
+        return False
 
 
 def deep_nbytes(obj: Any, _seen: set[int] | None = None, _depth: int = 0) -> int:

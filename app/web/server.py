@@ -40,7 +40,7 @@ from app.web.access import AccessGate, AccessPrompt, client_address
 from app.web.catalog import Catalog, LoadedFrame
 from app.web.heatmap_view import FeatureStore
 from app.web.jobs import QUEUED, RUNNING, Job, JobQueue, default_workers
-from app.web.memory import DEFAULT_CACHE_MB, MIB, ByteBudget, deep_nbytes
+from app.web.memory import DEFAULT_CACHE_MB, MIB, ByteBudget, deep_nbytes, return_large_blocks
 from app.web.panels import (
     AnnotatePanel,
     EventBus,
@@ -422,4 +422,5 @@ class ClientSession:
 def run_app(cfg: AppConfig) -> None:
     """Start the app and block until interrupted."""
     logging.basicConfig(level=os.environ.get("GTA_LOG", "INFO"), format="%(asctime)s %(name)s %(message)s")
+    return_large_blocks()  # evicted cache entries give their memory back (see app.web.memory)
     GTAApp(cfg).serve_forever()

@@ -110,11 +110,11 @@ def test_without_a_token_everyone_is_let_in() -> None:
     assert not gate.required and gate.attempt("x", "").ok
 
 
-def _gated_app(tmp_path: Path, token: str | None) -> GTAApp:
+def _gated_app(tmp_path: Path, token: str | None, cache_mb: float = 64) -> GTAApp:
     (tmp_path / "empty").mkdir(exist_ok=True)
-    gta = GTAApp(
-        AppConfig(port=0, sample_root=tmp_path / "empty", workspace=tmp_path / "ws", backbone="geometry", token=token)
-    )
+    cfg = AppConfig(port=0, sample_root=tmp_path / "empty", workspace=tmp_path / "ws", backbone="geometry")
+    cfg.token, cfg.cache_mb = token, cache_mb
+    gta = GTAApp(cfg)
     gta.catalog.add_dir("ref_a", make_frame_dir(tmp_path / "ref_a", centre=(0.40, 0.18)), "reference", "ref_a")
     gta.catalog.add_dir("tgt_a", make_frame_dir(tmp_path / "tgt_a", centre=(0.45, 0.05)), "target", "tgt_a")
     return gta
@@ -331,3 +331,29 @@ def test_catalog_frames_share_the_budget_and_reload_after_eviction(tmp_path: Pat
     again = cat.get("k0")  # evicted: loaded again from its directory, same data
     assert np.array_equal(again.frame.color, probe.get("x").frame.color)
     assert budget.keys("frame") == [("frame", "k3"), ("frame", "k0")]
+
+
+def test_a_budget_smaller_than_one_feature_pair_still_draws_the_heatmap_once(tmp_path: Path) -> None:
+    gta = _gated_app(tmp_path, None, cache_mb=0.01)  # 10 kB: no frame and no feature pair is ever kept
+    submitted: list[str] = []
+    real_submit = gta.jobs.submit
+
+    def counting_submit(owner, what, fn, on_change=None):  # noqa: ANN001, ANN202
+        submitted.append(what)
+        return real_submit(owner, what, fn, on_change)
+
+    gta.jobs.submit = counting_submit  # type: ignore[method-assign]
+    try:
+        sess = ClientSession(gta, FakeClient(gta.server, client_id=6))  # type: ignore[arg-type]
+        gta.sessions[6] = sess
+        assert sess.ctx is not None and sess.ctx.frames.ref is not None
+        name, kp = next(iter(sess.ctx.frames.ref.gt["keypoints"].items()))
+        sess.panels[1].place_keypoint(np.asarray(kp["pixel"], dtype=np.float64))  # type: ignore[attr-defined]
+        assert gta.jobs.idle(60)
+        assert submitted == ["Extracting features"], submitted  # drawn from the job's own pair: no loop
+        assert sess.panels[2].count == 1  # type: ignore[attr-defined]
+        assert gta.cache.used_bytes == 0 and len(gta.cache) == 0
+    finally:
+        gta.sessions.clear()
+        gta.jobs.shutdown(wait=True)
+        gta.server.stop()

@@ -1,7 +1,7 @@
 """What the panels of one browser tab share, and the small base class every panel derives from.
 
 The session (:class:`app.web.server.ClientSession`) builds one :class:`PanelContext` per tab and
-hands it to each panel. Through it a panel reaches the shared app (catalog, features, task, pool),
+hands it to each panel. Through it a panel reaches the shared app (catalog, features, task, job queue),
 its tab's viser client, the session state, the event bus, the frames on show, and the session's
 services: notifications, guarded handlers, background work, autosave and the test probe. Nothing
 in the context knows a panel.
@@ -95,7 +95,8 @@ class PanelContext:
         status: the status lines and progress bar above the tabs.
         notify: ``notify(title, body, color="red", seconds=8.0)``: a notification, also logged.
         guarded: ``guarded(what, fn, *args)``: run fn; any error becomes a notification.
-        background: ``background(what, fn, *args)``: run fn off the handler thread, with a progress bar.
+        background: ``background(what, fn, *args)``: queue fn as one of this tab's heavy jobs on the server-wide
+            queue (:mod:`app.web.jobs`), with its place in line and a progress bar; returns the job.
         autosave: write the keypoints in progress and the session.
         update_probe: republish the test probe (with ``GTA_APP_TEST_HOOKS=1``).
     """
@@ -110,7 +111,7 @@ class PanelContext:
     status: StatusBar
     notify: Callable[..., None]
     guarded: Callable[..., Any]
-    background: Callable[..., None]
+    background: Callable[..., Any]
     autosave: Callable[[], None]
     update_probe: Callable[[], None]
 

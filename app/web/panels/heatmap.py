@@ -62,8 +62,12 @@ class HeatmapPanel(Panel):
             self.show_backbone()
         self.refresh()
 
-    def refresh(self) -> None:
-        """Recompute the selected keypoint's heatmap (features in the background if not cached)."""
+    def refresh(self, extracted: Any = None) -> None:
+        """Recompute the selected keypoint's heatmap (features as a queued job if not cached).
+
+        ``extracted`` is the pair a job just extracted, used as it is while it still fits the frames on
+        show: with a memory budget smaller than one pair it is never cached, and asking again would loop.
+        """
         ctx = self.ctx
         ref, tgt, state = ctx.frames.ref, ctx.frames.tgt, ctx.state
         sel = state.selected
@@ -71,6 +75,8 @@ class HeatmapPanel(Panel):
             return
         hs = state.heatmap
         pair = ctx.app.features.cached(hs.backbone, state.reference, state.target)
+        if pair is None and extracted is not None and extracted[0] == (hs.backbone, state.reference, state.target):
+            pair = extracted[1]
         if pair is not None:
             self._draw(pair, sel)
             return
@@ -87,7 +93,7 @@ class HeatmapPanel(Panel):
             finally:
                 note.remove()
             log.info("features %s: %.2fs", hs.backbone, time.perf_counter() - t0)
-            ctx.guarded("Heatmap", self.refresh)
+            ctx.guarded("Heatmap", self.refresh, ((hs.backbone, rk, tk), pair))
 
         ctx.background("Extracting features", extract)
 

@@ -393,7 +393,7 @@ class ClientSession:
         return job
 
     def autosave(self) -> None:
-        if self.ctx is None:  # never opened (no access token given): nothing to save
+        if not self.state.token:  # no session claimed (no access token given yet): nothing to save
             return
         try:
             self.app.store.autosave(self.state)

@@ -147,6 +147,13 @@ def test_loopback_session_opens_at_once(tmp_path: Path) -> None:
     try:
         sess = ClientSession(gta, FakeClient(gta.server, client_id=4))  # type: ignore[arg-type]
         assert sess.prompt is None and len(sess.panels) == 5
+        assert gta.serving_line() == f"GTA Studio serving on http://127.0.0.1:{gta.server.get_port()}/"
+        gta.cfg.host = "0.0.0.0"
+        assert gta.serving_line().endswith("(NO access token: anyone who reaches this port can use the app)")
+        gta.cfg.token, gta.cfg.token_source = TOKEN, "--token"
+        assert gta.serving_line().endswith(f"/ (access token: {TOKEN})")
+        gta.cfg.token_source = "GTA_APP_TOKEN"  # a token from the environment stays out of the logs
+        assert gta.serving_line().endswith("(access token: from GTA_APP_TOKEN)")
     finally:
         gta.jobs.shutdown(wait=True)
         gta.server.stop()

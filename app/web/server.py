@@ -36,7 +36,7 @@ from typing import Any
 
 import viser
 
-from app.web.access import AccessGate, AccessPrompt, client_address
+from app.web.access import AccessGate, AccessPrompt, client_address, is_loopback
 from app.web.catalog import Catalog, LoadedFrame
 from app.web.heatmap_view import FeatureStore
 from app.web.jobs import QUEUED, RUNNING, Job, JobQueue, default_workers
@@ -227,6 +227,8 @@ class GTAApp:
         if self.cfg.token is not None:
             shown = self.cfg.token if self.cfg.token_source != "GTA_APP_TOKEN" else "from GTA_APP_TOKEN"
             line += f" (access token: {shown})"
+        elif not is_loopback(self.cfg.host):
+            line += " (NO access token: anyone who reaches this port can use the app)"
         return line
 
     def serve_forever(self) -> None:

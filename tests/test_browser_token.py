@@ -4,7 +4,10 @@ Without the token the page shows only the "Access token" prompt: no tab of the a
 every websocket frame the server sends to the page (viser's wire format: two little-endian sizes,
 a zstd-compressed msgpack of messages, then raw buffers) and checks that no point cloud, image,
 mesh or upload control reached the page before the token, nor after a wrong one. With the token
-entered, the full app opens, and the same decoder sees the clouds arrive (so the check can fail).
+entered, the full app opens, and the same decoder sees the clouds arrive (so the check can fail). A
+second page without the token, open while the first one reloads and opens its session again, gets
+none of it either. (Playwright delivers websocket events only while a page call runs, hence the
+``wait_for_timeout`` calls.)
 Loopback without a token is what tests/test_browser_app.py runs.
 """
 
@@ -111,6 +114,10 @@ def _field(pg):  # noqa: ANN001, ANN202 - a Playwright page and locator
     )
 
 
+def click_tab(pg, name: str) -> None:  # noqa: ANN001
+    pg.get_by_role("tab", name=name).click()
+
+
 def _enter(pg, token: str) -> None:  # noqa: ANN001 - a Playwright page
     field = _field(pg)
     field.fill(token)
@@ -173,6 +180,21 @@ def test_the_app_shows_nothing_before_the_token(gated_app: tuple[str, Path]) -> 
         assert {"ImageMessage", "GuiTabGroupMessage", "GuiUploadButtonMessage"} <= types_so_far()
         pg.get_by_text("PROBE ", exact=False).first.wait_for(state="attached", timeout=60_000)
         pg.screenshot(path=str(ARTIFACTS / "token-02-open.png"))
+        # A second browser without the token, while the first works: it gets none of the first one's data.
+        other_frames: list[bytes] = []
+        pg2 = browser.new_context(viewport={"width": 1200, "height": 800}).new_page()
+        pg2.on("websocket", lambda ws: ws.on("framereceived", lambda b: other_frames.append(bytes(b))))
+        pg2.goto(url)
+        _field(pg2).wait_for(timeout=60_000)
+        click_tab(pg, "Scenes")
+        pg.reload()  # the first page opens its session again (new scene messages to it) meanwhile
+        _field(pg).wait_for(timeout=60_000)
+        _enter(pg, TOKEN)
+        pg.get_by_role("tab", name="Scenes").wait_for(timeout=60_000)
+        pg2.wait_for_timeout(3000)
+        other = {t for f in other_frames for t in message_types(f)}
+        assert other_frames and "GuiTextMessage" in other
+        assert not other & DATA_MESSAGES, f"another client's data reached a page without the token: {other}"
         browser.close()
     text = log_path.read_text(errors="replace")
     assert "gave a wrong token" in text and "gave the right token" in text

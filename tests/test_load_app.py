@@ -19,7 +19,7 @@ extraction window runs from the upload to the extractor's probe showing its heat
 pages' features are already extracted, so their clicks bypass the queue: the figures split their
 click latencies into those made while an extraction ran and the others.
 
-CI size: ``pytest tests/test_load_app.py`` (3 clients, 15 s of clicking, ~60 s in all). The
+CI size: ``pytest tests/test_load_app.py`` (3 clients and the extractor, 15 s of clicking, ~80 s in all). The
 figures for docs/reliability.md:
 
     python tests/test_load_app.py --clients 4 --seconds 90 [--out test-artifacts/load.json]

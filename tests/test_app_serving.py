@@ -364,3 +364,17 @@ def test_a_budget_smaller_than_one_feature_pair_still_draws_the_heatmap_once(tmp
         gta.sessions.clear()
         gta.jobs.shutdown(wait=True)
         gta.server.stop()
+
+
+def test_the_robot_description_lives_in_the_budget_and_comes_back_after_eviction(tmp_path: Path) -> None:
+    gta = GTAApp(AppConfig(port=0, workspace=tmp_path / "ws", backbone="geometry", cache_mb=16))
+    try:
+        urdf = gta.urdf
+        assert urdf is not None and ("robot", "display") in gta.cache
+        assert gta.cache.stats()["by_kind"]["robot"] > 0
+        gta.cache.discard(("robot", "display"))  # as an eviction would
+        again = gta.urdf
+        assert again is not None and again is not urdf and ("robot", "display") in gta.cache
+    finally:
+        gta.jobs.shutdown(wait=True)
+        gta.server.stop()

@@ -129,8 +129,21 @@ class GTAApp:
 
     @property
     def urdf(self) -> Any:
-        """The robot description the preview draws (a yourdfpy URDF), kept in the memory budget."""
-        return self.cache.get(("robot", "display"))
+        """The robot description the preview draws (a yourdfpy URDF of ``sample_root/robot/gp4.urdf``).
+
+        It lives in the memory budget under ``("robot", "display")`` and is loaded again on demand after an
+        eviction, so it is never None while the file exists.
+        """
+        path = self.cfg.sample_root / "robot" / "gp4.urdf"
+        if not path.is_file():
+            return self.cache.get(("robot", "display"))
+
+        def load() -> Any:
+            import yourdfpy
+
+            return yourdfpy.URDF.load(str(path))
+
+        return self.cache.get_or_put(("robot", "display"), load)
 
     @urdf.setter
     def urdf(self, value: Any) -> None:

@@ -129,7 +129,7 @@ def test_a_gated_session_builds_nothing_until_the_right_token(tmp_path: Path) ->
         assert sess.prompt is not None and sess.panels == [] and sess.ctx is None
         assert client.scene.nodes == {} and sess.state.token == ""  # no scene, no session claimed
         assert sess.prompt.field.label == "Access token" and sess.prompt.button.label == "Enter"
-        with pytest.raises(AssertionError):
+        with pytest.raises(GTAError, match="access token"):
             sess.background("Grounding", lambda: None)  # no compute either
         assert not sess.prompt.submit("not-the-token")
         assert "Wrong token" in sess.prompt.note.content and sess.panels == []
@@ -375,6 +375,33 @@ def test_the_robot_description_lives_in_the_budget_and_comes_back_after_eviction
         gta.cache.discard(("robot", "display"))  # as an eviction would
         again = gta.urdf
         assert again is not None and again is not urdf and ("robot", "display") in gta.cache
+    finally:
+        gta.jobs.shutdown(wait=True)
+        gta.server.stop()
+
+
+def test_tabs_submitting_at_once_neither_deadlock_nor_stay_busy(tmp_path: Path) -> None:
+    gta = _gated_app(tmp_path, None)
+    gta.jobs = gta.pool = JobQueue(workers=2)
+    try:
+        sessions = [ClientSession(gta, FakeClient(gta.server, client_id=10 + i)) for i in range(3)]  # type: ignore[arg-type]
+        jobs: list = []
+
+        def burst(sess: ClientSession) -> None:
+            for _ in range(10):
+                jobs.append(sess.background("Grounding", time.sleep, 0.002))
+
+        threads = [threading.Thread(target=burst, args=(s,)) for s in sessions for _ in range(2)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(20)
+        assert not any(t.is_alive() for t in threads), "submitting deadlocked"
+        assert gta.jobs.idle(20) and len(jobs) == 60 and all(j.state == DONE for j in jobs)
+        # the last reports may still be on their way when the queue is idle: every tab ends idle
+        _until(lambda: all(not s.ctx.status.progress.visible and s.ctx.status.busy_md.content == "" for s in sessions))  # type: ignore[union-attr]
+        time.sleep(0.2)
+        assert [s.ctx.status.busy_md.content for s in sessions] == ["", "", ""]  # type: ignore[union-attr]
     finally:
         gta.jobs.shutdown(wait=True)
         gta.server.stop()

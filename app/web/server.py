@@ -30,6 +30,7 @@ import os
 import threading
 import time
 import traceback
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -279,6 +280,7 @@ class ClientSession:
         self.restored = False
         self.prompt: AccessPrompt | None = None
         self._live_jobs: list[Job] = []  # this tab's queued and running jobs, oldest first
+        self._ended_jobs: weakref.WeakSet[Job] = weakref.WeakSet()
         self._jobs_lock = threading.RLock()
         if app.gate.required:  # nothing of the app (no scene, panel, upload or job) before the token
             self.prompt = AccessPrompt(client, app.gate, client_address(app.server, client.client_id), self._start)
@@ -384,28 +386,35 @@ class ClientSession:
 
     def background(self, what: str, fn: Any, *args: Any) -> Job:
         """Queue fn as one of this tab's heavy jobs (the server-wide queue); its place in line and a
-        progress bar show above the tabs; errors become notifications."""
-        assert self.ctx is not None
+        progress bar show above the tabs; errors become notifications.
+
+        Raises:
+            GTAError: the tab has not opened yet (no access token given).
+        """
+        if self.ctx is None:
+            raise GTAError("enter the access token first")
         status = self.ctx.status
 
         def on_change(job: Job) -> None:
+            # Called by the queue from any thread, holding no lock of the queue or of another tab. The job's
+            # state is read now (it only moves forward), so a late report of an earlier state changes nothing.
             with self._jobs_lock:
-                if job.state not in (QUEUED, RUNNING) and job in self._live_jobs:
-                    self._live_jobs.remove(job)
-                shown = job if job.state in (QUEUED, RUNNING) else next(iter(self._live_jobs), None)
-            if shown is None:
-                status.idle()
-            elif shown.state == RUNNING:
-                status.busy(shown.what)
-            else:
-                status.queued(shown.what, shown.position)
+                live = job.state in (QUEUED, RUNNING)
+                if live and job not in self._live_jobs and job not in self._ended_jobs:
+                    self._live_jobs.append(job)
+                elif not live:
+                    self._ended_jobs.add(job)
+                    if job in self._live_jobs:
+                        self._live_jobs.remove(job)
+                shown = next(iter(self._live_jobs), None)
+                if shown is None:
+                    status.idle()
+                elif shown.state == RUNNING:
+                    status.busy(shown.what)
+                else:
+                    status.queued(shown.what, shown.position)
 
-        status.queued(what, 0)
-        with self._jobs_lock:  # a job that ends meanwhile reports only after it is listed
-            job = self.app.jobs.submit(self.client.client_id, what, lambda: self.guarded(what, fn, *args), on_change)
-            if job.state in (QUEUED, RUNNING):
-                self._live_jobs.append(job)
-        return job
+        return self.app.jobs.submit(self.client.client_id, what, lambda: self.guarded(what, fn, *args), on_change)
 
     def autosave(self) -> None:
         if not self.state.token:  # no session claimed (no access token given yet): nothing to save

@@ -122,7 +122,7 @@ class JobQueue:
             run = self._running.get(owner)
             if run is not None:
                 run.stop_requested = True
-            changed = self._renumber()
+            changed = mine + self._renumber()
         self._tell(changed)
         if mine or run is not None:
             log.info("client %s left: %d queued job(s) cancelled%s", owner, len(mine), ", one running" if run else "")

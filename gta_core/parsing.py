@@ -57,7 +57,6 @@ DEFAULT_PARSE: dict[str, Any] = {
     "max_height": 0.45,  # m
     "edge_jump": 0.006,  # m: neighbouring pixels whose depths differ by more than this ...
     "edge_jump_rel": 0.015,  # ... plus this fraction of the depth belong to different objects
-    "seed_height": 0.015,  # m: objects are seeded where they stand this high above the table
     "min_pixels": 150,  # smallest object (pixels)
     "max_extent": 0.6,  # m: wider clusters are background (walls, shelves), not objects
     "join_px": 24,  # depth-less pixels this close to an object may join it ...
@@ -244,15 +243,15 @@ def _nearest(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return dist, ys[k], xs[k]
 
 
-def split_objects(depth: np.ndarray, height: np.ndarray, cand: np.ndarray, cfg: dict[str, Any]) -> np.ndarray:
+def split_objects(depth: np.ndarray, cand: np.ndarray, cfg: dict[str, Any]) -> np.ndarray:
     """(H, W) int32 labels of the objects among the ``cand`` pixels of the organised cloud (-1 elsewhere).
 
     Neighbouring pixels are connected unless their depths jump by more than ``edge_jump`` +
     ``edge_jump_rel`` x depth: objects that only touch in the image (one in front of another) stay apart,
-    while a handle stays with the body it is attached to. Sensors that smooth depth leave ramps of
-    in-between heights around every object, which would join neighbours through the table: so the parts
-    are *seeded* where they stand more than ``seed_height`` above the table, and a part that holds several
-    seeds is split between them, each pixel to its nearest seed (a part with one seed or none stays whole).
+    while a handle stays with the body it is attached to. Only jumps between two object pixels cut (the step
+    down to the table is every object's outline, and a thin shaft is all outline). Sensors that smooth depth
+    leave ramps of in-between heights between objects that stand close together; those are not cut (a
+    limitation: such objects come out as one).
     """
     z = depth.astype(np.float32)
     tol = float(cfg["edge_jump"]) + float(cfg["edge_jump_rel"]) * z
@@ -264,28 +263,13 @@ def split_objects(depth: np.ndarray, height: np.ndarray, cand: np.ndarray, cfg: 
         yb = slice(dy, hgt)
         xb = slice(max(0, dx), wid + min(0, dx))
         a, b = z[ys, xa], z[yb, xb]
-        j = (a > 0) & (b > 0) & (np.abs(a - b) > tol[ys, xa])
+        # Only jumps between two object candidates cut: the step down to the table is every object's outline.
+        j = cand[ys, xa] & cand[yb, xb] & (np.abs(a - b) > tol[ys, xa])
         jump[ys, xa] |= j
         jump[yb, xb] |= j
     core = cand & ~jump
     n, lab = cv2.connectedComponents(core.astype(np.uint8), connectivity=8)
     lab = lab.astype(np.int32) - 1
-    with np.errstate(invalid="ignore"):
-        seeds = core & (height > float(cfg["seed_height"]))
-    seeds = seeds.astype(bool)
-    if seeds.any():
-        ns, slab = cv2.connectedComponents(seeds.astype(np.uint8), connectivity=8)
-        # Parts holding two or more seeds are split between them (each pixel to its nearest seed); a part
-        # with one seed or none stays whole.
-        pairs = np.unique(np.stack([lab[seeds], slab[seeds]], axis=1), axis=0)
-        parts, counts = np.unique(pairs[:, 0], return_counts=True)
-        multi = parts[counts > 1]
-        split = np.isin(lab, multi) & (lab >= 0)
-        out = lab.copy()
-        if split.any():
-            _, ny, nx = _nearest(seeds & split)
-            out[split] = n + slab[ny[split], nx[split]]  # after every part's own label
-        lab = out
     rest = cand & jump
     if rest.any() and (lab >= 0).any():
         dist, ny, nx = _nearest(lab >= 0)
@@ -434,9 +418,7 @@ def _parse(frame: Frame, cfg: dict[str, Any]) -> SceneParse:
     if plane is None:
         labels[cand] = 0
     else:
-        height = np.full(h * w, np.nan, dtype=np.float32)
-        height[flat] = hp
-        labels[:] = split_objects(depth, height.reshape(h, w), cand, cfg)
+        labels[:] = split_objects(depth, cand, cfg)
     objects = _objects(frame, depth, labels, pts, flat, n_cam, d_cam, cfg)
     est = np.zeros((h, w), dtype=bool)
     depth_f = depth.copy()

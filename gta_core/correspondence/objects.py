@@ -3,7 +3,7 @@
 Real frames hold several objects on a table (:mod:`gta_core.parsing`). A transfer needs two of them:
 
 - **the reference object** is the one under the reference keypoints (:func:`focus_reference`), whatever the
-  parser made of the rest. A keypoint on the table, the background or a depth-less pixel off every object is a
+  parser made of the rest; keypoints on several parsed parts make them one object (the user clicked it as one). A keypoint on the table, the background or a depth-less pixel off every object is a
   per-keypoint failure that names the pixel and the nearest object; the other keypoints still transfer.
 - **the target object** is pointed at (a pixel on it, ``--target-object U,V`` or a click in the app), or else
   the object whose *signature* best matches the reference object's (:func:`choose_target`): its colour
@@ -95,9 +95,47 @@ def _support(frame: Frame, parse: SceneParse) -> tuple[np.ndarray, float]:
 FOCUS_MARGIN_PX = 25
 
 
+#: Smaller objects that touch an object in the image (within this many px) *and* in depth (within
+#: FRAGMENT_GAP_M) are its fragments: a whisk's wires, cut from its handle where wires cross at other depths.
+FRAGMENT_PX = 4
+FRAGMENT_GAP_M = 0.01
+
+
+def _touches(parse: SceneParse, region: np.ndarray, other: np.ndarray, kernel: np.ndarray) -> bool:
+    """Whether ``other`` comes within the kernel of ``region`` in the image at a depth within the gap."""
+    near = cv2.dilate(region.astype(np.uint8), kernel).astype(bool) & other
+    if not near.any():
+        return False
+    zr = parse.depth[region]
+    zr = zr[zr > 0]
+    zo = parse.depth[near]
+    zo = zo[zo > 0]
+    if not len(zr) or not len(zo):
+        return False
+    ring = cv2.dilate(other.astype(np.uint8), kernel).astype(bool) & region
+    zring = parse.depth[ring]
+    zring = zring[zring > 0]
+    return bool(len(zring)) and abs(float(np.median(zo)) - float(np.median(zring))) <= FRAGMENT_GAP_M
+
+
 def focus_region(parse: SceneParse, index: int, margin_px: int = FOCUS_MARGIN_PX) -> np.ndarray:
-    """(H, W) bool: object ``index`` and the unclaimed pixels within ``margin_px`` of it or enclosed by it."""
-    obj = parse.objects[index].mask
+    """(H, W) bool: object ``index`` with its fragments, and the unclaimed pixels near it or enclosed by it.
+
+    Fragments are the smaller objects that touch it within :data:`FRAGMENT_PX` in the image and
+    :data:`FRAGMENT_GAP_M` in depth, transitively; the unclaimed pixels are those no object holds within ``margin_px`` of it.
+    """
+    main = parse.objects[index]
+    obj = main.mask.copy()
+    kf = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * FRAGMENT_PX + 1, 2 * FRAGMENT_PX + 1))
+    taken = {index}
+    grown = True
+    while grown:
+        grown = False
+        for o in parse.objects:
+            if o.index not in taken and o.n_pixels < main.n_pixels and _touches(parse, obj, o.mask, kf):
+                obj |= o.mask
+                taken.add(o.index)
+                grown = True
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin_px + 1, 2 * margin_px + 1))
     near = cv2.dilate(obj.astype(np.uint8), k).astype(bool)
     inv = (~obj).astype(np.uint8)
@@ -106,19 +144,25 @@ def focus_region(parse: SceneParse, index: int, margin_px: int = FOCUS_MARGIN_PX
     enclosed = ~obj & ~np.isin(lab, border)  # a pan's flat bottom inside its rim
     region = obj | ((near | enclosed) & (parse.labels < 0))
     for o in parse.objects:  # small fragments inside it (bits of that bottom) are its own
-        if o.index != index and o.n_pixels < 0.1 * obj.sum() and not (o.mask & ~enclosed).any():
+        if o.index not in taken and o.n_pixels < 0.1 * main.n_pixels and not (o.mask & ~enclosed).any():
             region |= o.mask
     return region
 
 
-def focused(frame: Frame, parse: SceneParse, index: int) -> Frame:
-    """The frame focused on object ``index``: its region, the support plane, and its estimated depths filled."""
-    obj = parse.objects[index]
+def focused(frame: Frame, parse: SceneParse, index: int, also: tuple[int, ...] = ()) -> Frame:
+    """The frame focused on object ``index`` (and the parts ``also``): their regions, the support plane, and
+    their estimated depths filled."""
     depth = frame.depth
-    if depth is not None and obj.estimated.any():
+    region = focus_region(parse, index)
+    for j in also:
+        region |= focus_region(parse, j)
+    est = np.zeros_like(region)
+    for j in (index, *also):
+        est |= parse.objects[j].estimated
+    if depth is not None and est.any():
         depth = depth.copy()
-        depth[obj.estimated] = parse.depth[obj.estimated]
-    return replace(frame, depth=depth, focus=focus_region(parse, index), support=_support(frame, parse))
+        depth[est] = parse.depth[est]
+    return replace(frame, depth=depth, focus=region, support=_support(frame, parse))
 
 
 def _choice(parse: SceneParse, index: int, how: str, **kw: Any) -> ObjectChoice:
@@ -157,6 +201,7 @@ def focus_reference(
         if near and all(j == near[0][0] and d <= FOCUS_MARGIN_PX for j, d in near):
             k = near[0][0]
     failures: dict[str, str] = {}
+    also: list[int] = []
     region = None if k is None else focus_region(parse, k)
     for n, uv in kps.items():
         o = parse.object_at(uv)
@@ -168,14 +213,15 @@ def focus_reference(
             what = "has no depth and is off every object" if frame.depth[v, u] <= 0 else "is on the table or background"
             failures[n] = f"reference keypoint '{n}' at {at} {what}; {_where(parse, uv)}: click on the object"
         elif o != k:
-            failures[n] = (
-                f"reference keypoint '{n}' at {at} is on object #{o}, not on the reference object #{k} that holds "
-                "most keypoints: give each object its own reference"
-            )
+            also.append(o)  # the parser cut the clicked object in parts (a whisk's cage from its handle)
     if k is None:
         return frame, None, failures
     warn = list(parse.warnings)
-    return focused(frame, parse, k), _choice(parse, k, "keypoints", warnings=warn), failures
+    if also:
+        warn.append(
+            f"{frame.name}: the keypoints lie on {len(set(also)) + 1} parsed parts; they are taken as one object"
+        )
+    return focused(frame, parse, k, tuple(sorted(set(also)))), _choice(parse, k, "keypoints", warnings=warn), failures
 
 
 def _signature(frame: Frame, mask: np.ndarray, extent: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:

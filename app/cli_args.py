@@ -39,10 +39,10 @@ def parse_targets(values: list[str], object_names: list[str], where: str) -> dic
 
 
 def warn_auto_fallback(asked: str, used: str, reason: str) -> None:
-    """Say loudly on stderr when ``--backbone auto`` fell back to the weights-free geometry backbone."""
-    if asked == "auto" and used == "geometry":
+    """Say loudly on stderr when ``--backbone auto`` fell back to a weights-free backbone."""
+    if asked == "auto" and used in ("geometry", "geometry-sift", "sift"):
         sys.stderr.write(
-            f"WARNING: --backbone auto fell back to the weights-free 'geometry' backbone ({reason}); "
+            f"WARNING: --backbone auto fell back to the weights-free '{used}' backbone ({reason}); "
             "results are not SD-DINO quality; see `gta weights status`\n"
         )
 

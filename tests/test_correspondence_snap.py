@@ -55,7 +55,7 @@ def test_resolve_backbone_auto_drops_neural_options_for_geometry(tmp_path, monke
     monkeypatch.delenv("HF_HUB_CACHE", raising=False)
     monkeypatch.delenv("GTA_WEIGHTS_DIR", raising=False)
     bb, name, reason = resolve_backbone("auto", weights_dir=str(tmp_path / "none"), device="cpu")
-    assert name == "geometry" and bb.name == "geometry"
-    assert "geometry" in reason
+    assert name == "geometry-sift" and bb.name == "geometry-sift"  # the weights-free fallback
+    assert "geometry-sift" in reason
     bb2, name2, why2 = resolve_backbone("geometry", device="cpu")
     assert name2 == "geometry" and why2 == "asked for"

@@ -392,7 +392,7 @@ def test_auto_falls_back_to_dinov2_then_geometry(
     name, reason = resolve_auto(weights_dir=str(only_dino))
     assert name == "dinov2" and "stable-diffusion-v1-5" in reason and "missing" in reason
     name, reason = resolve_auto(weights_dir=str(tmp_path / "empty"))
-    assert name == "geometry" and "no model weights" in reason and "GTA_WEIGHTS_DIR" in reason
+    assert name == "geometry-sift" and "no model weights" in reason and "GTA_WEIGHTS_DIR" in reason
 
 
 # --------------------------------------------------------------------------- cache

@@ -77,7 +77,7 @@ def test_hf_cache_layout_prefers_refs_main(tmp_path: Path, monkeypatch: pytest.M
 
 def test_auto_geometry_reason_says_what_is_missing() -> None:
     name, reason = weights.resolve_auto()
-    assert name == "geometry"
+    assert name == "geometry-sift"
     assert "dinov2-base" in reason and "stable-diffusion-v1-5" in reason and "GTA_WEIGHTS_DIR" in reason
 
 

@@ -2,7 +2,7 @@
 
 Factories are imported lazily, so ``geometry`` never imports transformers or diffusers.
 ``auto`` picks ``sd-dino`` when the DINOv2 and SD v1-5 weights are both found locally, else
-``dinov2``, else the weights-free ``geometry`` (see :func:`gta_core.features.weights.resolve_auto`);
+``dinov2``, else the weights-free ``geometry-sift`` (see :func:`gta_core.features.weights.resolve_auto`);
 :func:`get_backbone_with_reason` also returns why, for the CLI and the app to show.
 """
 
@@ -48,7 +48,9 @@ def get_backbone_with_reason(name: str, **options: Any) -> tuple[Backbone, str]:
     if name == "auto":
         name, reason = resolve_auto(**options)
         log.warning(reason)
-        if name == "geometry":
+        from gta_core.features.weights import WEIGHTS_FREE_NAMES
+
+        if name in WEIGHTS_FREE_NAMES:
             options = {k: v for k, v in options.items() if k not in NEURAL_OPTIONS}
     if name not in BACKBONES:
         raise BackboneError(f"unknown backbone '{name}': choose one of {', '.join(NAMES)}")

@@ -236,8 +236,16 @@ def status(weights_dir_option: str | os.PathLike[str] | None = None) -> list[Wei
     return [find(name, weights_dir_option) for name in MODELS]
 
 
+#: What ``auto`` uses without model weights: the best weights-free combination measured on the real development
+#: pairs (README, "Real frames"): geometry + dense SIFT + colour + the registered-position block.
+WEIGHTS_FREE = "geometry-sift"
+
+#: The backbones that need no weights (their fallback is the loud one).
+WEIGHTS_FREE_NAMES = ("geometry", "geometry-sift", "sift")
+
+
 def resolve_auto(weights_dir: str | os.PathLike[str] | None = None, **_options: Any) -> tuple[str, str]:
-    """Pick ``sd-dino`` if DINOv2 and SD v1-5 are both present, else ``dinov2``, else ``geometry``.
+    """Pick ``sd-dino`` if DINOv2 and SD v1-5 are both present, else ``dinov2``, else :data:`WEIGHTS_FREE`.
 
     Returns (name, reason); the reason says what was found and what was missing.
     """
@@ -249,9 +257,9 @@ def resolve_auto(weights_dir: str | os.PathLike[str] | None = None, **_options: 
         return "dinov2", (
             f"auto: using dinov2 (found at {dino.path}); stable-diffusion-v1-5 weights are missing, so not sd-dino"
         )
-    return "geometry", (
+    return WEIGHTS_FREE, (
         "auto: no model weights found (dinov2-base and stable-diffusion-v1-5 are missing), using the weights-free "
-        f"geometry backbone; to use sd-dino: {FIX}"
+        f"{WEIGHTS_FREE} backbone; to use sd-dino: {FIX}"
     )
 
 

@@ -73,10 +73,10 @@ class StatusBar:
     def show_backbone(self, name: str) -> None:
         """Name the resolved backbone; warn loudly when it is the weights-free geometry fallback."""
         self.status_md.content = f"**Active backbone:** `{name}`"
-        if name == "geometry":
+        if name in ("geometry", "geometry-sift", "sift"):
             self.banner_md.content = (
                 "> **Geometry fallback in use**: no foundation-model weights found, so matching uses the "
-                "weights-free `geometry` backbone (see `gta weights status`)."
+                f"weights-free `{name}` backbone (see `gta weights status`)."
             )
         else:
             self.banner_md.content = ""

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from gta_core.evaluation import real_pairs as rp
 from gta_core.correspondence import Match
 from gta_core.errors import GroundingError, KeypointsError, SchemaError
+from gta_core.evaluation import real_pairs as rp
 from gta_core.scene import Camera, Frame, load_frame, save_frame
 from tests.conftest import ROOT, SAMPLE_DATA
 

@@ -7,8 +7,9 @@ Real frames hold several objects on a table (:mod:`gta_core.parsing`). A transfe
   per-keypoint failure that names the pixel and the nearest object; the other keypoints still transfer.
 - **the target object** is pointed at (a pixel on it, ``--target-object U,V`` or a click in the app), or else
   the object whose *signature* best matches the reference object's (:func:`choose_target`): its colour
-  (a Hellinger kernel of Lab histograms) and its metric size (the three principal extents of its points).
-  The choice and the runner-up's score are reported.
+  (a Hellinger kernel of Lab histograms) and its metric size (the three principal extents of its points); for
+  RGB-D references the few best are re-ranked by how well the reference object's points align onto theirs
+  (coloured ICP). The choice and the runner-up's score are reported.
 
 Either way the frame comes back *focused* (:attr:`gta_core.scene.Frame.focus`): the object's mask, its parsed
 support plane, and the depth of its depth-less parts estimated from the nearest valid surface of the same
@@ -33,6 +34,10 @@ W_COLOR = 0.6
 W_SIZE = 0.4
 #: Size kernel width, in natural-log units of the extents' ratio.
 SIZE_SIGMA = 0.35
+#: RGB-D references: the best REFINE_TOP objects by signature are re-ranked by adding W_SHAPE times the quality
+#: of the reference object's rigid alignment onto each (:mod:`gta_core.features.registration`).
+REFINE_TOP = 3
+W_SHAPE = 2.0
 
 
 @dataclass
@@ -285,9 +290,19 @@ def choose_target(
         # An RGB-only reference without an object mask: the largest object.
         return focused(target, parse, 0), _choice(parse, 0, "largest object", warnings=list(parse.warnings))
     scores = [_similarity(ref_sig, _signature(target, o.mask, o.extent)) for o in parse.objects]
-    order = np.argsort(scores)[::-1]
-    best, second = int(order[0]), int(order[1])
-    return focused(target, parse, best), _choice(
+    order = [int(i) for i in np.argsort(scores)[::-1]]
+    frames = {order[0]: focused(target, parse, order[0])}
+    if reference.depth is not None and REFINE_TOP > 1:
+        # Shape decides among the few best-looking objects: how well the reference object aligns onto each.
+        from gta_core.features.registration import register_objects
+
+        for i in order[:REFINE_TOP]:
+            frames.setdefault(i, focused(target, parse, i))
+            reg = register_objects(reference, frames[i], yaw_steps=6, iterations=15)
+            scores[i] += W_SHAPE * (0.0 if reg is None else reg.quality)
+        order = sorted(order[:REFINE_TOP], key=lambda i: -scores[i]) + order[REFINE_TOP:]
+    best, second = order[0], order[1]
+    return frames[best], _choice(
         parse,
         best,
         "best match",

@@ -36,6 +36,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _check_dir(path: Path | None, what: str) -> None:
+    from gta_core.photos import PHOTO_SUFFIXES
+
+    if what == "--reference" and path is not None and path.is_file() and path.suffix.lower() in PHOTO_SUFFIXES:
+        return  # a photo reference
     if path is not None and not (path / "color.png").is_file():
         raise GTAError(f"{path}: not a frame directory ({what} needs color.png and camera.json inside)")
 

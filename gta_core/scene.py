@@ -8,6 +8,11 @@ A frame directory holds:
 - ``camera.json``: ``{"width", "height", "K", "depth_scale", "T_world_camera"}``
   with ``T_world_camera`` a 4x4 row-major matrix (absent means identity).
 
+A *photo* (an internet image: a PNG, JPEG or WebP file, or a frame directory holding only a colour image) is a
+reference too (:mod:`gta_core.photos`). It has no depth and no camera: its :class:`Camera` is a nominal pinhole of
+its size with ``posed=False``, and everything that needs a pose or metric intrinsics (rays, projection, lifting)
+raises :class:`FrameError` on it. Its keypoints are pixels of the image as shown (EXIF orientation applied).
+
 Pixels are ``[u, v]``: column and row, origin top-left, pixel centres at integers
 (OpenCV convention). Camera frame: x right, y down, z forward (OpenCV).
 All distances are metres.
@@ -43,6 +48,8 @@ class Camera:
         K: (3, 3) intrinsics ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` in pixels.
         depth_scale: metres per raw depth unit (e.g. 0.001 for millimetres).
         T_world_camera: (4, 4) pose of the camera in the world frame.
+        posed: False for a photo's nominal camera (:meth:`nominal`): its K is a guess and its pose unknown, so
+            the methods that need either (rays, projection, back-projection) raise :class:`FrameError`.
     """
 
     width: int
@@ -50,6 +57,22 @@ class Camera:
     K: np.ndarray
     depth_scale: float = 0.001
     T_world_camera: np.ndarray = field(default_factory=lambda: np.eye(4))
+    posed: bool = True
+
+    @staticmethod
+    def nominal(width: int, height: int) -> Camera:
+        """The stand-in camera of a photo: centred principal point, f = the longer side (53 deg), unposed."""
+        f = float(max(width, height))
+        K = np.array([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]])
+        return Camera(int(width), int(height), K, posed=False)
+
+    def require_pose(self, what: str = "this") -> None:
+        """Raise :class:`FrameError` when the camera is a photo's nominal one (``what`` names the need)."""
+        if not self.posed:
+            raise FrameError(
+                f"{what} needs a camera pose and intrinsics, but this frame is a photo without a camera "
+                "(no camera.json); give an RGB-D or posed frame, or use a photo only as a reference"
+            )
 
     def __post_init__(self) -> None:
         K = np.asarray(self.K, dtype=np.float64)
@@ -77,10 +100,12 @@ class Camera:
     @property
     def position(self) -> np.ndarray:
         """(3,) camera centre in world metres."""
+        self.require_pose("the camera position")
         return self.T_world_camera[:3, 3].copy()
 
     def backproject(self, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Pixels (N, 2) ``[u, v]`` with depths (N,) in metres -> camera points (N, 3)."""
+        self.require_pose("back-projecting pixels")
         uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
         z = np.asarray(z, dtype=np.float64).reshape(-1)
         x = (uv[:, 0] - self.cx) / self.fx * z
@@ -89,11 +114,13 @@ class Camera:
 
     def camera_to_world(self, p: np.ndarray) -> np.ndarray:
         """Camera-frame points (N, 3) -> world points (N, 3)."""
+        self.require_pose("camera-to-world transforms")
         p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
         return p @ self.T_world_camera[:3, :3].T + self.T_world_camera[:3, 3]
 
     def world_to_camera(self, p: np.ndarray) -> np.ndarray:
         """World points (N, 3) -> camera-frame points (N, 3)."""
+        self.require_pose("world-to-camera transforms")
         p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
         T = np.linalg.inv(self.T_world_camera)  # exact inverse: stored rotations are rarely exactly orthonormal
         return p @ T[:3, :3].T + T[:3, 3]
@@ -129,13 +156,17 @@ class Camera:
         )
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        """The camera.json dict (a photo's nominal camera adds ``"posed": false``; it is never saved)."""
+        out: dict[str, Any] = {
             "width": int(self.width),
             "height": int(self.height),
             "K": self.K.tolist(),
             "depth_scale": float(self.depth_scale),
             "T_world_camera": self.T_world_camera.tolist(),
         }
+        if not self.posed:
+            out["posed"] = False
+        return out
 
     @staticmethod
     def from_json(data: Any, where: str = "camera.json") -> Camera:
@@ -233,6 +264,8 @@ class Frame:
             )
         self.color = c
         if self.depth is not None:
+            if not self.camera.posed:
+                raise FrameError(f"{self.name}: a frame with depth needs a real camera (camera.json), not a photo's")
             d = np.asarray(self.depth, dtype=np.float32)
             if d.shape != c.shape[:2]:
                 raise FrameError(
@@ -252,6 +285,16 @@ class Frame:
     @property
     def has_depth(self) -> bool:
         return self.depth is not None
+
+    @property
+    def has_camera(self) -> bool:
+        """False for a photo (no camera.json): its camera is a nominal, unposed stand-in."""
+        return bool(self.camera.posed)
+
+    @property
+    def is_photo(self) -> bool:
+        """A photo reference: no depth and no camera."""
+        return self.depth is None and not self.camera.posed
 
     @property
     def valid(self) -> np.ndarray:
@@ -447,16 +490,31 @@ def _read(path: Path, limit: int = 512 * 1024 * 1024) -> bytes:
         raise FrameError(f"{path}: cannot read ({e.strerror})") from None
 
 
+def photo_from_bytes(data: bytes, name: str = "photo", where: str = "photo") -> Frame:
+    """A photo frame (no depth, nominal unposed camera) from PNG, JPEG or WebP bytes (see :mod:`gta_core.photos`)."""
+    from gta_core.photos import decode_photo
+
+    rgb = decode_photo(data, where, MAX_PIXELS)
+    return Frame(rgb, Camera.nominal(rgb.shape[1], rgb.shape[0]), None, name=name)
+
+
 def frame_from_bytes(
     color: bytes,
-    camera: bytes,
+    camera: bytes | None,
     depth: bytes | None = None,
     depth_kind: str = "png",
     name: str = "frame",
     where: str = "",
 ) -> Frame:
-    """Build a frame from file contents (used by the loader and by uploads)."""
+    """Build a frame from file contents (used by the loader and by uploads).
+
+    ``camera`` None without depth makes a photo (:func:`photo_from_bytes`); depth needs a camera.
+    """
     prefix = f"{where}/" if where else ""
+    if camera is None:
+        if depth is not None:
+            raise FrameError(f"{prefix}camera.json: missing (a frame with depth needs camera.json)")
+        return photo_from_bytes(color, name=name, where=f"{prefix}color image")
     try:
         cam_data = json.loads(camera.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
@@ -483,25 +541,52 @@ def frame_from_bytes(
     return Frame(rgb, cam, depth_m, name=name)
 
 
+#: Colour files of a photo directory (one holding no camera.json), in order of preference.
+PHOTO_COLOR_FILES = ("color.png", "color.jpg", "color.jpeg", "color.webp")
+
+
 def load_frame(path: str | Path) -> Frame:
-    """Load a frame directory (see the module docstring for the contract).
+    """Load a frame directory, or a photo (see the module docstring for the contract).
+
+    ``path`` may be a frame directory, a directory holding only a colour image (a photo), or an image file
+    (PNG, JPEG or WebP: a photo).
 
     Raises:
         FrameError: naming the file and the problem.
     """
+    from gta_core.photos import PHOTO_SUFFIXES
+
     path = Path(path)
+    if path.is_file():
+        if path.suffix.lower() not in PHOTO_SUFFIXES:
+            raise FrameError(
+                f"{path}: not a frame directory or a photo (expected a folder with color.png and camera.json, or "
+                f"an image file: {', '.join(PHOTO_SUFFIXES)})"
+            )
+        frame = photo_from_bytes(_read(path), name=path.stem, where=str(path))
+        frame.path = path
+        return frame
     if not path.is_dir():
-        raise FrameError(f"{path}: not a frame directory (expected color.png and camera.json inside)")
+        raise FrameError(
+            f"{path}: not a frame directory or an image file (expected color.png and camera.json inside, or a photo)"
+        )
     color_p, cam_p = path / "color.png", path / "camera.json"
-    if not color_p.is_file():
-        raise FrameError(f"{color_p}: missing (a frame directory needs color.png)")
-    if not cam_p.is_file():
-        raise FrameError(f"{cam_p}: missing (a frame directory needs camera.json)")
     depth_bytes, kind = None, "png"
     if (path / "depth.png").is_file():
         depth_bytes = _read(path / "depth.png")
     elif (path / "depth.npy").is_file():
         depth_bytes, kind = _read(path / "depth.npy"), "npy"
+    if not cam_p.is_file() and depth_bytes is None:
+        photo = next((path / n for n in PHOTO_COLOR_FILES if (path / n).is_file()), None)
+        if photo is None:
+            raise FrameError(f"{color_p}: missing (a frame directory needs color.png; a photo directory color.jpg)")
+        frame = photo_from_bytes(_read(photo), name=path.name, where=str(photo))
+        frame.path = path
+        return frame
+    if not color_p.is_file():
+        raise FrameError(f"{color_p}: missing (a frame directory needs color.png)")
+    if not cam_p.is_file():
+        raise FrameError(f"{cam_p}: missing (a frame with depth needs camera.json)")
     frame = frame_from_bytes(_read(color_p), _read(cam_p), depth_bytes, kind, name=path.name, where=str(path))
     frame.path = path
     return frame
@@ -521,7 +606,8 @@ def save_frame(frame: Frame, path: str | Path) -> Path:
             raise FrameError(f"{path}: depth exceeds uint16 range at depth_scale {frame.camera.depth_scale}")
         ok, dpng = cv2.imencode(".png", raw.astype(np.uint16))
         atomic_write_bytes(path / "depth.png", dpng.tobytes())
-    write_json(path / "camera.json", frame.camera.to_json())
+    if frame.camera.posed:  # a photo's nominal camera is never written: it would read back as a real one
+        write_json(path / "camera.json", frame.camera.to_json())
     return path
 
 

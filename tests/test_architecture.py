@@ -17,6 +17,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
         "errors",
         "io",
         "scene",
+        "photos",
         "parsing",
         "recordings",
         "bagwrite",

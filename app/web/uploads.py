@@ -37,11 +37,12 @@ MAX_UNCOMPRESSED_BYTES = 256 * 1024 * 1024
 MAX_RATIO = 200.0
 
 #: Frame-directory files an upload may carry, by canonical name.
-ALLOWED = ("color.png", "color.jpg", "depth.png", "depth.npy", "camera.json", "keypoints.json", "gt.json")
+ALLOWED = ("color.png", "color.jpg", "color.webp", "depth.png", "depth.npy", "camera.json", "keypoints.json", "gt.json")
 
 _MAGIC = {
     "png": (b"\x89PNG\r\n\x1a\n",),
     "jpg": (b"\xff\xd8\xff",),
+    "webp": (b"RIFF",),
     "npy": (b"\x93NUMPY",),
     "zip": (b"PK\x03\x04", b"PK\x05\x06"),
 }
@@ -49,7 +50,15 @@ _MAGIC = {
 
 def _kind_of(name: str) -> str:
     suffix = PurePosixPath(name.replace("\\", "/")).suffix.lower()
-    return {".png": "png", ".jpg": "jpg", ".jpeg": "jpg", ".npy": "npy", ".json": "json", ".zip": "zip"}.get(suffix, "")
+    return {
+        ".png": "png",
+        ".jpg": "jpg",
+        ".jpeg": "jpg",
+        ".webp": "webp",
+        ".npy": "npy",
+        ".json": "json",
+        ".zip": "zip",
+    }.get(suffix, "")
 
 
 def check_type(name: str, content: bytes) -> str:
@@ -74,7 +83,7 @@ def check_type(name: str, content: bytes) -> str:
         head = content.lstrip()[:1]
         if head not in (b"{", b"["):
             raise UploadError(f"{_show(name)}: not a JSON document")
-    elif not content.startswith(_MAGIC[kind]):
+    elif not content.startswith(_MAGIC[kind]) or (kind == "webp" and content[8:12] != b"WEBP"):
         raise UploadError(f"{_show(name)}: the contents are not a {kind.upper()} file")
     return kind
 
@@ -166,9 +175,14 @@ def read_zip(content: bytes) -> dict[str, bytes]:
 
 @dataclass
 class PendingFrame:
-    """Files of one frame uploaded one at a time by a client, until the frame is complete."""
+    """Files of one frame uploaded one at a time by a client, until the frame is complete.
+
+    A lone image whose name is not a frame file's (``mug.jpg``, not ``color.png``) uploaded as a reference is a
+    *photo* (:meth:`complete_for`): complete at once, with no camera and no depth.
+    """
 
     files: dict[str, bytes] = field(default_factory=dict)
+    photo: bool = False
 
     def add(self, name: str, content: bytes) -> list[str]:
         """Add an uploaded file (or zip); returns the canonical names now held.
@@ -186,9 +200,10 @@ class PendingFrame:
             self.files = files
         else:
             canon = _canonical(name)
+            self.photo = canon is None and kind in ("png", "jpg", "webp") and not self.files
             if canon is None:
                 # A lone image or array is taken by its type: an image is the colour, an array the depth.
-                canon = {"png": "color.png", "jpg": "color.jpg", "npy": "depth.npy"}.get(kind)
+                canon = {"png": "color.png", "jpg": "color.jpg", "webp": "color.webp", "npy": "depth.npy"}.get(kind)
                 if canon is None:
                     raise UploadError(
                         f"{_show(name)}: a JSON upload must be named camera.json, keypoints.json or gt.json"
@@ -199,6 +214,10 @@ class PendingFrame:
     @property
     def complete(self) -> bool:
         return ("color.png" in self.files or "color.jpg" in self.files) and "camera.json" in self.files
+
+    def complete_for(self, role: str) -> bool:
+        """Complete as a frame, or (``role == "reference"``) a photo: one image file not named like a frame's."""
+        return self.complete or (role == "reference" and self.photo and len(self.files) == 1)
 
     def missing(self) -> list[str]:
         out = []
@@ -211,15 +230,17 @@ class PendingFrame:
 
 def build_frame(files: dict[str, bytes], name: str = "upload") -> Frame:
     """Decode and validate an uploaded frame (raises FrameError / UploadError)."""
-    color = files.get("color.png", files.get("color.jpg"))
-    if color is None or "camera.json" not in files:
-        raise UploadError("upload: a frame needs color.png and camera.json (depth is optional)")
+    color = files.get("color.png", files.get("color.jpg", files.get("color.webp")))
     depth, kind = None, "png"
     if "depth.png" in files:
         depth = files["depth.png"]
     elif "depth.npy" in files:
         depth, kind = files["depth.npy"], "npy"
-    return frame_from_bytes(color, files["camera.json"], depth, kind, name=name, where=name)
+    if color is None or ("camera.json" not in files and (depth is not None or len(files) > 1)):
+        raise UploadError(
+            "upload: a frame needs color.png and camera.json (depth is optional); a photo reference is one image"
+        )
+    return frame_from_bytes(color, files.get("camera.json"), depth, kind, name=name, where=name)
 
 
 def store_frame(files: dict[str, bytes], workspace: Path, label: str = "upload") -> tuple[Path, Frame]:

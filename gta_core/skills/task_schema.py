@@ -8,7 +8,7 @@ A task file (``yaml.safe_load`` only) bundles::
       spatula:
         class: spatula
         role: tool                # tool (grasped, carried) | target (stays put)
-        reference: {frame: ../spatula/reference_0, keypoints: ../spatula/reference_0/keypoints.json}
+        reference: {frame: ../spatula/reference_0, keypoints: ../spatula/reference_0/keypoints.json}  # or a photo.jpg
         target: ../spatula/target_v1_c0     # default target frame (overridable at grounding)
     axes:                         # "<object>.<axis>" or "world.<axis>", each one definition:
       world.down:       {global: [0, 0, -1]}
@@ -61,6 +61,7 @@ from typing import Any
 import numpy as np
 
 from gta_core.errors import KeypointsError, SchemaError
+from gta_core.photos import PHOTO_SUFFIXES
 from gta_core.scene import load_keypoints
 from gta_core.skills.controllers import CONTROLLER_TYPES, WORLD_AXES
 from gta_core.skills.schema_base import Ctx, kind_of, one_of, read_yaml
@@ -228,8 +229,11 @@ def _parse_objects(cx: Ctx, raw: Any, base: Path) -> dict[str, ObjectSpec]:
         cx.keys(ref, f"{p}.reference", ("frame", "keypoints"), ())
         frame = base / cx.string(ref["frame"], f"{p}.reference.frame")
         kp_file = base / cx.string(ref["keypoints"], f"{p}.reference.keypoints")
-        if not frame.is_dir():
-            raise cx.err(f"{p}.reference.frame", f"'{ref['frame']}' is not a frame directory (resolved to {frame})")
+        if not (frame.is_dir() or (frame.is_file() and frame.suffix.lower() in PHOTO_SUFFIXES)):
+            raise cx.err(
+                f"{p}.reference.frame",
+                f"'{ref['frame']}' is not a frame directory or a photo (.png/.jpg/.webp) (resolved to {frame})",
+            )
         if not kp_file.is_file():
             raise cx.err(f"{p}.reference.keypoints", f"'{ref['keypoints']}' does not exist (resolved to {kp_file})")
         try:

@@ -53,7 +53,7 @@ class ScenesPanel(Panel):
         self.upload_btn = gui.add_upload_button(
             "Upload frame file or .zip",
             icon=viser.Icon.UPLOAD,
-            hint="color.png, depth.png/.npy, camera.json or a zip",
+            hint="color.png, depth.png/.npy, camera.json or a zip; as reference, one photo (.jpg/.png/.webp)",
         )
         self.upload_btn.on_upload(self.on("Upload", self._on_upload))
         self.upload_md = gui.add_markdown("")
@@ -244,7 +244,7 @@ class ScenesPanel(Panel):
         ctx = self.ctx
         f = self.upload_btn.value
         held = self.pending.add(f.name, f.content)
-        if not self.pending.complete:
+        if not self.pending.complete_for(str(self.upload_role.value)):
             self.upload_md.content = f"Have {', '.join(held)}; still need {', '.join(self.pending.missing())}."
             return
         files, self.pending = self.pending.files, PendingFrame()

@@ -5,6 +5,7 @@ Example::
     gta synth --out /tmp/gta-eval --variants 3 --configs 3 --references 6 --seed 0
     gta eval --data /tmp/gta-eval --backbones geometry --out docs/results
     gta eval --pairs docs/realdata/dev_pairs.json --backbone geometry --out /tmp/gta-realpairs
+    gta eval --pairs docs/realdata/dev_pairs.json --backbone geometry --photo-references --out /tmp/gta-photos
 
 Writes ``results.json`` (one row per pair and controller), ``eval_summary.md`` (median and IQR per
 class x controller type x backbone, overall, depth vs RGB-only references, the cross-object table),
@@ -32,6 +33,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--frames", default=None, help="with --pairs: the frames folder (default: the file's frames_root)")
     p.add_argument("--backbone", default="auto", help="with --pairs: the backbone to score (default auto)")
+    p.add_argument(
+        "--photo-references",
+        action="store_true",
+        help="with --pairs: also score each reference as a photo (cropped, scaled, JPEG; no depth, no camera)",
+    )
     p.add_argument(
         "--backbones",
         default="geometry",
@@ -63,6 +69,8 @@ def _csv(s: str | None) -> list[str] | None:
 def run(args: argparse.Namespace) -> int:
     if args.pairs is not None:
         return run_pairs(args)
+    if args.photo_references:
+        raise GTAError("--photo-references applies to --pairs FILE (annotated real pairs)")
     if args.data is None:
         raise GTAError("give --data DIR (a synthetic dataset) or --pairs FILE (annotated real pairs)")
     from gta_core.evaluation import EvalConfig, class_goals, run_eval
@@ -112,7 +120,12 @@ def run_pairs(args: argparse.Namespace) -> int:
     if args.data is not None:
         raise GTAError("give either --data or --pairs, not both")
     res = evaluate_pairs(
-        args.pairs, args.out, backbone=args.backbone, frames=args.frames, progress=not args.no_progress
+        args.pairs,
+        args.out,
+        backbone=args.backbone,
+        frames=args.frames,
+        progress=not args.no_progress,
+        photo_references=args.photo_references,
     )
     warn_auto_fallback(args.backbone, res.method, res.backbone_reason)
     print(method_table(res.summaries))

@@ -74,8 +74,10 @@ def transfer(
         raise GroundingError("transfer needs at least one reference frame")
     ref_fms: list[FeatureMap] = []
     tgt_fms: list[FeatureMap] = []
-    for ref in refs:
-        rfm, tfm = bb.extract_pair(ref, target)
+    for ref, kps in zip(refs, kpss, strict=True):
+        # A backbone that can use the reference keypoints (the geometry backbone, to segment a photo's object) says so.
+        hint = getattr(bb.extract_pair, "accepts_keypoints", False)
+        rfm, tfm = bb.extract_pair(ref, target, keypoints=kps) if hint else bb.extract_pair(ref, target)
         ref_fms.append(rfm)
         tgt_fms.append(tfm)
     matches = match(ref_fms, kpss, tgt_fms if len(tgt_fms) > 1 else tgt_fms[0], target, **kw)

@@ -15,6 +15,13 @@ Methods, scored in the same run and table
     * the transfer (``backbone``): :func:`gta_core.correspondence.transfer` from the reference keypoints;
     * ``identity``: the reference pixel copied onto the target and lifted the same robust way.
 
+Photo references (``photo_references=True``, ``gta eval --pairs FILE --photo-references``)
+    Each reference also becomes a *photo* (:func:`photo_reference`): its colour image cropped around its keypoints
+    with a margin (:data:`PHOTO_MARGIN` of the image's shorter side), scaled to a longer side of :data:`PHOTO_SIDE`
+    pixels and JPEG-encoded (quality :data:`PHOTO_QUALITY`), decoded back as a photo with no depth and no camera;
+    its keypoints are mapped into it. It is scored against the same annotated targets as method
+    ``"<backbone> photo"``, beside the RGB-D reference.
+
 Misses are never dropped: a refused pair (any :class:`GTAError`), a keypoint absent from the result, one without a 3-D
 point, or an identity pixel without depth in its window counts as a miss with an infinite error and its reason. Medians
 are taken with the misses as ``+inf``.
@@ -26,6 +33,7 @@ target heatmap of the pair's first keypoint).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -49,6 +57,10 @@ BAND = 0.03
 #: the thresholds reported, centimetres
 THRESHOLDS_CM = (3.0, 2.0)
 IDENTITY = "identity"
+#: photo references: margin around the keypoints (fraction of the image's shorter side), longer side (px), JPEG quality
+PHOTO_MARGIN = 0.25
+PHOTO_SIDE = 512
+PHOTO_QUALITY = 85
 
 
 # --------------------------------------------------------------------------- the pairs file
@@ -370,6 +382,46 @@ def score_identity(p: AnnotatedPair, tgt: Frame, gt: dict[str, np.ndarray]) -> l
     return rows
 
 
+def photo_reference(
+    frame: Frame,
+    keypoints: dict[str, tuple[float, float]],
+    margin: float = PHOTO_MARGIN,
+    side: int = PHOTO_SIDE,
+    quality: int = PHOTO_QUALITY,
+) -> tuple[Frame, dict[str, tuple[float, float]]]:
+    """A reference frame turned into a photo: cropped around its keypoints, scaled, JPEG-encoded, decoded back.
+
+    The crop is the keypoints' bounding box grown by ``margin`` times the image's shorter side on every side
+    (clipped to the image); it is scaled so its longer side is ``side`` pixels. Keypoints follow the crop and
+    the scale, pixel centres kept at integers.
+
+    Returns:
+        the photo (no depth, nominal unposed camera) and its keypoints ``{name: (u, v)}``.
+    """
+    import cv2
+
+    from gta_core.scene import photo_from_bytes
+
+    uv = np.array(list(keypoints.values()), dtype=np.float64).reshape(-1, 2)
+    m = margin * min(frame.width, frame.height)
+    x0 = int(max(0, np.floor(uv[:, 0].min() - m)))
+    y0 = int(max(0, np.floor(uv[:, 1].min() - m)))
+    x1 = int(min(frame.width, np.ceil(uv[:, 0].max() + m) + 1))
+    y1 = int(min(frame.height, np.ceil(uv[:, 1].max() + m) + 1))
+    crop = frame.color[y0:y1, x0:x1]
+    h, w = crop.shape[:2]
+    s = side / max(w, h)
+    nw, nh = max(1, round(w * s)), max(1, round(h * s))
+    resized = cv2.resize(crop, (nw, nh), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_CUBIC)
+    ok, jpg = cv2.imencode(".jpg", resized[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:  # pragma: no cover - OpenCV cannot fail on a uint8 image
+        raise GTAError(f"{frame.name}: could not encode the photo reference")
+    photo = photo_from_bytes(jpg.tobytes(), name=f"{frame.name}-photo", where=f"{frame.name} (photo)")
+    sx, sy = nw / w, nh / h
+    kps = {n: ((u - x0 + 0.5) * sx - 0.5, (v - y0 + 0.5) * sy - 0.5) for n, (u, v) in keypoints.items()}
+    return photo, kps
+
+
 def evaluate_pairs(
     pairs: str | Path | PairsFile,
     out_dir: str | Path,
@@ -377,6 +429,7 @@ def evaluate_pairs(
     frames: str | Path | None = None,
     progress: bool = True,
     images: bool = True,
+    photo_references: bool = False,
 ) -> RealPairsResult:
     """Score the transfer and the identity baseline on every pair of a pairs file; write the outputs.
 
@@ -387,6 +440,8 @@ def evaluate_pairs(
         frames: the frames folder, overriding the file's ``frames_root``.
         progress: a tqdm bar over the pairs.
         images: write the per-pair images.
+        photo_references: also score each reference turned into a photo (:func:`photo_reference`), as method
+            ``"<backbone> photo"``.
 
     Raises:
         SchemaError, FrameError, KeypointsError: bad input, before any pair is run; BackboneError: unknown backbone.
@@ -408,7 +463,8 @@ def evaluate_pairs(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rows: list[Row] = []
-    refused = 0
+    refused = refused_photo = 0
+    photo_method = f"{method} photo"
     outcomes: list[PairOutcome] = []
     for p in tqdm(pf.pairs, desc=f"pairs {method}", unit="pair", disable=not progress, dynamic_ncols=True):
         ref, tgt = frame_of(p.reference), frame_of(p.target)
@@ -418,7 +474,19 @@ def evaluate_pairs(
         outcomes.append(o)
         if images:
             atomic_write_bytes(out / "pairs" / f"{p.index:02d}.png", pair_image(ref, tgt, o, method))
-    summaries = [summarise(rows, method, refused), summarise(rows, IDENTITY, 0)]
+        if photo_references:
+            photo, kps = photo_reference(ref, p.reference_keypoints)
+            pp = dataclasses.replace(p, reference_keypoints=kps)
+            r, o = _run_pair(pp, photo, tgt, {n: gt[(p.index, n)] for n in p.target_keypoints}, bb, photo_method)
+            rows += [x for x in r if x.method == photo_method]
+            refused_photo += bool(o.refused)
+            if images:
+                o.identity_ok = {}
+                atomic_write_bytes(out / "pairs" / f"{p.index:02d}-photo.png", pair_image(photo, tgt, o, photo_method))
+    summaries = [summarise(rows, method, refused)]
+    if photo_references:
+        summaries.append(summarise(rows, photo_method, refused_photo))
+    summaries.append(summarise(rows, IDENTITY, 0))
     seconds = time.perf_counter() - t_start
     paths = {"results": out / "results.json", "summary": out / "summary.md"}
     write_json(
@@ -430,6 +498,9 @@ def evaluate_pairs(
             "backbone_reason": reason,
             "window_px": WINDOW,
             "band_m": BAND,
+            "photo_references": {"margin": PHOTO_MARGIN, "side_px": PHOTO_SIDE, "jpeg_quality": PHOTO_QUALITY}
+            if photo_references
+            else None,
             "seconds": seconds,
             "summary": [s.to_json() for s in summaries],
             "refused": {str(o.pair.index): o.refused for o in outcomes if o.refused},
@@ -595,6 +666,7 @@ __all__ = [
     "load_pairs",
     "median_with_misses",
     "pair_image",
+    "photo_reference",
     "method_table",
     "parse_pairs",
     "robust_depth",

@@ -53,13 +53,12 @@ Measured (``gta synth`` seed 0, 3 variants x 3 configs x 6 references, different
 project report; in short flat tools transfer at sub-centimetre medians at the tips and ends, and the
 failures are the ones below.
 
-Where it fails: keypoints in the air or hidden from the reference camera (the mug's opening ``center``,
-its inner ``bottom`` seen from the side), keypoints on rotationally symmetric objects that are defined in
-the object's own frame (a bowl's ``rim`` point, a square plate's ``corner``), objects whose footprint is
-symmetric both ways (the sign of ``e1`` is a guess, a flip
-moves every keypoint to its mirror image), mirror-symmetric parts with keypoints on one side only, classes
-whose keypoint positions vary in proportion between instances (the transfer is by normalised position,
-not by part), and RGB-only frames whose table is not one colour.
+Where it fails: keypoints in the air or hidden from the reference camera (the mug's opening ``center``, its inner
+``bottom`` seen from the side), keypoints on rotationally symmetric objects that are defined in the object's own frame
+(a bowl's ``rim`` point, a square plate's ``corner``), objects whose footprint is symmetric both ways (the sign of
+``e1`` is a guess, a flip moves every keypoint to its mirror image), mirror-symmetric parts with keypoints on one side
+only, classes whose keypoint positions vary in proportion between instances (the transfer is by normalised position, not
+by part), and RGB-only frames whose table is not one colour. Photos (no camera): :mod:`gta_core.features.photo`.
 """
 
 from __future__ import annotations
@@ -74,6 +73,7 @@ import numpy as np
 from gta_core.errors import BackboneError
 from gta_core.features.base import BaseBackbone, FeatureMap
 from gta_core.features.geometry_segment import Segment, crop, segment_color, segment_depth
+from gta_core.features.photo import photo_dispatch, photo_features
 from gta_core.scene import Frame
 
 #: Every setting that changes the output (it all goes into FeatureMap.config, so caches key on it).
@@ -598,8 +598,9 @@ class GeometryBackbone(BaseBackbone):
         Raises:
             BackboneError: no object found (e.g. a frame of bare table), or no support plane.
         """
-        return self.describe(frame, self.analyze(frame))
+        return photo_features(frame, self.config) if frame.is_photo else self.describe(frame, self.analyze(frame))
 
+    @photo_dispatch  # a photo reference (no camera, no table) takes gta_core.features.photo.photo_pair
     def extract_pair(self, reference: Frame, target: Frame) -> tuple[FeatureMap, FeatureMap]:
         """Features of a reference and a target.
 

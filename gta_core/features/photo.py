@@ -4,15 +4,18 @@ A photo (:mod:`gta_core.photos`: an internet image, no depth, no camera) cannot 
 geometry backbone's canonical frame (footprint on the support plane) does not exist for it. This module describes
 both frames of a pair *in their image planes* instead:
 
-1. **Segment** the photo's object (:func:`segment_photo`): GrabCut with the image border as background (failing
-   that, the background colour modelled from a band along the border,
-   :func:`~gta_core.features.geometry_segment.color_candidates`, the RGB-only path of the backbone); the best
-   connected component (large and central) is kept, with its interior holes. The target's object is
+1. **Segment** the photo's object (:func:`segment_photo`). On a plain background (the border band's robust
+   colour spread below ``plain_border``) the background colour model of the backbone's RGB-only path
+   (:func:`~gta_core.features.geometry_segment.color_candidates`) decides; on a busy one GrabCut, with the border
+   as background and the keypoints as object seeds. The connected part under most keypoints is kept (without
+   keypoints, the best one: large and central), with its interior holes. The target's object is
    the backbone's own RGB-D segmentation (:func:`~gta_core.features.geometry_segment.segment_depth`) when
    ``choose_object`` is off; with it on (the default) every object standing on the support plane is a candidate
-   (components of the height mask, :func:`target_candidates`) and the one that looks most like the photo's object
+   (:func:`target_candidates`: the objects of :func:`gta_core.parsing.parse_scene` and the backbone's own
+   segmentation) and the one that looks most like the photo's object
    wins: the Bhattacharyya coefficient of their Lab colour histograms plus the mean, over sampled photo pixels,
-   of the best appearance similarity (dense SIFT and colour) on the candidate; ties go to size.
+   of the best appearance similarity (dense SIFT and colour) on the candidate, minus the difference of their
+   silhouettes' elongations; ties go to size.
 2. **Image-plane frame** (:func:`silhouette_frame`) from the silhouette's pixels: the principal axis ``e1`` of
    the mask, pointing to the *thin* end (the end whose outer ``end_fraction`` of the length holds less area),
    refined to point from the centroid to that end's centroid; when both ends hold similar area the skewness
@@ -64,7 +67,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from gta_core.errors import BackboneError
+from gta_core.errors import BackboneError, FrameError
 from gta_core.features.appearance import DEFAULT_APPEARANCE, describe_cells
 from gta_core.features.base import FeatureMap
 from gta_core.features.geometry_segment import (
@@ -99,11 +102,13 @@ PHOTO_CONFIG: dict[str, Any] = {
     "grabcut_iterations": 4,
     "seed_radius": 0.02,  # with keypoints: object disks of this fraction of the shorter side at each ...
     "seed_reach": 0.15,
-    "snap_frac": 0.05,  # a keypoint this close (fraction of the shorter side) to a component is on it  # ... and probable object within this fraction of it around the keypoints' box
+    "snap_frac": 0.05,
+    "plain_border": 6.0,  # Lab units: a border band this uniform is a plain background (colour model, no GrabCut)  # a keypoint this close (fraction of the shorter side) to a component is on it  # ... and probable object within this fraction of it around the keypoints' box
     "choose_object": True,  # target: pick the object on the table whose colours match the photo's
-    "max_candidates": 8,
+    "max_candidates": 12,
     "choose_samples": 300,  # pixels per silhouette compared when choosing the target object ...
-    "w_choose_appearance": 2.0,  # ... weight of their appearance similarity against the colour histogram's
+    "w_choose_appearance": 2.0,  # ... weight of their appearance similarity against the colour histogram's ...
+    "w_choose_shape": 0.3,  # ... and of the difference of their elongations (log principal-axis ratio)
     "hist_bins": 8,
 }
 
@@ -196,7 +201,12 @@ def segment_photo(
     k = min(1.0, float(cfg["grabcut_side"]) / max(h, w))
     sw, sh = max(8, round(w * k)), max(8, round(h * k))
     img = cv2.resize(photo.color[..., ::-1], (sw, sh), interpolation=cv2.INTER_AREA)
-    small = cv2.resize(color_candidates(photo, geometry_cfg).astype(np.uint8), (sw, sh), cv2.INTER_NEAREST) > 0
+    cand = color_candidates(photo, geometry_cfg)
+    if _plain_border(photo, geometry_cfg, float(cfg["plain_border"])):
+        picked = _component_under(cand, keypoints, cfg, geometry_cfg)
+        if picked is not None:
+            return picked
+    small = cv2.resize(cand.astype(np.uint8), (sw, sh), interpolation=cv2.INTER_NEAREST) > 0
     kp = None if keypoints is None or not len(keypoints) else (np.asarray(keypoints, float).reshape(-1, 2) + 0.5) * k
     gc = np.full((sh, sw), cv2.GC_PR_FGD, dtype=np.uint8)
     if kp is not None:
@@ -222,19 +232,49 @@ def segment_photo(
     except cv2.error:  # pragma: no cover - degenerate colour models: keep the colour candidates
         pass
     full = cv2.resize(fg.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
+    picked = _component_under(full, keypoints, cfg, geometry_cfg)
+    if picked is not None:
+        return picked
     min_px = max(int(geometry_cfg["min_pixels"]), int(0.002 * w * h))
-    if keypoints is not None and len(keypoints) and full.any():
-        n, labels = cv2.connectedComponents(full.astype(np.uint8), connectivity=8)
-        uv = np.clip(np.round(np.asarray(keypoints, float).reshape(-1, 2)).astype(int), 0, [w - 1, h - 1])
-        from scipy.ndimage import distance_transform_edt
-
-        dist, (iy, ix) = distance_transform_edt(labels == 0, return_indices=True)
-        near = dist[uv[:, 1], uv[:, 0]] <= float(cfg["snap_frac"]) * min(w, h)
-        hit = labels[iy[uv[:, 1], uv[:, 0]], ix[uv[:, 1], uv[:, 0]]][near]
-        if len(hit):
-            return fill_holes(labels == np.bincount(hit).argmax())
     mask = _select_component(full, min_px, int(geometry_cfg["open_px"]), photo.name, "no pixel unlike the background")
     return fill_holes(mask)
+
+
+def _plain_border(photo: Frame, geometry_cfg: dict[str, Any], max_spread: float) -> bool:
+    """Whether the border band is close to one colour (robust Lab spread below ``max_spread`` per channel)."""
+    lab = cv2.cvtColor(photo.color, cv2.COLOR_RGB2LAB).astype(np.float64)
+    b = int(geometry_cfg["border_px"])
+    band = np.concatenate([lab[:b].reshape(-1, 3), lab[-b:].reshape(-1, 3), lab[:, :b].reshape(-1, 3)])
+    band = np.concatenate([band, lab[:, -b:].reshape(-1, 3)])
+    mad = 1.4826 * np.median(np.abs(band - np.median(band, axis=0)), axis=0)
+    return bool(np.all(mad < max_spread))
+
+
+def _component_under(
+    mask: np.ndarray, keypoints: np.ndarray | None, cfg: dict[str, Any], geometry_cfg: dict[str, Any]
+) -> np.ndarray | None:
+    """The connected part of ``mask`` under most keypoints (each snapped within ``snap_frac``), holes filled;
+    without keypoints the best part (large, central); None when there is none."""
+    h, w = mask.shape
+    if not mask.any():
+        return None
+    if keypoints is None or not len(keypoints):
+        try:
+            min_px = max(int(geometry_cfg["min_pixels"]), int(0.002 * w * h))
+            return fill_holes(_select_component(mask, min_px, int(geometry_cfg["open_px"]), "photo", "none"))
+        except BackboneError:
+            return None
+    from scipy.ndimage import distance_transform_edt
+
+    n, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    uv = np.clip(np.round(np.asarray(keypoints, float).reshape(-1, 2)).astype(int), 0, [w - 1, h - 1])
+    dist, (iy, ix) = distance_transform_edt(labels == 0, return_indices=True)
+    near = dist[uv[:, 1], uv[:, 0]] <= float(cfg["snap_frac"]) * min(w, h)
+    hit = labels[iy[uv[:, 1], uv[:, 0]], ix[uv[:, 1], uv[:, 0]]][near]
+    if not len(hit):
+        return None
+    part = labels == np.bincount(hit).argmax()
+    return fill_holes(part) if part.sum() >= int(geometry_cfg["min_pixels"]) else None
 
 
 def _colour_hist(color: np.ndarray, mask: np.ndarray, bins: int) -> np.ndarray:
@@ -245,7 +285,26 @@ def _colour_hist(color: np.ndarray, mask: np.ndarray, bins: int) -> np.ndarray:
 
 
 def target_candidates(target: Frame, geometry_cfg: dict[str, Any], max_candidates: int) -> list[np.ndarray]:
-    """Masks ((H, W) bool, holes filled) of the objects standing on the target's support plane, largest first."""
+    """Masks ((H, W) bool, holes filled) of the objects standing on the target's support plane, largest first.
+
+    The objects of :func:`gta_core.parsing.parse_scene` (support plane by RANSAC, objects split where depth jumps);
+    when it finds none, the connected parts of the height mask above the backbone's own support plane.
+    """
+    from gta_core.parsing import parse_scene
+
+    try:
+        objs = [
+            fill_holes(o.mask) for o in parse_scene(target).objects if o.n_pixels >= int(geometry_cfg["min_pixels"])
+        ]
+    except FrameError:
+        objs = []
+    if objs:
+        try:  # the backbone's own segmentation competes too (whole flat tools that the parser's seeds miss)
+            seg = segment_depth(target, geometry_cfg)
+            objs = [seg.mask | seg.holes, *objs[: max_candidates - 1]]
+        except BackboneError:
+            pass
+        return objs[:max_candidates]
     cfg = geometry_cfg
     pts = points_map(target)
     n, d, _ = support_plane(target, pts, cfg)
@@ -276,16 +335,28 @@ def choose_target_object(
     bins = int(cfg["hist_bins"])
     ref_h = _colour_hist(photo.color, photo_mask, bins)
     ref_a = _appearance(photo, photo_mask, _sample_pixels(photo_mask, int(cfg["choose_samples"])), cfg)
-    biggest = float(cands[0].sum())
+    ref_shape = _elongation(photo_mask)
+    biggest = float(max(c.sum() for c in cands))
     best, best_score = cands[0], -np.inf
     for m in cands:
         colour = float(np.sum(np.sqrt(ref_h * _colour_hist(target.color, m, bins))))
         app = _appearance(target, m, _sample_pixels(m, int(cfg["choose_samples"])), cfg)
         look = float(np.mean(np.max(ref_a @ app.T, axis=1)))  # each photo patch's best match on the candidate
-        score = colour + float(cfg["w_choose_appearance"]) * look + 0.05 * float(np.sqrt(m.sum() / biggest))
+        shape = abs(ref_shape - _elongation(m))
+        score = colour + float(cfg["w_choose_appearance"]) * look - float(cfg["w_choose_shape"]) * shape
+        score += 0.05 * float(np.sqrt(m.sum() / biggest))
         if score > best_score:
             best, best_score = m, score
     return best
+
+
+def _elongation(mask: np.ndarray) -> float:
+    """log of the silhouette's major/minor principal standard deviation ratio (0 for a disc)."""
+    v, u = np.nonzero(mask)
+    if len(u) < 3:
+        return 0.0
+    ev = np.linalg.eigvalsh(np.cov(np.column_stack([u, v]).T.astype(np.float64)))
+    return 0.5 * float(np.log(max(ev[1], 1e-9) / max(ev[0], 1e-9)))
 
 
 def _sample_pixels(mask: np.ndarray, n: int) -> np.ndarray:

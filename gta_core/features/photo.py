@@ -8,14 +8,15 @@ both frames of a pair *in their image planes* instead:
    colour spread below ``plain_border``) the background colour model of the backbone's RGB-only path
    (:func:`~gta_core.features.geometry_segment.color_candidates`) decides; on a busy one GrabCut, with the border
    as background and the keypoints as object seeds. The connected part under most keypoints is kept (without
-   keypoints, the best one: large and central), with its interior holes. The target's object is
-   the backbone's own RGB-D segmentation (:func:`~gta_core.features.geometry_segment.segment_depth`) when
-   ``choose_object`` is off; with it on (the default) every object standing on the support plane is a candidate
-   (:func:`target_candidates`: the objects of :func:`gta_core.parsing.parse_scene` and the backbone's own
-   segmentation) and the one that looks most like the photo's object
-   wins: the Bhattacharyya coefficient of their Lab colour histograms plus the mean, over sampled photo pixels,
-   of the best appearance similarity (dense SIFT and colour) on the candidate, minus the difference of their
-   silhouettes' elongations; ties go to size.
+   keypoints, the best one: large and central), with its interior holes.
+
+   The target's object is the backbone's own RGB-D segmentation
+   (:func:`~gta_core.features.geometry_segment.segment_depth`) when ``choose_object`` is off. With it on (the
+   default) every object standing on the support plane is a candidate (:func:`target_candidates`: the objects of
+   :func:`gta_core.parsing.parse_scene` and the backbone's own segmentation), and the one that looks most like the
+   photo's object wins: the Bhattacharyya coefficient of their Lab colour histograms, plus the mean over sampled
+   photo pixels of the best appearance similarity (dense SIFT and colour) on the candidate, minus the difference
+   of the silhouettes' elongations; ties go to size.
 2. **Image-plane frame** (:func:`silhouette_frame`) from the silhouette's pixels: the principal axis ``e1`` of
    the mask, pointing to the *thin* end (the end whose outer ``end_fraction`` of the length holds less area),
    refined to point from the centroid to that end's centroid; when both ends hold similar area the skewness
@@ -39,19 +40,26 @@ both frames of a pair *in their image planes* instead:
 Every setting is in :data:`PHOTO_CONFIG` and is recorded in the feature maps' config (``photo``), so caches key
 on it; the target map also records ``paired_with`` (a hash of the photo).
 
+Measured (``gta eval --pairs docs/realdata/dev_pairs.json --backbone geometry --photo-references``, 24 development
+pairs, 42 keypoints, photos cropped from the reference frames): median 18 cm, 7% within 3 cm, no pair refused
+(the RGB-D references with the same backbone: 100 cm, 10 pairs refused). On the shipped synthetic samples (the
+RGB-only ``reference_1`` of each class against both targets, 42 keypoints) photos reach a 3.9 cm median, against
+1.4 cm for the same images with their camera pose. Most real errors are the wrong target object or the wrong
+part of the right one.
+
 Where it fails:
 
+- **target choice**: in a cluttered scene another object that looks alike (colour, texture, elongation) wins;
+  the target must have depth, a support plane and the object standing on it;
 - **viewpoint**: the image-plane frame assumes the photo and the target show the object from similar directions;
   a top view matched to a side view, or an object turned by more than ~60 degrees out of the image plane,
-  distorts the normalised coordinates (the silhouette's projection from the direction that best explains it is
+  distorts the normalised coordinates (the projection from the direction that best explains the silhouette is
   not searched);
 - **symmetric silhouettes**: when both ends hold similar area and the skewness is small, the sign of ``e1`` is a
   guess (image right) and a flip moves every keypoint to its mirror image; round silhouettes (a bowl from above,
   a can) take ``e1`` = image right, so keypoints defined in the object's own frame do not transfer;
-- **background**: the photo's border must show the background, close to one colour; a photo cropped into the
-  object, a cluttered background, or an object of the background's colour breaks the segmentation;
-- **target choice**: the colour test picks the wrong object when another object on the table has similar colours
-  and is larger; the target must have depth, a support plane and the object standing on it;
+- **segmentation**: GrabCut takes table next to the object when the keypoints' box holds much of it, and a
+  photo cropped into the object (no background at the border) has nothing to model the background on;
 - **parts**: the transfer is by normalised silhouette position, helped by appearance: classes whose parts vary in
   proportion between instances transfer to the wrong part, and textureless objects get no help from SIFT.
 """
@@ -481,8 +489,7 @@ def photo_pair(
     ``keypoints`` ((K, 2) reference pixels), when given, pick the photo's object (:func:`segment_photo`).
 
     Raises:
-        BackboneError: no object in the photo or on the target's table; GroundingError-free: a target without
-            depth is refused by the caller (:func:`gta_core.correspondence.transfer`).
+        BackboneError: no object in the photo or on the target's table, or a target without depth.
     """
     if target.depth is None:
         raise BackboneError(f"{target.name}: the geometry backbone matches a photo only to an RGB-D target")

@@ -39,6 +39,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="with --pairs: also score each reference as a photo (cropped, scaled, JPEG; no depth, no camera)",
     )
     p.add_argument(
+        "--point-targets",
+        action="store_true",
+        help="with --pairs: point at each target object (its first annotated pixel, as one click would) "
+        "instead of letting the transfer choose it",
+    )
+    p.add_argument(
         "--backbones",
         default="geometry",
         help="comma-separated backbones: geometry, dinov2, sd, sd-dino (missing weights: skipped with a note)",
@@ -126,6 +132,7 @@ def run_pairs(args: argparse.Namespace) -> int:
         frames=args.frames,
         progress=not args.no_progress,
         photo_references=args.photo_references,
+        point_targets=args.point_targets,
     )
     warn_auto_fallback(args.backbone, res.method, res.backbone_reason)
     print(method_table(res.summaries))

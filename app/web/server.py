@@ -5,13 +5,15 @@ cached features, the loaded task, the robot description); each connected client 
 a :class:`ClientSession` with its own scene, GUI and :class:`~app.web.state.ClientState`.
 The session builds one panel per tab (:mod:`app.web.panels`: scenes, annotate, heatmap,
 grounding, preview) and wires them together; the panels hold the GUI, the handlers and
-the scene nodes. Long work (feature extraction, grounding, rollouts) runs on a thread
-pool with a progress bar and notifications, so the UI never freezes; every user error
-becomes a notification and the server keeps running.
+the scene nodes. Heavy work (feature extraction, grounding, rollouts) goes through one
+server-wide queue (:mod:`app.web.jobs`) with its place in line and a progress bar, so the UI
+never freezes; every user error becomes a notification and the server keeps running. The
+feature, cloud and robot caches share one byte budget (:mod:`app.web.memory`).
 
 Key concepts:
 
-- a tab's life: claim its session (browser token), build the panels, show the first view;
+- a tab's life: give the access token where the server asks for one (:mod:`app.web.access`),
+  claim its session (browser token), build the panels, show the first view;
 - panels talk through the session state and four events (:mod:`app.web.panels.events`);
 - the session's services reach the panels through a :class:`~app.web.panels.PanelContext`:
   ``notify``, ``guarded``, ``background``, ``autosave`` and the test probe;
@@ -28,15 +30,19 @@ import os
 import threading
 import time
 import traceback
-from concurrent.futures import ThreadPoolExecutor
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import viser
 
+from app.web.access import AccessGate, AccessPrompt, client_address, is_loopback
+from app.web.bridge import Bridge
 from app.web.catalog import Catalog, LoadedFrame
 from app.web.heatmap_view import FeatureStore
+from app.web.jobs import QUEUED, RUNNING, Job, JobQueue, default_workers
+from app.web.memory import DEFAULT_CACHE_MB, MIB, ByteBudget, deep_nbytes, return_large_blocks
 from app.web.panels import (
     AnnotatePanel,
     EventBus,
@@ -50,7 +56,10 @@ from app.web.panels import (
     ScenesPanel,
     StatusBar,
 )
+from app.web.panels.quickstart import Progress, QuickStart
+from app.web.panels.target_pick import TargetPicker
 from app.web.state import BACKBONES, ClientState, StateStore
+from app.web.tasks_menu import TaskMenu, required_names
 from gta_core.errors import GTAError
 
 log = logging.getLogger("gta.app")
@@ -77,6 +86,13 @@ class AppConfig:
     max_points: int = 30_000
     sample_root: Path = SAMPLE_DATA
     test_hooks: bool = False
+    #: The access token (None: no gate; see :mod:`app.web.access`) and where it came from.
+    token: str | None = None
+    token_source: str = "loopback"
+    #: Heavy jobs that run at once, server-wide (None: 1 on CPU, 2 with a CUDA GPU).
+    workers: int | None = None
+    #: The one byte budget of the feature, cloud and robot caches, MiB.
+    cache_mb: float = DEFAULT_CACHE_MB
 
 
 def _data_url_svg(path: Path) -> str | None:
@@ -92,19 +108,22 @@ class GTAApp:
         self.cfg = cfg
         self.workspace = Path(cfg.workspace).resolve()
         self.workspace.mkdir(parents=True, exist_ok=True)
-        self.catalog = Catalog(cfg.sample_root, cfg.max_points)
+        self.cache = ByteBudget(int(cfg.cache_mb * MIB))
+        self.gate = AccessGate(cfg.token)
+        self.catalog = Catalog(cfg.sample_root, cfg.max_points, self.cache)
         if cfg.reference is not None:
             self.catalog.add_dir("cli:reference", cfg.reference, "reference", f"{Path(cfg.reference).name} (cli)")
         if cfg.target is not None:
             self.catalog.add_dir("cli:target", cfg.target, "target", f"{Path(cfg.target).name} (cli)")
         self.store = StateStore(self.workspace)
-        self.features = FeatureStore()
-        self.pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix="gta-work")
+        self.features = FeatureStore(self.cache)
+        self.jobs = JobQueue(cfg.workers or default_workers())
+        self.pool = self.jobs  # the older name, for callers that wait on it (``pool.shutdown(wait=True)``)
         self.task: Any = None
         self.task_error: str | None = None
         self.task_path = cfg.task or self._default_task()
         self._load_task()
-        self.urdf: Any = None
+        self.task_menu = TaskMenu(cfg.sample_root, cfg.task)
         self.sessions: dict[int, ClientSession] = {}
         self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label="GTA Studio", verbose=False)
         self._configure_theme(self.server)
@@ -113,6 +132,31 @@ class GTAApp:
         self.server.on_client_disconnect(self._on_disconnect)
 
     # ------------------------------------------------------------------ shared
+
+    @property
+    def urdf(self) -> Any:
+        """The robot description the preview draws (a yourdfpy URDF of ``sample_root/robot/gp4.urdf``).
+
+        It lives in the memory budget under ``("robot", "display")`` and is loaded again on demand after an
+        eviction, so it is never None while the file exists.
+        """
+        path = self.cfg.sample_root / "robot" / "gp4.urdf"
+        if not path.is_file():
+            return self.cache.get(("robot", "display"))
+
+        def load() -> Any:
+            import yourdfpy
+
+            return yourdfpy.URDF.load(str(path))
+
+        return self.cache.get_or_put(("robot", "display"), load)
+
+    @urdf.setter
+    def urdf(self, value: Any) -> None:
+        if value is None:
+            self.cache.discard(("robot", "display"))
+        else:
+            self.cache.put(("robot", "display"), value, deep_nbytes(value))
 
     def _default_task(self) -> Path | None:
         p = self.cfg.sample_root / "tasks" / "scraping.yaml"
@@ -133,20 +177,7 @@ class GTAApp:
 
     def required_names(self, lf: LoadedFrame | None) -> list[str]:
         """Keypoint names the reference needs: from the task's object of that class, else from gt.json."""
-        cls = lf.entry.cls if lf else ""
-        if self.task is not None:
-            objs = getattr(self.task, "objects", None) or {}
-            items = objs.items() if isinstance(objs, dict) else ((getattr(o, "name", ""), o) for o in objs)
-            for oname, obj in items:
-                ocls = str(getattr(obj, "cls", getattr(obj, "class_name", oname)))
-                names = getattr(obj, "keypoint_names", None) or getattr(obj, "keypoints", None)
-                if names and cls and cls in (ocls, oname):
-                    return [str(n) for n in names]
-        if lf is not None:
-            kps = lf.gt.get("keypoints") if isinstance(lf.gt, dict) else None
-            if isinstance(kps, dict):
-                return [str(k) for k in kps]
-        return []
+        return required_names(self.task, lf)
 
     def backbone_status(self, requested: str) -> tuple[str, str]:
         """(resolved name, why) for a requested backbone."""
@@ -190,14 +221,28 @@ class GTAApp:
             log.exception("client %s: setup failed", client.client_id)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        self.jobs.cancel_owner(client.client_id)
         sess = self.sessions.pop(client.client_id, None)
         if sess is not None:
             sess.autosave()
         self.store.drop(client.client_id)
 
+    def serving_line(self) -> str:
+        """``GTA Studio serving on http://H:P/``, with ``(access token: T)`` when there is a gate."""
+        line = f"GTA Studio serving on http://{self.cfg.host}:{self.server.get_port()}/"
+        if self.cfg.token is not None:
+            shown = self.cfg.token if self.cfg.token_source != "GTA_APP_TOKEN" else "from GTA_APP_TOKEN"
+            line += f" (access token: {shown})"
+        elif not is_loopback(self.cfg.host):
+            line += " (NO access token: anyone who reaches this port can use the app)"
+        return line
+
     def serve_forever(self) -> None:
-        url = f"http://{self.cfg.host}:{self.server.get_port()}"
-        print(f"GTA Studio serving on {url}  (workspace: {self.workspace})", flush=True)
+        print(self.serving_line(), flush=True)
+        print(
+            f"workspace: {self.workspace}; {self.jobs.workers} worker(s); cache budget {self.cfg.cache_mb:g} MB",
+            flush=True,
+        )
         try:
             while True:
                 time.sleep(3600)
@@ -220,11 +265,24 @@ class ClientSession:
         self.client = client
         self.state: ClientState = app.store.get(client.client_id)
         self.state.heatmap.backbone = app.cfg.backbone
-        self.restored = self._claim_token()
         self.lock = threading.RLock()
         self.panels: list[Panel] = []
         self.probe_md: Any = None
-        # Whatever must happen before the tab sees any panel (e.g. an access gate) goes here.
+        self.ctx: PanelContext | None = None
+        self.restored = False
+        self.prompt: AccessPrompt | None = None
+        self._live_jobs: list[Job] = []  # this tab's queued and running jobs, oldest first
+        self._ended_jobs: weakref.WeakSet[Job] = weakref.WeakSet()
+        self._jobs_lock = threading.RLock()
+        if app.gate.required:  # nothing of the app (no scene, panel, upload or job) before the token
+            self.prompt = AccessPrompt(client, app.gate, client_address(app.server, client.client_id), self._start)
+        else:
+            self._start()
+
+    def _start(self) -> None:
+        """Claim the tab's session and open the app (right away, or once the access token was given)."""
+        self.prompt = None
+        self.restored = self._claim_token()
         self._open()
 
     def _open(self) -> None:
@@ -247,20 +305,26 @@ class ClientSession:
             update_probe=self.update_probe,
         )
         self.ctx = ctx
+        self.quickstart = QuickStart(gui, self._progress)
+        # The first tab is the one that opens: Annotate, unless this session comes back with keypoints.
+        annotate_first = not self._comes_back_with_keypoints()
         tabs = gui.add_tab_group()
-        with tabs.add_tab(*ScenesPanel.tab):
-            scenes = ScenesPanel(ctx)
-        with tabs.add_tab(*AnnotatePanel.tab):
+        tab_scenes = tabs.add_tab(ScenesPanel.tab[0]) if not annotate_first else None
+        with tabs.add_tab(AnnotatePanel.tab[0]):
             annotate = AnnotatePanel(ctx)
-        with tabs.add_tab(*HeatmapPanel.tab):
+        with tab_scenes or tabs.add_tab(ScenesPanel.tab[0]):
+            scenes = ScenesPanel(ctx)
+        with tabs.add_tab(HeatmapPanel.tab[0]):
             heatmap = HeatmapPanel(ctx)
-        with tabs.add_tab(*GroundingPanel.tab):
+        with tabs.add_tab(GroundingPanel.tab[0]):
             grounding = GroundingPanel(ctx)
-        with tabs.add_tab(*PreviewPanel.tab):
+        with tabs.add_tab(PreviewPanel.tab[0]):
             preview = PreviewPanel(ctx, ground=grounding.ground)
         self.panels = [scenes, annotate, heatmap, grounding, preview]
         scenes.reference_image_click = annotate.on_image_click
+        annotate.target_click = TargetPicker(ctx).pick
         gui.add_button("Help", icon=viser.Icon.HELP).on_click(lambda _: self._help())
+        self.bridge = Bridge(gui, on_time=preview.jump_to, on_tab=preview.on_tab)
         self.probe_md = gui.add_markdown("", visible=self.app.cfg.test_hooks)
         heatmap.show_backbone()
         client.scene.set_up_direction("+z")
@@ -269,6 +333,29 @@ class ClientSession:
         scenes.open_first(self.restored)
         if self.app.cfg.test_hooks:
             client.camera.on_update(lambda _: self.update_probe())
+        self.quickstart.refresh()
+
+    def _comes_back_with_keypoints(self) -> bool:
+        """Whether this (restored) session's reference already has keypoints: then the Scenes tab opens first."""
+        ref = self.state.reference
+        if not self.restored or not ref:
+            return False
+        try:
+            kps = self.state.work.get(ref) or self.app.store.restore(ref, self.state.token)
+        except (GTAError, OSError):
+            return False
+        return bool(kps)
+
+    def _progress(self) -> Progress:
+        """How far this tab got through the quick start's four steps."""
+        p = {type(x).__name__: x for x in self.panels}
+        heat, ground, prev = p.get("HeatmapPanel"), p.get("GroundingPanel"), p.get("PreviewPanel")
+        return Progress(
+            keypoints=len(self.state.annotation.keypoints),
+            heatmaps=heat.count if heat is not None else 0,
+            grounded=ground is not None and ground.data is not None,
+            rolled_out=prev is not None and prev.trajectory is not None,
+        )
 
     # ------------------------------------------------------------------ services
 
@@ -318,20 +405,41 @@ class ClientSession:
             self.notify(f"{what} failed", f"{type(e).__name__}: {e}")
         return None
 
-    def background(self, what: str, fn: Any, *args: Any) -> None:
-        """Run fn on the pool with a progress bar; errors become notifications."""
+    def background(self, what: str, fn: Any, *args: Any) -> Job:
+        """Queue fn as one of this tab's heavy jobs (the server-wide queue); its place in line and a
+        progress bar show above the tabs; errors become notifications.
+
+        Raises:
+            GTAError: the tab has not opened yet (no access token given).
+        """
+        if self.ctx is None:
+            raise GTAError("enter the access token first")
         status = self.ctx.status
-        status.busy(what)
 
-        def job() -> None:
-            try:
-                self.guarded(what, fn, *args)
-            finally:
-                status.idle()
+        def on_change(job: Job) -> None:
+            # Called by the queue from any thread, holding no lock of the queue or of another tab. The job's
+            # state is read now (it only moves forward), so a late report of an earlier state changes nothing.
+            with self._jobs_lock:
+                live = job.state in (QUEUED, RUNNING)
+                if live and job not in self._live_jobs and job not in self._ended_jobs:
+                    self._live_jobs.append(job)
+                elif not live:
+                    self._ended_jobs.add(job)
+                    if job in self._live_jobs:
+                        self._live_jobs.remove(job)
+                shown = next(iter(self._live_jobs), None)
+                if shown is None:
+                    status.idle()
+                elif shown.state == RUNNING:
+                    status.busy(shown.what)
+                else:
+                    status.queued(shown.what, shown.position)
 
-        self.app.pool.submit(job)
+        return self.app.jobs.submit(self.client.client_id, what, lambda: self.guarded(what, fn, *args), on_change)
 
     def autosave(self) -> None:
+        if not self.state.token:  # no session claimed (no access token given yet): nothing to save
+            return
         try:
             self.app.store.autosave(self.state)
             self.app.store.save_session(self.state)
@@ -343,19 +451,31 @@ class ClientSession:
         text = p.read_text(encoding="utf-8") if p.is_file() else "GTA Studio help is missing (static/help.md)."
         with self.client.gui.add_modal("GTA Studio help") as modal:
             self.client.gui.add_markdown(text)
+            again = self.client.gui.add_button("Show the quick start", icon=viser.Icon.LIST_CHECK)
             self.client.gui.add_button("Close").on_click(lambda _: modal.close())
 
+        def show_quickstart(_: Any) -> None:
+            self.quickstart.show(True)
+            modal.close()
+
+        again.on_click(show_quickstart)
+
     def update_probe(self) -> None:
-        """With GTA_APP_TEST_HOOKS=1: publish what the browser tests check, from every panel."""
+        """Re-mark the quick start; with GTA_APP_TEST_HOOKS=1, publish what the browser tests check."""
+        qs = getattr(self, "quickstart", None)
+        if qs is not None and self.panels:
+            qs.refresh()
         if not self.app.cfg.test_hooks or self.probe_md is None:
             return
         info: dict[str, Any] = {}
         for panel in self.panels:
             info.update(panel.probe())
+        info["cache"] = self.app.cache.stats()
         self.probe_md.content = "PROBE " + json.dumps(info)
 
 
 def run_app(cfg: AppConfig) -> None:
     """Start the app and block until interrupted."""
     logging.basicConfig(level=os.environ.get("GTA_LOG", "INFO"), format="%(asctime)s %(name)s %(message)s")
+    return_large_blocks()  # evicted cache entries give their memory back (see app.web.memory)
     GTAApp(cfg).serve_forever()

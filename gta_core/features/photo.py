@@ -10,7 +10,10 @@ both frames of a pair *in their image planes* instead:
    as background and the keypoints as object seeds. The connected part under most keypoints is kept (without
    keypoints, the best one: large and central), with its interior holes.
 
-   The target's object is the backbone's own RGB-D segmentation
+   In :func:`gta_core.correspondence.transfer` the photo is focused on that object (:func:`photo_focus`), and the
+   transfer's object choice (:mod:`gta_core.correspondence.objects`: the target object pointed at, or the best
+   colour match) gives the target's focus, which this path follows. Without a focus, the target's object is the
+   backbone's own RGB-D segmentation
    (:func:`~gta_core.features.geometry_segment.segment_depth`) when ``choose_object`` is off. With it on (the
    default) every object standing on the support plane is a candidate (:func:`target_candidates`: the objects of
    :func:`gta_core.parsing.parse_scene` and the backbone's own segmentation), and the one that looks most like the
@@ -66,6 +69,7 @@ Where it fails:
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 from collections.abc import Callable, Mapping
@@ -332,7 +336,10 @@ def target_candidates(target: Frame, geometry_cfg: dict[str, Any], max_candidate
 def choose_target_object(
     photo: Frame, photo_mask: np.ndarray, target: Frame, geometry_cfg: dict[str, Any], cfg: dict[str, Any]
 ) -> np.ndarray:
-    """The target object's mask ((H, W) bool): the backbone's own segmentation, or the best colour match."""
+    """The target object's mask ((H, W) bool): its focus (the object the transfer chose or was pointed at), else
+    the backbone's own segmentation, or the best-looking candidate (see the module docstring)."""
+    if target.focus is not None:
+        return fill_holes(target.focus)
     if not cfg["choose_object"]:
         seg = segment_depth(target, geometry_cfg)
         return seg.mask | seg.holes
@@ -477,7 +484,7 @@ def _digest(frame: Frame) -> str:
 def photo_features(photo: Frame, geometry_cfg: dict[str, Any]) -> FeatureMap:
     """The feature map of a photo on its own (its silhouette's image-plane frame)."""
     cfg = dict(PHOTO_CONFIG)
-    mask = segment_photo(photo, geometry_cfg, cfg)
+    mask = photo.focus if photo.focus is not None else segment_photo(photo, geometry_cfg, cfg)
     return describe_silhouette(photo, mask, cfg, int(cfg["fill_px"]), {**geometry_cfg, "photo": cfg})
 
 
@@ -495,11 +502,21 @@ def photo_pair(
         raise BackboneError(f"{target.name}: the geometry backbone matches a photo only to an RGB-D target")
     cfg = dict(PHOTO_CONFIG)
     conf = {**geometry_cfg, "photo": cfg}
-    mask = segment_photo(photo, geometry_cfg, cfg, keypoints)
+    mask = photo.focus if photo.focus is not None else segment_photo(photo, geometry_cfg, cfg, keypoints)
     ref = describe_silhouette(photo, mask, cfg, int(cfg["fill_px"]), conf)
     tmask = choose_target_object(photo, mask, target, geometry_cfg, cfg)
     tgt = describe_silhouette(target, tmask, cfg, 0, {**conf, "paired_with": _digest(photo)})
     return ref, tgt
+
+
+def photo_focus(photo: Frame, keypoints: Mapping[str, Any], geometry_cfg: dict[str, Any]) -> Frame:
+    """A copy of ``photo`` focused (:attr:`Frame.focus`) on its object under ``keypoints`` (:func:`segment_photo`,
+    with the geometry backbone's configuration ``geometry_cfg``).
+
+    The transfer then chooses the target object that best matches it, for every backbone.
+    """
+    uv = np.array([np.asarray(v, float).reshape(2) for v in keypoints.values()]) if keypoints else None
+    return dataclasses.replace(photo, focus=segment_photo(photo, geometry_cfg, PHOTO_CONFIG, uv))
 
 
 def photo_dispatch(

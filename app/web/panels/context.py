@@ -1,7 +1,7 @@
 """What the panels of one browser tab share, and the small base class every panel derives from.
 
 The session (:class:`app.web.server.ClientSession`) builds one :class:`PanelContext` per tab and
-hands it to each panel. Through it a panel reaches the shared app (catalog, features, task, pool),
+hands it to each panel. Through it a panel reaches the shared app (catalog, features, task, job queue),
 its tab's viser client, the session state, the event bus, the frames on show, and the session's
 services: notifications, guarded handlers, background work, autosave and the test probe. Nothing
 in the context knows a panel.
@@ -34,6 +34,7 @@ class AppServices(Protocol):
     store: StateStore
     features: FeatureStore
     task: Any
+    task_menu: Any  # app.web.tasks_menu.TaskMenu
     sessions: dict[int, Any]
 
     def required_names(self, lf: LoadedFrame | None) -> list[str]: ...
@@ -51,6 +52,9 @@ class FrameView:
         ref_offset: (3,) metres: the shift that puts the reference cloud beside the target.
         ref_plane: where the reference image lies in the scene.
         tgt_plane: where the target image lies in the scene.
+        tgt_object: the target object chosen by a click (:class:`app.web.target_object.TargetObject`), or None.
+        task: the task chosen for these frames (a lifted task), or None: keypoint transfer only.
+        task_label: that task's entry in the task menu.
     """
 
     ref: LoadedFrame | None = None
@@ -58,6 +62,9 @@ class FrameView:
     ref_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
     ref_plane: ImagePlane | None = None
     tgt_plane: ImagePlane | None = None
+    tgt_object: Any = None
+    task: Any = None
+    task_label: str = "(none)"
 
 
 class SceneGroups:
@@ -79,6 +86,11 @@ class SceneGroups:
         for handle in self._nodes.values():
             handle.visible = on
 
+    def show(self, name: str, on: bool) -> None:
+        """Show or hide one group (nothing happens for a group not created yet)."""
+        if name in self._nodes:
+            self._nodes[name].visible = on
+
 
 @dataclass
 class PanelContext:
@@ -95,7 +107,8 @@ class PanelContext:
         status: the status lines and progress bar above the tabs.
         notify: ``notify(title, body, color="red", seconds=8.0)``: a notification, also logged.
         guarded: ``guarded(what, fn, *args)``: run fn; any error becomes a notification.
-        background: ``background(what, fn, *args)``: run fn off the handler thread, with a progress bar.
+        background: ``background(what, fn, *args)``: queue fn as one of this tab's heavy jobs on the server-wide
+            queue (:mod:`app.web.jobs`), with its place in line and a progress bar; returns the job.
         autosave: write the keypoints in progress and the session.
         update_probe: republish the test probe (with ``GTA_APP_TEST_HOOKS=1``).
     """
@@ -110,7 +123,7 @@ class PanelContext:
     status: StatusBar
     notify: Callable[..., None]
     guarded: Callable[..., Any]
-    background: Callable[..., None]
+    background: Callable[..., Any]
     autosave: Callable[[], None]
     update_probe: Callable[[], None]
 

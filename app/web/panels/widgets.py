@@ -2,7 +2,8 @@
 
 Key concepts:
 
-- :class:`StatusBar`: the lines above the tabs (active backbone, fallback banner, busy text, progress);
+- :class:`StatusBar`: the lines above the tabs (active backbone, fallback banner, the job's place in the
+  queue or busy text, progress);
 - :func:`draw_image`: a frame's image lying on its :class:`~app.web.annotate.ImagePlane`, sent as JPEG
   at most 480 px wide;
 - :func:`remove_node`: remove a scene node (and its children) that may not exist;
@@ -72,13 +73,22 @@ class StatusBar:
     def show_backbone(self, name: str) -> None:
         """Name the resolved backbone; warn loudly when it is the weights-free geometry fallback."""
         self.status_md.content = f"**Active backbone:** `{name}`"
-        if name == "geometry":
+        if name in ("geometry", "geometry-sift", "sift"):
             self.banner_md.content = (
                 "> **Geometry fallback in use**: no foundation-model weights found, so matching uses the "
-                "weights-free `geometry` backbone (see `gta weights status`)."
+                f"weights-free `{name}` backbone (see `gta weights status`)."
             )
         else:
             self.banner_md.content = ""
+
+    def queued(self, what: str, place: int) -> None:
+        """A job waits in the server's queue: its place in line (0: just asked for), an empty bar."""
+        bar = self.progress
+        bar.visible = True
+        bar.animated = False
+        bar.value = 0.0
+        where = f"place {place} in the queue" if place > 0 else "queued"
+        self.busy_md.content = f"*{what}: waiting, {where}...*"
 
     def busy(self, what: str) -> None:
         bar = self.progress

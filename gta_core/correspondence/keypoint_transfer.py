@@ -14,7 +14,7 @@ from gta_core.correspondence.objects import ObjectChoice, choose_target, focus_r
 from gta_core.errors import GroundingError, KeypointsError
 from gta_core.features.base import Backbone, FeatureMap
 from gta_core.features.geometry import DEFAULT_CONFIG as GEOMETRY_CONFIG
-from gta_core.features.photo import photo_focus, photo_target_pixel
+from gta_core.features.photo import photo_focus
 from gta_core.grounding import GroundedKeypoint
 from gta_core.scene import Frame
 
@@ -123,8 +123,6 @@ def transfer(
                 failures.setdefault(n, why)
         refs, kpss = focused_refs, kept
         first = next((i for i, c in enumerate(choices) if c is not None), 0)
-        if target_object is None and refs[first].is_photo:  # a photo: the target object that looks most like it
-            target_object = photo_target_pixel(refs[first], target, GEOMETRY_CONFIG)
         target, tchoice = choose_target(refs[first], target, target_object, choices[first])
         for n in [n for n in failures if any(n in k for k in kpss)]:
             failures.pop(n)  # another reference has it

@@ -11,8 +11,8 @@ both frames of a pair *in their image planes* instead:
    keypoints, the best one: large and central), with its interior holes.
 
    In :func:`gta_core.correspondence.transfer` the photo is focused on that object (:func:`photo_focus`), and the
-   target is focused (:mod:`gta_core.correspondence.objects`) on the object pointed at, or else on the one this
-   module's choice below prefers (:func:`photo_target_pixel`); this path follows the target's focus. Without a focus, the target's object is the
+   transfer's object choice (:mod:`gta_core.correspondence.objects`: the target object pointed at, or the best
+   colour match) gives the target's focus, which this path follows. Without a focus, the target's object is the
    backbone's own RGB-D segmentation
    (:func:`~gta_core.features.geometry_segment.segment_depth`) when ``choose_object`` is off. With it on (the
    default) every object standing on the support plane is a candidate (:func:`target_candidates`: the objects of
@@ -519,22 +519,6 @@ def photo_focus(photo: Frame, keypoints: Mapping[str, Any], geometry_cfg: dict[s
     return dataclasses.replace(photo, focus=segment_photo(photo, geometry_cfg, PHOTO_CONFIG, uv))
 
 
-def photo_target_pixel(photo: Frame, target: Frame, geometry_cfg: dict[str, Any]) -> np.ndarray | None:
-    """(2,) a pixel [u, v] deep inside the target object that looks most like the focused photo's object
-    (:func:`choose_target_object`), for the transfer to focus the target on; None without a photo focus."""
-    if photo.focus is None or target.depth is None or target.focus is not None:
-        return None
-    m = choose_target_object(photo, photo.focus, target, geometry_cfg, PHOTO_CONFIG)
-    if not m.any():
-        return None
-    from gta_core.parsing import parse_scene
-
-    dist = cv2.distanceTransform(m.astype(np.uint8), cv2.DIST_L2, 3)
-    v, u = np.unravel_index(int(np.argmax(dist)), dist.shape)
-    uv = np.array([float(u), float(v)])
-    return uv if parse_scene(target).object_at(uv, radius=6) is not None else None  # the parser's object there
-
-
 def photo_dispatch(
     method: Callable[..., tuple[FeatureMap, FeatureMap]],
 ) -> Callable[..., tuple[FeatureMap, FeatureMap]]:
@@ -561,8 +545,6 @@ def photo_dispatch(
 __all__ = [
     "PHOTO_CONFIG",
     "photo_dispatch",
-    "photo_focus",
-    "photo_target_pixel",
     "SilhouetteFrame",
     "choose_target_object",
     "describe_silhouette",

@@ -44,11 +44,11 @@ Every setting is in :data:`PHOTO_CONFIG` and is recorded in the feature maps' co
 on it; the target map also records ``paired_with`` (a hash of the photo).
 
 Measured (``gta eval --pairs docs/realdata/dev_pairs.json --backbone geometry --photo-references``, 24 development
-pairs, 42 keypoints, photos cropped from the reference frames): median 18 cm, 7% within 3 cm, no pair refused
-(the RGB-D references with the same backbone: 100 cm, 10 pairs refused). On the shipped synthetic samples (the
-RGB-only ``reference_1`` of each class against both targets, 42 keypoints) photos reach a 3.9 cm median, against
-1.4 cm for the same images with their camera pose. Most real errors are the wrong target object or the wrong
-part of the right one.
+pairs, 42 keypoints, photos cropped from the reference frames): median 22 cm, 2% within 3 cm, no pair refused
+(the RGB-D references with the same backbone in the same run: 19 cm, 14%). On the shipped synthetic samples (the
+RGB-only ``reference_1`` of each class against both targets, 42 keypoints) photos reach a 4.4 cm median (33% within
+3 cm), against 1.6 cm (64%) for the same images with their camera pose. Most real errors are the wrong target
+object or the wrong part of the right one.
 
 Where it fails:
 

@@ -13,6 +13,8 @@ from gta_core.correspondence.matching import SNAP_PX, KeypointSet, match
 from gta_core.correspondence.objects import ObjectChoice, choose_target, focus_reference
 from gta_core.errors import GroundingError, KeypointsError
 from gta_core.features.base import Backbone, FeatureMap
+from gta_core.features.geometry import DEFAULT_CONFIG as GEOMETRY_CONFIG
+from gta_core.features.photo import photo_focus
 from gta_core.grounding import GroundedKeypoint
 from gta_core.scene import Frame
 
@@ -111,6 +113,8 @@ def transfer(
     if objects:
         focused_refs, kept = [], []
         for ref, kps in zip(refs, kpss, strict=True):
+            if ref.is_photo and ref.focus is None:  # a photo's object: segmented under its keypoints
+                ref = photo_focus(ref, kps, GEOMETRY_CONFIG)
             fref, choice, fails = focus_reference(ref, kps)
             focused_refs.append(fref)
             choices.append(choice)
@@ -129,8 +133,10 @@ def transfer(
         raise GroundingError("no keypoint could be matched: " + "; ".join(failures.values()))
     ref_fms: list[FeatureMap] = []
     tgt_fms: list[FeatureMap] = []
-    for ref in refs:
-        rfm, tfm = bb.extract_pair(ref, target)
+    for ref, kps in zip(refs, kpss, strict=True):
+        # A backbone that can use the reference keypoints (the geometry backbone, to segment a photo's object) says so.
+        hint = getattr(bb.extract_pair, "accepts_keypoints", False)
+        rfm, tfm = bb.extract_pair(ref, target, keypoints=kps) if hint else bb.extract_pair(ref, target)
         ref_fms.append(rfm)
         tgt_fms.append(tfm)
     live = [i for i, k in enumerate(kpss) if k]

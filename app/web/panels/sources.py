@@ -41,7 +41,7 @@ class FrameSources:
             "Upload frame, zip or bag",
             icon=viser.Icon.UPLOAD,
             hint=f"color.png, depth.png/.npy, camera.json, a zip of them, a .bag or a zipped ROS 2 bag "
-            f"(bags up to {MAX_BAG_BYTES // 2**20} MiB)",
+            f"(bags up to {MAX_BAG_BYTES // 2**20} MiB); as reference, one photo (.jpg/.png/.webp)",
         )
         self.upload_btn.on_upload(lambda _e: ctx.guarded("Upload", self._on_upload))
         self.md = gui.add_markdown("")
@@ -61,7 +61,7 @@ class FrameSources:
             self.open_bag(store_bag(f.name, f.content, self.ctx.app.workspace))
             return
         held = self.pending.add(f.name, f.content)
-        if not self.pending.complete:
+        if not self.pending.complete_for(str(self.role.value)):  # a lone photo is a whole reference
             self.md.content = f"Have {', '.join(held)}; still need {', '.join(self.pending.missing())}."
             return
         files, self.pending = self.pending.files, PendingFrame()

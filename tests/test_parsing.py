@@ -112,8 +112,11 @@ REAL_FRAMES = sorted(p.name for p in REAL.iterdir() if p.is_dir()) if REAL.is_di
 
 @pytest.mark.skipif(not REAL_FRAMES, reason="needs ../shared/realdata beside the checkout")
 @pytest.mark.parametrize("name", REAL_FRAMES)
-def test_every_real_frame_parses_into_objects(name: str) -> None:
-    """Every real frame loads, parses and has at least one object (counts printed with -s)."""
+def test_every_real_frame_parses_into_objects_with_features(name: str) -> None:
+    """Every real frame loads, parses, has objects, and its largest object gets features (counts with -s)."""
+    from gta_core.correspondence.objects import focused
+    from gta_core.features.hybrid import GeometrySiftBackbone
+
     f = load_frame(REAL / name)
     p = parse_scene(f)
     print(f"{name}: {len(p.objects)} objects, plane {'found' if p.has_plane else 'none'}")
@@ -123,3 +126,6 @@ def test_every_real_frame_parses_into_objects(name: str) -> None:
     for o in p.objects:
         assert o.n_pixels >= 150
         assert (p.labels[o.mask] == o.index).all()
+    fm = GeometrySiftBackbone().extract(focused(f, p, 0))
+    assert fm.valid is not None and fm.valid.sum() > 10
+    assert np.isfinite(fm.grid).all()

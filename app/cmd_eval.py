@@ -45,6 +45,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="folder of skill definitions, one <class>.yaml per class (default: the shipped gta_core/protocol)",
     )
+    p.add_argument(
+        "--click-noise",
+        type=float,
+        default=2.0,
+        help="std. dev. (px) of the seeded Gaussian added to each reference click, as a person clicks "
+        "(default 2; 0: the exact annotated pixels)",
+    )
+    p.add_argument("--click-seed", type=int, default=0, help="seed of the click noise (default 0)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--cache-dir", default=None, help="feature cache folder (default OUT/.eval_state/features)")
@@ -71,6 +79,8 @@ def run(args: argparse.Namespace) -> int:
         raise GTAError(f"--workers must be at least 1, got {args.workers}")
     if not (args.temperature > 0):
         raise GTAError(f"--temperature must be positive, got {args.temperature}")
+    if not (args.click_noise >= 0):
+        raise GTAError(f"--click-noise must be 0 or more pixels, got {args.click_noise}")
     skills = None
     if args.skills is not None:
         if not Path(args.skills).is_dir():
@@ -84,7 +94,13 @@ def run(args: argparse.Namespace) -> int:
         args.out,
         backbones=backbones,
         classes=_csv(args.classes),
-        config=EvalConfig(estimator=args.estimator, temperature=args.temperature, skills=skills),
+        config=EvalConfig(
+            estimator=args.estimator,
+            temperature=args.temperature,
+            skills=skills,
+            click_noise_px=args.click_noise,
+            click_seed=args.click_seed,
+        ),
         workers=args.workers,
         cache_dir=args.cache_dir,
         cross_object=not args.no_cross,

@@ -376,11 +376,33 @@ def test_summary_tables_and_goals():
     s = ev.stat(_sel(rows, controller_type="position"))
     assert s.median == pytest.approx(0.8) and s.q25 == pytest.approx(0.65) and s.q75 == pytest.approx(1.05)
     r = ev.stat(_sel(rows, controller_type="rotation"))
-    assert r.median == pytest.approx(3.0) and r.n == 3 and r.failed == 1
+    # The failed row is an infinite error: it moves the median (3.0 without it) and makes the 75th percentile inf.
+    assert r.median == pytest.approx(3.5) and r.q75 == math.inf and r.n == 3 and r.failed == 1
     goals = ev.class_goals(rows, "geometry")
-    assert goals["bowl"][2] is True
+    assert goals["bowl"][2] is False
+    # Pairs r0-r2 are within 2 cm and 10 deg; r3 failed its rotation.
+    assert ev.success_rate(rows) == (3, 4)
     md = ev.summary_markdown(rows)
-    assert "0.80 [0.65, 1.05]" in md and "met for 1 of 1 classes" in md and "1 failed" in md
+    assert "0.80 [0.65, 1.05]" in md and "3.50 [2.75, inf] (1 failed)" in md and "met for 0 of 1 classes" in md
+    assert "| bowl | 4 |" in md and "75.0%" in md
+    assert "| geometry | main | bowl | r3 | t | AxisAlign(up) | degenerate |" in md
+
+
+def test_percentiles_count_failures_as_infinite():
+    assert ev.percentile_with_failures([1.0, 2.0, 3.0], 50) == 2.0
+    assert ev.percentile_with_failures([1.0, 2.0, math.inf], 50) == 2.0
+    assert ev.percentile_with_failures([1.0, 2.0, math.inf, math.inf], 50) == math.inf
+    assert ev.percentile_with_failures([1.0, 3.0], 50) == pytest.approx(np.percentile([1.0, 3.0], 50))
+
+
+def test_click_noise_is_seeded_per_reference_and_keypoint():
+    kps = {"tip": np.array([100.0, 50.0]), "neck": np.array([200.0, 80.0])}
+    a = ev.noisy_clicks(kps, "spatula/reference_0", 2.0)
+    assert ev.noisy_clicks(kps, "spatula/reference_0", 2.0)["tip"].tolist() == a["tip"].tolist()
+    assert ev.noisy_clicks(kps, "spatula/reference_1", 2.0)["tip"].tolist() != a["tip"].tolist()
+    assert ev.noisy_clicks(kps, "spatula/reference_0", 0.0)["tip"].tolist() == [100.0, 50.0]
+    offsets = np.concatenate([ev.noisy_clicks(kps, f"r{i}", 2.0)["tip"] - kps["tip"] for i in range(400)])
+    assert abs(offsets.mean()) < 0.3 and 1.8 < offsets.std() < 2.2
 
 
 class FlakyBackbone(ColorBackbone):

@@ -295,3 +295,7 @@ class EvalConfig:
     estimator: str = "soft-argmax"
     temperature: float = 0.01
     skills: str | None = None  # folder of per-class skill files (None: the shipped protocol)
+    #: standard deviation (px) of the Gaussian added to each reference click, as a person clicks a few
+    #: pixels off (0: the exact annotated pixels); seeded per reference and keypoint by ``click_seed``.
+    click_noise_px: float = 2.0
+    click_seed: int = 0

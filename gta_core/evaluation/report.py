@@ -8,7 +8,18 @@ from pathlib import Path
 from typing import Any
 
 from gta_core.evaluation.protocol import CROSS_OBJECT
-from gta_core.evaluation.scoring import GOAL_POSITION_CM, GOAL_ROTATION_DEG, _classes, _err, _sel, class_goals, stat
+from gta_core.evaluation.scoring import (
+    GOAL_POSITION_CM,
+    GOAL_ROTATION_DEG,
+    SUCCESS_POSITION_CM,
+    SUCCESS_ROTATION_DEG,
+    _classes,
+    _err,
+    _sel,
+    class_goals,
+    stat,
+    success_rate,
+)
 from gta_core.io import atomic_write_bytes, atomic_write_text
 
 
@@ -24,7 +35,9 @@ def summary_markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any] | None
     lines.append(
         "Errors of controllers grounded from reference keypoints against the same controllers grounded from "
         "the target's ground truth: position error in cm (PosAlign), angle error in degrees (AxisAlign). "
-        "Cells are **median [25th, 75th percentile]** over all pairs of the class."
+        "Cells are **median [25th, 75th percentile]** over all pairs of the class, a failed grounding counted as an "
+        f"infinite error (`inf`). A pair succeeds when every position error is <= {SUCCESS_POSITION_CM:g} cm and every "
+        f"rotation error <= {SUCCESS_ROTATION_DEG:g} deg."
     )
     lines.append("")
     if meta:
@@ -33,6 +46,13 @@ def summary_markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any] | None
         )
         if meta.get("skills"):
             lines.append(f"- skill definitions: `{meta['skills']}`")
+        if "click_noise_px" in meta:
+            sigma = float(meta["click_noise_px"])
+            lines.append(
+                f"- reference clicks: the annotated pixels plus a {sigma:g} px Gaussian (seed {meta.get('click_seed', 0)})"
+                if sigma > 0
+                else "- reference clicks: the exact annotated pixels (no click noise)"
+            )
         lines.append(f"- backbones run: {', '.join(backbones) or 'none'}")
         for n in meta.get("notes", []):
             lines.append(f"- {n}")
@@ -52,11 +72,17 @@ def summary_markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any] | None
             f"Goal (median position <= {GOAL_POSITION_CM:g} cm and rotation <= {GOAL_ROTATION_DEG:g} deg): "
             f"**met for {met} of {len(goals)} classes**."
         )
-        lines += ["", "| class | pairs | position error (cm) | rotation error (deg) | goal |", "|---|---|---|---|---|"]
+        lines += [
+            "",
+            "| class | pairs | position error (cm) | rotation error (deg) | success | goal |",
+            "|---|---|---|---|---|---|",
+        ]
         main = _sel(rows, experiment="main", backbone=b)
         for c, (sp, sr, ok) in goals.items():
-            npairs = len({(r["reference"], r["target"]) for r in _sel(main, **{"class": c})})
-            lines.append(f"| {c} | {npairs} | {sp.cell()} | {sr.cell()} | {'yes' if ok else 'no'} |")
+            sub = _sel(main, **{"class": c})
+            lines.append(
+                f"| {c} | {success_rate(sub)[1]} | {sp.cell()} | {sr.cell()} | {_rate(sub)} | {'yes' if ok else 'no'} |"
+            )
         for label, sub in (
             ("**all classes**", main),
             ("references with depth", _sel(main, reference_has_depth=True)),
@@ -64,8 +90,7 @@ def summary_markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any] | None
         ):
             sp = stat(_sel(sub, controller_type="position"))
             sr = stat(_sel(sub, controller_type="rotation"))
-            npairs = len({(r["reference"], r["target"]) for r in sub})
-            lines.append(f"| {label} | {npairs} | {sp.cell()} | {sr.cell()} | |")
+            lines.append(f"| {label} | {success_rate(sub)[1]} | {sp.cell()} | {sr.cell()} | {_rate(sub)} | |")
         lines += [
             "",
             "Per controller:",
@@ -90,15 +115,15 @@ def summary_markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any] | None
                 "",
                 f"Cross-object: {tc} controllers grounded in {tc} targets from {rc} references vs {tc} references:",
                 "",
-                "| references | pairs | controller | error |",
-                "|---|---|---|---|",
+                "| references | pairs | controller | error | success |",
+                "|---|---|---|---|---|",
             ]
             for label, sub in ((f"{rc} (cross-object)", cross), (f"{tc} (same class)", same)):
-                npairs = len({(r["reference"], r["target"]) for r in sub})
+                npairs = success_rate(sub)[1]
                 for ctrl in dict.fromkeys(r["controller"] for r in sub):
                     cs = _sel(sub, controller=ctrl)
                     unit = "cm" if cs[0]["controller_type"] == "position" else "deg"
-                    lines.append(f"| {label} | {npairs} | {ctrl} | {stat(cs).cell()} {unit} |")
+                    lines.append(f"| {label} | {npairs} | {ctrl} | {stat(cs).cell()} {unit} | {_rate(sub)} |")
         lines.append("")
     floor = meta.get("floor") or []
     if floor:
@@ -118,23 +143,36 @@ def summary_markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any] | None
                 cs = _sel(sub, controller=ctrl)
                 lines.append(f"| {c} | {ctrl} | `{cs[0]['recipe']}` | {len(cs)} | {stat(cs).cell()} |")
         lines.append("")
-    failures = [r for r in rows if r.get("failure")]
-    if failures:
-        lines += ["## Failed groundings", ""]
-        counts: dict[tuple[str, str, str], int] = {}
-        for r in failures:
-            k = (r["backbone"], f"{r.get('reference_class', r['class'])}->{r['class']}", r["controller"])
-            counts[k] = counts.get(k, 0) + 1
-        for (b, c, ctrl), n in sorted(counts.items()):
-            example = next(
-                r["failure"]
-                for r in failures
-                if (r["backbone"], f"{r.get('reference_class', r['class'])}->{r['class']}", r["controller"])
-                == (b, c, ctrl)
-            )
-            lines.append(f"- `{b}` {c} {ctrl}: {n} failed, e.g. {example}")
-        lines.append("")
+    lines += failures_markdown(rows)
     return "\n".join(lines)
+
+
+def _rate(rows: Sequence[dict[str, Any]]) -> str:
+    ok, n = success_rate(rows)
+    return f"{100.0 * ok / n:.1f}%" if n else "n/a"
+
+
+def failures_markdown(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """The failed groundings, one table row each, with the reason (empty when none failed)."""
+    failures = [r for r in rows if r.get("failure")]
+    if not failures:
+        return []
+    lines = [
+        "## Failed groundings",
+        "",
+        f"{len(failures)} rows could not be grounded; each counts as an infinite error above.",
+        "",
+        "| backbone | experiment | class | reference | target | controller | reason |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in failures:
+        why = str(r["failure"]).replace("|", "/")
+        lines.append(
+            f"| {r['backbone']} | {r['experiment']} | {r['class']} | {r['reference']} | {r['target']} | "
+            f"{r['controller']} | {why} |"
+        )
+    lines.append("")
+    return lines
 
 
 def write_summary(

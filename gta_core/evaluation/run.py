@@ -23,6 +23,7 @@ from gta_core.evaluation.scoring import (
     _gt,
     evaluate_pair,
     failed_rows,
+    noisy_clicks,
     recipe_floor,
     reference_keypoints,
     truth_controllers,
@@ -194,7 +195,10 @@ def _run_target(pairs: list[Pair]) -> list[tuple[str, list[dict[str, Any]]]]:
                 ref_fm, t_fm = store.get(ref_dir), store.get(tgt_dir, tgt_frame)
             else:
                 ref_fm, t_fm = store.get_pair(frame(p.reference.path), tgt_frame)
-            rows = evaluate_pair(p, ref_fm, reference_keypoints(ref_dir), t_fm, tgt_frame, truth, name, config, proto)
+            clicks = noisy_clicks(
+                reference_keypoints(ref_dir), p.reference.path, config.click_noise_px, config.click_seed
+            )
+            rows = evaluate_pair(p, ref_fm, clicks, t_fm, tgt_frame, truth, name, config, proto)
         except WeightsNotFoundError:
             raise
         except GTAError as e:  # this pair failed (features or matching): every controller is a failed row
@@ -387,6 +391,8 @@ def _meta(root: Path, cfg: EvalConfig, result: EvalResult) -> dict[str, Any]:
         "data": str(root),
         "estimator": cfg.estimator,
         "temperature": cfg.temperature,
+        "click_noise_px": cfg.click_noise_px,
+        "click_seed": cfg.click_seed,
         **({"skills": cfg.skills} if cfg.skills is not None else {}),
         "backbones": result.backbones_run,
         "notes": result.notes,

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import zlib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,9 +35,13 @@ from gta_core.grounding import GroundedAxis
 from gta_core.scene import Frame, load_frame
 from gta_core.skills.axes import axis_text, ground_axis
 
-#: Goals of the protocol (issue 7): medians at or below these.
+#: Goals of the protocol (issue 7): medians at or below these, a failed grounding counted as an infinite error.
 GOAL_POSITION_CM = 1.0
 GOAL_ROTATION_DEG = 3.0
+#: A pair succeeds when every position controller is within this (cm) and every rotation controller within
+#: that (deg); a failed grounding fails its pair.
+SUCCESS_POSITION_CM = 2.0
+SUCCESS_ROTATION_DEG = 10.0
 
 
 # --------------------------------------------------------------------------- error metrics
@@ -158,6 +163,21 @@ def reference_keypoints(frame_dir: Path) -> dict[str, np.ndarray]:
     }
     if not out:
         raise KeypointsError(f"{frame_dir}: no keypoints.json and no visible keypoint in gt.json")
+    return out
+
+
+def noisy_clicks(kps: dict[str, np.ndarray], reference: str, sigma_px: float, seed: int = 0) -> dict[str, np.ndarray]:
+    """The reference clicks as a person makes them: each pixel ``(2,)`` ``[u, v]`` plus a Gaussian of
+    ``sigma_px`` pixels per coordinate, seeded by ``seed``, the reference's path and the keypoint's name
+    (so a reference's clicks are the same for every target and every run). ``sigma_px`` 0 returns them as they are.
+    """
+    if sigma_px <= 0:
+        return dict(kps)
+    out: dict[str, np.ndarray] = {}
+    for name, uv in kps.items():
+        key = zlib.crc32(f"{reference}|{name}".encode())
+        rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, key])
+        out[name] = np.asarray(uv, dtype=np.float64) + rng.normal(0.0, float(sigma_px), 2)
     return out
 
 
@@ -327,7 +347,13 @@ def _err(r: dict[str, Any]) -> float | None:
 
 @dataclass(frozen=True)
 class Stat:
-    """Median and quartiles of a set of errors, with the count and the number of failed groundings."""
+    """Median and quartiles of a set of errors, a failed grounding counted as an infinite error.
+
+    Attributes:
+        median, q25, q75: the percentiles (``inf`` where failures reach them; None for no rows).
+        n: rows with a finite error.
+        failed: rows whose grounding failed.
+    """
 
     median: float | None
     q25: float | None
@@ -337,24 +363,45 @@ class Stat:
 
     def cell(self, digits: int = 2) -> str:
         if self.median is None:
-            return f"n/a ({self.failed} failed)" if self.failed else "n/a"
-        s = f"{self.median:.{digits}f} [{self.q25:.{digits}f}, {self.q75:.{digits}f}]"
+            return "n/a"
+        s = f"{_num(self.median, digits)} [{_num(self.q25, digits)}, {_num(self.q75, digits)}]"
         return s + (f" ({self.failed} failed)" if self.failed else "")
 
 
+def _num(x: float | None, digits: int) -> str:
+    return "n/a" if x is None else ("inf" if math.isinf(x) else f"{x:.{digits}f}")
+
+
+def percentile_with_failures(values: Sequence[float], q: float) -> float:
+    """The ``q``-th percentile (0-100, linear interpolation as numpy's default) of ``values`` that may hold
+    ``inf`` (a failed pair): a percentile that interpolates towards an ``inf`` is ``inf``."""
+    v = np.sort(np.asarray(values, dtype=np.float64))
+    if v.size == 0:
+        raise ValueError("no values")
+    pos = q / 100.0 * (v.size - 1)
+    lo, hi = int(math.floor(pos)), int(math.ceil(pos))
+    frac = pos - lo
+    if frac == 0.0 or v[lo] == v[hi]:
+        return float(v[lo])
+    if math.isinf(v[hi]):
+        return math.inf
+    return float(v[lo] + frac * (v[hi] - v[lo]))
+
+
 def stat(rows: Iterable[dict[str, Any]]) -> Stat:
-    """:class:`Stat` of the rows' errors (failed rows counted, not included)."""
+    """:class:`Stat` of the rows' errors; a failed row is an infinite error (it counts, and it is a miss)."""
     vals, failed = [], 0
     for r in rows:
         e = _err(r)
         if e is None:
             failed += 1
+            vals.append(math.inf)
         else:
             vals.append(e)
     if not vals:
-        return Stat(None, None, None, 0, failed)
-    q25, med, q75 = np.percentile(np.asarray(vals), [25, 50, 75])
-    return Stat(float(med), float(q25), float(q75), len(vals), failed)
+        return Stat(None, None, None, 0, 0)
+    q25, med, q75 = (percentile_with_failures(vals, q) for q in (25, 50, 75))
+    return Stat(med, q25, q75, len(vals) - failed, failed)
 
 
 def _sel(rows: Sequence[dict[str, Any]], **kw: Any) -> list[dict[str, Any]]:
@@ -365,8 +412,33 @@ def _classes(rows: Iterable[dict[str, Any]]) -> list[str]:
     return ordered_classes({r["class"] for r in rows})
 
 
+def row_ok(r: dict[str, Any]) -> bool:
+    """Whether a row is within the success thresholds (a failed row is not)."""
+    e = _err(r)
+    if e is None:
+        return False
+    return e <= (SUCCESS_POSITION_CM if r["controller_type"] == "position" else SUCCESS_ROTATION_DEG)
+
+
+def pair_outcomes(rows: Iterable[dict[str, Any]]) -> dict[tuple[str, str, str, str, str], bool]:
+    """Per pair ``(backbone, experiment, class, reference, target)``: whether every controller of it succeeded
+    (position <= :data:`SUCCESS_POSITION_CM`, rotation <= :data:`SUCCESS_ROTATION_DEG`, none failed)."""
+    out: dict[tuple[str, str, str, str, str], bool] = {}
+    for r in rows:
+        k = (r["backbone"], r["experiment"], r["class"], r["reference"], r["target"])
+        out[k] = out.get(k, True) and row_ok(r)
+    return out
+
+
+def success_rate(rows: Iterable[dict[str, Any]]) -> tuple[int, int]:
+    """``(successful pairs, pairs)`` of the rows (see :func:`pair_outcomes`)."""
+    oc = pair_outcomes(rows)
+    return sum(oc.values()), len(oc)
+
+
 def class_goals(rows: Sequence[dict[str, Any]], backbone: str) -> dict[str, tuple[Stat, Stat, bool]]:
-    """Per class (main experiment): position stat, rotation stat, and whether both goals are met."""
+    """Per class (main experiment): position stat, rotation stat (failures as infinite errors), and whether
+    both medians meet the goals."""
     out: dict[str, tuple[Stat, Stat, bool]] = {}
     main = _sel(rows, experiment="main", backbone=backbone)
     for c in _classes(main):

@@ -46,6 +46,14 @@ AXIS_NAMES: dict[str, tuple[str, ...]] = {
     "plate_hole": ("hole_axis",),
 }
 
+#: The keypoints a person annotates in a reference picture of the class: every keypoint, except the mug's
+#: ``bottom`` (the inside of its base, hidden from most views and needed by no controller). The generator
+#: redraws a reference's camera until all of them are visible (:func:`gta_core.synth.dataset.make_frame`).
+REFERENCE_KEYPOINTS: dict[str, tuple[str, ...]] = {
+    **KEYPOINT_NAMES,
+    "mug": ("handle", "rim", "center"),
+}
+
 #: Tool-like classes lie at y in [+0.12, +0.25]; receiving classes at y in [-0.15, +0.02].
 TOOL_CLASSES = frozenset({"spatula", "whisk", "mug", "screw", "screwdriver"})
 

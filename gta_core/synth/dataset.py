@@ -35,6 +35,7 @@ from gta_core.synth.mesh import rigid, rot_z
 from gta_core.synth.objects import (
     AXIS_NAMES,
     CLASSES,
+    REFERENCE_KEYPOINTS,
     TOOL_CLASSES,
     SynthObject,
     check_class,
@@ -52,6 +53,10 @@ SPLIT_Y = 0.07
 #: GP4 shoulder (joint 2) position and the reach every keypoint must respect (m).
 SHOULDER = np.array([0.0, 0.0, 0.33])
 REACH = 0.55
+#: Camera draws per frame (a reference keeps the one showing most keypoints), and the most draws a
+#: reference may take to show every keypoint of :data:`REFERENCE_KEYPOINTS`.
+REFERENCE_VIEWS = 30
+REFERENCE_VIEW_TRIES = 400
 
 
 def _rng(seed: int, *keys: Any) -> np.random.Generator:
@@ -218,22 +223,32 @@ def make_frame(
     pose = place_object(obj, rng)
     look = internet_look(rng) if style == "internet" else target_look(rng)
     so = SceneObject(obj, pose)
-    # Targets take the first view that frames the object; references (annotated by a
-    # person, who picks a view that shows the parts) the one that shows most keypoints.
-    best: tuple[int, Camera, ViewParams] | None = None
-    for _ in range(30):
+    # Targets take the first view that frames the object. References are annotated by a person, who picks a
+    # view that shows the parts: the one of the first REFERENCE_VIEWS draws that shows most keypoints, and
+    # when that one still hides a keypoint the class's references need (REFERENCE_KEYPOINTS), further draws
+    # until one shows them all.
+    need = REFERENCE_KEYPOINTS[cls] if role == "reference" else ()
+    best: tuple[tuple[bool, int], Camera, ViewParams] | None = None
+    for i in range(REFERENCE_VIEW_TRIES if need else REFERENCE_VIEWS):
+        if i >= REFERENCE_VIEWS and best is not None and best[0][0]:
+            break
         view = sample_view(rng, style, cls)
         target = _view_target(obj, pose, rng)
         cam = orbit_camera(target, view.distance, view.elevation, view.azimuth, view.roll, width, height, view.fx_scale)
         if not _object_in_view(obj, pose, cam):
             continue
-        n_vis = sum(g.visible for g in keypoint_truth(so, cam).values()) if role == "reference" else 0
-        if best is None or n_vis > best[0]:
-            best = (n_vis, cam, view)
-        if role != "reference" or n_vis == len(obj.keypoints):
+        vis = {n for n, g in keypoint_truth(so, cam).items() if g.visible} if need else set()
+        score = (all(n in vis for n in need), len(vis))
+        if best is None or score > best[0]:
+            best = (score, cam, view)
+        if not need or len(vis) == len(obj.keypoints):
             break
     if best is None:
         raise SynthError(f"{cls}: found no camera that frames the object (image {width}x{height} too small?)")
+    if need and not best[0][0]:
+        raise SynthError(
+            f"{cls}: no reference view in {REFERENCE_VIEW_TRIES} draws shows every keypoint ({', '.join(need)})"
+        )
     _, cam, view = best
     r = render([so], cam, look, with_depth=with_depth, seed=int(rng.integers(0, 2**31 - 1)), name=f"{cls}")
     gt = ground_truth(so, r, **{"class": cls, "role": role, "variant": variant, "config": config})

@@ -26,7 +26,15 @@ from collections.abc import Callable
 import numpy as np
 
 from gta_core.errors import SynthError
-from gta_core.synth.classes import AXIS_NAMES, CLASSES, KEYPOINT_NAMES, TOOL_CLASSES, SynthObject, axes_from_keypoints
+from gta_core.synth.classes import (
+    AXIS_NAMES,
+    CLASSES,
+    KEYPOINT_NAMES,
+    REFERENCE_KEYPOINTS,
+    TOOL_CLASSES,
+    SynthObject,
+    axes_from_keypoints,
+)
 from gta_core.synth.receivers import bowl, pan, plate_hole
 from gta_core.synth.tools import mug, screw, screwdriver, spatula, whisk
 
@@ -71,6 +79,7 @@ __all__ = [
     "AXIS_NAMES",
     "CLASSES",
     "KEYPOINT_NAMES",
+    "REFERENCE_KEYPOINTS",
     "TOOL_CLASSES",
     "SynthObject",
     "axes_from_keypoints",

@@ -2,6 +2,7 @@
 
 Example::
 
+    gta bench --publish          # docs/results/bench.json and bench.md, and the README's performance table
     gta bench --out docs/results/bench.json --markdown docs/results/bench.md
     gta bench --quick            # tiny sizes: the CI smoke run, not for the README
 
@@ -21,6 +22,11 @@ from gta_core.errors import GTAError
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, help="write the figures to this JSON file")
     p.add_argument("--markdown", default=None, help="also write a Markdown table (with the machine) to this file")
+    p.add_argument(
+        "--publish",
+        action="store_true",
+        help="write docs/results/bench.json and bench.md and re-render the README's results sections",
+    )
     p.add_argument("--quick", action="store_true", help="tiny sizes and few repeats (smoke test)")
     p.add_argument("--only", default=None, help="comma-separated sections: heatmap, keypoints, qp, rollout, features")
 
@@ -29,6 +35,15 @@ def run(args: argparse.Namespace) -> int:
     from gta_core.bench import SECTIONS, format_table, machine, run_bench
     from gta_core.io import atomic_write_text, write_json
 
+    if args.publish:
+        from app.cmd_eval import RESULTS, _readme
+
+        if args.quick or args.only or args.out or args.markdown:
+            raise GTAError(
+                "--publish runs the whole benchmark into docs/results: drop --quick, --only, --out, --markdown"
+            )
+        _readme()
+        args.out, args.markdown = str(RESULTS / "bench.json"), str(RESULTS / "bench.md")
     sections = SECTIONS
     if args.only:
         sections = tuple(s.strip() for s in args.only.split(",") if s.strip())
@@ -54,4 +69,8 @@ def run(args: argparse.Namespace) -> int:
         )
         atomic_write_text(args.markdown, head + table + "\n")
         print(f"wrote {args.markdown}")
+    if args.publish:
+        from app.cmd_eval import update_readme_sections
+
+        update_readme_sections()
     return 0

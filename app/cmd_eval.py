@@ -21,8 +21,12 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from gta_core.errors import GTAError
+
+if TYPE_CHECKING:
+    from gta_core.evaluation import EvalConfig
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -53,7 +57,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "(default 2; 0: the exact annotated pixels)",
     )
     p.add_argument("--click-seed", type=int, default=0, help="seed of the click noise (default 0)")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", default=None, help="output folder (with --publish: default docs/results)")
+    p.add_argument(
+        "--publish",
+        action="store_true",
+        help="the held-out protocol: generate and score seeds 0 (development), 1 and 2 (held out) with the paper's "
+        "defaults, write docs/results (eval.json, eval_summary.md, eval_seed<S>.md, eval.png) and the README's "
+        "results sections; with --pairs: write docs/results/realpairs and its README section",
+    )
+    p.add_argument(
+        "--readme", action="store_true", help="only re-render the README's results sections from docs/results"
+    )
+    p.add_argument("--seeds", default="0,1,2", help="with --publish: the seeds (default 0,1,2)")
+    p.add_argument("--dev-seed", type=int, default=0, help="with --publish: the development seed (default 0)")
+    p.add_argument(
+        "--data-root",
+        default="/tmp/gta-protocol",
+        help="with --publish: where the seeds' datasets and full results go (default /tmp/gta-protocol)",
+    )
+    p.add_argument("--reuse-data", action="store_true", help="with --publish: keep datasets already generated")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--cache-dir", default=None, help="feature cache folder (default OUT/.eval_state/features)")
     p.add_argument("--no-cross", action="store_true", help="skip the whisk->spatula cross-object experiment")
@@ -68,19 +90,48 @@ def _csv(s: str | None) -> list[str] | None:
     return items or None
 
 
-def run(args: argparse.Namespace) -> int:
-    if args.pairs is not None:
-        return run_pairs(args)
-    if args.data is None:
-        raise GTAError("give --data DIR (a synthetic dataset) or --pairs FILE (annotated real pairs)")
-    from gta_core.evaluation import EvalConfig, class_goals, run_eval
+README = Path("README.md")
+RESULTS = Path("docs/results")
 
+
+def _check_common(args: argparse.Namespace) -> None:
     if args.workers < 1:
         raise GTAError(f"--workers must be at least 1, got {args.workers}")
     if not (args.temperature > 0):
         raise GTAError(f"--temperature must be positive, got {args.temperature}")
     if not (args.click_noise >= 0):
         raise GTAError(f"--click-noise must be 0 or more pixels, got {args.click_noise}")
+
+
+def _readme() -> Path:
+    if not README.is_file():
+        raise GTAError(f"{README.resolve()}: missing; run the publishing commands from the repository root")
+    return README
+
+
+def update_readme_sections() -> None:
+    """Re-render the README's results sections from docs/results and say which changed."""
+    from app.publish import update_readme
+
+    changed = update_readme(_readme(), RESULTS)
+    print(f"README.md: {'updated ' + ', '.join(changed) if changed else 'results sections already up to date'}")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.readme:
+        update_readme_sections()
+        return 0
+    if args.pairs is not None:
+        return run_pairs(args)
+    _check_common(args)
+    if args.publish:
+        return run_publish(args)
+    if args.data is None:
+        raise GTAError("give --data DIR (a synthetic dataset) or --pairs FILE (annotated real pairs)")
+    if args.out is None:
+        raise GTAError("give --out DIR (the output folder)")
+    from gta_core.evaluation import EvalConfig, class_goals, run_eval
+
     skills = None
     if args.skills is not None:
         if not Path(args.skills).is_dir():
@@ -120,6 +171,55 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _config(args: argparse.Namespace) -> EvalConfig:
+    from gta_core.evaluation import EvalConfig
+
+    return EvalConfig(
+        estimator=args.estimator,
+        temperature=args.temperature,
+        click_noise_px=args.click_noise,
+        click_seed=args.click_seed,
+    )
+
+
+def run_publish(args: argparse.Namespace) -> int:
+    """``gta eval --publish``: the held-out protocol into docs/results, then the README's results sections."""
+    from gta_core.evaluation.heldout import run_protocol
+
+    if args.data is not None or args.skills is not None or args.classes is not None:
+        raise GTAError("--publish runs the shipped protocol on every class: drop --data, --skills and --classes")
+    try:
+        seeds = [int(x) for x in (_csv(args.seeds) or [])]
+    except ValueError:
+        raise GTAError(f"--seeds: expected comma-separated integers, got '{args.seeds}'") from None
+    backbones = _csv(args.backbones) or ["geometry"]
+    if len(backbones) != 1:
+        raise GTAError(f"--publish scores one backbone, got {', '.join(backbones)}")
+    _readme()
+    doc = run_protocol(
+        Path(args.out) if args.out else RESULTS,
+        args.data_root,
+        seeds=seeds,
+        dev_seed=args.dev_seed,
+        backbone=backbones[0],
+        config=_config(args),
+        workers=args.workers,
+        reuse_data=args.reuse_data,
+        progress=not args.no_progress,
+    )
+    hs = doc["heldout_success"]
+    for s in [str(x) for x in doc["seeds_run"]]:
+        f = doc["seeds"][s]
+        print(
+            f"seed {s} ({f['role']}): goal met for {f['classes_meeting_goal']} of {len(f['classes'])} classes, "
+            f"{f['all']['successful_pairs']} of {f['all']['pairs']} pairs successful, {len(f['failures'])} failed rows"
+        )
+    print(f"held-out success: {hs['successful_pairs']} of {hs['pairs']} pairs; {doc['seconds_total'] / 60:.1f} min")
+    if args.out is None or Path(args.out).resolve() == RESULTS.resolve():
+        update_readme_sections()
+    return 0
+
+
 def run_pairs(args: argparse.Namespace) -> int:
     """``gta eval --pairs FILE``: the transfer and the identity baseline on annotated real pairs."""
     from app.cli_args import warn_auto_fallback
@@ -127,11 +227,16 @@ def run_pairs(args: argparse.Namespace) -> int:
 
     if args.data is not None:
         raise GTAError("give either --data or --pairs, not both")
-    res = evaluate_pairs(
-        args.pairs, args.out, backbone=args.backbone, frames=args.frames, progress=not args.no_progress
-    )
+    out = args.out if args.out is not None else (RESULTS / "realpairs" if args.publish else None)
+    if out is None:
+        raise GTAError("give --out DIR (the output folder), or --publish to write docs/results/realpairs")
+    if args.publish:
+        _readme()
+    res = evaluate_pairs(args.pairs, out, backbone=args.backbone, frames=args.frames, progress=not args.no_progress)
     warn_auto_fallback(args.backbone, res.method, res.backbone_reason)
     print(method_table(res.summaries))
     for k, v in res.paths.items():
         print(f"wrote {k}: {v}")
+    if args.publish:
+        update_readme_sections()
     return 0

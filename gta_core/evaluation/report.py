@@ -182,10 +182,11 @@ def write_summary(
     return atomic_write_text(path, summary_markdown(rows, meta))
 
 
-def write_plot(rows: Sequence[dict[str, Any]], path: str | os.PathLike[str]) -> Path:
+def write_plot(rows: Sequence[dict[str, Any]], path: str | os.PathLike[str], group: str = "backbone") -> Path:
     """Figure-B-like plot: per class, the distributions of position (cm) and rotation (deg) errors, a box per
-    backbone, on a scale linear up to the goal and logarithmic above it; the goals are dashed lines, and each
-    class label carries its number of scored and failed rows."""
+    value of the rows' ``backbone`` field (legend: ``group``, e.g. a seed), on a scale linear up to the goal and
+    logarithmic above it; the goals are dashed lines, and each class label carries its number of scored and
+    failed rows (a failed row has no finite error to draw)."""
     import io
 
     import matplotlib
@@ -232,7 +233,7 @@ def write_plot(rows: Sequence[dict[str, Any]], path: str | os.PathLike[str]) -> 
             for patch in bp["boxes"]:
                 patch.set_facecolor(colors[bi % len(colors)])
                 patch.set_alpha(0.75)
-            ax.plot([], [], "s", color=colors[bi % len(colors)], label=f"backbone: {b}")
+            ax.plot([], [], "s", color=colors[bi % len(colors)], label=f"{group}: {b}" if group != "seed" else b)
         ax.axhline(goal, color="crimson", ls="--", lw=1.2, label=f"goal: median <= {goal:g} {unit}")
         labels = []
         for c in classes:

@@ -91,7 +91,9 @@ def test_transfer_between_two_synthetic_instances(tmp_path):
     assert {r["keypoint"] for r in rows} >= {"handle", "tip"}
     errs = np.array([r["error_m"] for r in rows])
     assert np.isfinite(errs).all()
-    assert np.median(errs) < 0.05, rows  # a sanity bound for one pair; the 1 cm goal is measured by main()
+    # Measured 0.14 cm (geometry backbone, this pair); the bound is that plus a 0.35 cm margin. The per-class
+    # accuracy is guarded by tests/test_protocol_ci.py and measured in full by `gta eval --publish`.
+    assert np.median(errs) < 0.0050, rows
 
 
 @pytest.mark.skipif(not _geometry_available(), reason="geometry backbone or synth not present")
@@ -109,7 +111,8 @@ def test_gta_ground_on_a_synthetic_pair(tmp_path, capsys):
     gt = json.loads((tgt / "gt.json").read_text())["keypoints"]
     assert doc["backbone"] == "geometry"
     errs = [np.linalg.norm(np.array(doc["keypoints"][n]["point"]) - gt[n]["point"]) for n in gt if gt[n]["visible"]]
-    assert np.median(errs) < 0.05  # sanity (right object, right part); accuracy is measured by main()
+    # Measured 2.03 cm (geometry backbone, this pair: center and rim 2.0 cm, handle 3.9 cm); bound = that + 0.45 cm.
+    assert np.median(errs) < 0.0248
     assert "center" in capsys.readouterr().out
 
 

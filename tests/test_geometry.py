@@ -130,7 +130,8 @@ def test_transfer_between_instances_spatula():
             m = match(rfm, kps, tfm, tgt, estimator="argmax")
             for k in kps:
                 errs.append(np.linalg.norm(m[k].point - np.array(tgt_gt["keypoints"][k]["point"])))
-    assert np.median(errs) < 0.015, f"median error {np.median(errs) * 100:.2f} cm"
+    # Measured 1.03 cm (12 keypoint transfers, argmax); the bound is that plus a 0.2 cm margin.
+    assert np.median(errs) < 0.0123, f"median error {np.median(errs) * 100:.2f} cm"
     assert np.all(np.isfinite(errs))
 
 

@@ -147,21 +147,21 @@ def run_protocol(
     out_dir, root = Path(out), Path(data_root)
     out_dir.mkdir(parents=True, exist_ok=True)
     load_before = _load()
-    t_all = time.perf_counter()
+    t_all, c_all = time.perf_counter(), _cpu()
     per_seed: dict[str, Any] = {}
     all_rows: list[dict[str, Any]] = []
     for s in seeds:
         data = root / f"seed{s}"
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _cpu()
         reused = reuse_data and (data / "index.json").is_file()
         if not reused:
             if data.exists():
                 shutil.rmtree(data)
             log(f"seed {s}: gta synth --out {data} --seed {s}")
             generate_dataset(data, classes=classes, seed=s, progress=progress, **sizes)
-        t_synth = time.perf_counter() - t0
+        t_synth, c_synth = time.perf_counter() - t0, _cpu() - c0
         log(f"seed {s}: gta eval --data {data}")
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), _cpu()
         res = run_eval(
             data,
             root / f"seed{s}-eval",
@@ -173,7 +173,7 @@ def run_protocol(
             progress=progress,
             log=log,
         )
-        t_eval = time.perf_counter() - t1
+        t_eval, c_eval = time.perf_counter() - t1, _cpu() - c1
         if backbone not in res.backbones_run:
             raise GTAError(f"backbone '{backbone}' could not run: " + "; ".join(res.notes))
         shutil.copyfile(res.paths["summary"], out_dir / f"eval_seed{s}.md")
@@ -181,6 +181,7 @@ def run_protocol(
         fig.update(
             role="development" if s == dev_seed else "held-out",
             seconds={"synth": None if reused else round(t_synth, 1), "eval": round(t_eval, 1)},
+            cpu_seconds={"synth": None if reused else round(c_synth, 1), "eval": round(c_eval, 1)},
         )
         per_seed[str(s)] = fig
         all_rows += [{**r, "backbone": f"seed {s}" + (" (dev)" if s == dev_seed else "")} for r in res.rows]
@@ -202,6 +203,7 @@ def run_protocol(
         "heldout_success": {"successful_pairs": ok, "pairs": n},
         "seeds": per_seed,
         "seconds_total": round(time.perf_counter() - t_all, 1),
+        "cpu_seconds_total": round(_cpu() - c_all, 1),
         "workers": workers,
         "load_average": {"before": load_before, "after": _load()},
         "cpu_count": os.cpu_count(),
@@ -210,6 +212,14 @@ def run_protocol(
     atomic_write_text(out_dir / "eval_summary.md", summary_markdown(doc))
     write_plot(all_rows, out_dir / "eval.png", group="seed")
     return doc
+
+
+def _cpu() -> float:
+    """CPU seconds (user + system) of this process and its finished children (the evaluation's workers)."""
+    import resource
+
+    a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
 
 
 def _load() -> list[float] | None:
@@ -332,9 +342,15 @@ def _times(doc: dict[str, Any]) -> str:
     load = ""
     if la.get("before") is not None:
         load = f" (load average {la['before'][0]:.1f} at the start, {la['after'][0]:.1f} at the end)"
+    cpu = ""
+    if doc.get("cpu_seconds_total") is not None:
+        cpu = (
+            f"; {doc['cpu_seconds_total'] / 60:.1f} CPU-minutes (no less than "
+            f"{doc['cpu_seconds_total'] / 60 / max(doc['cpu_count'] or 1, 1):.1f} min on {doc['cpu_count']} idle cores)"
+        )
     return (
         f"{'; '.join(parts)}; {doc['seconds_total'] / 60:.1f} min in all with `--workers {doc['workers']}` on "
-        f"{doc['cpu_count']} cores{load}"
+        f"{doc['cpu_count']} shared cores{load}{cpu}"
     )
 
 

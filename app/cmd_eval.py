@@ -2,9 +2,16 @@
 
 Example::
 
-    gta synth --out /tmp/gta-eval --variants 3 --configs 3 --references 6 --seed 0
-    gta eval --data /tmp/gta-eval --backbones geometry --out docs/results
+    gta eval --publish      # the held-out protocol: seeds 0 (development), 1, 2 -> docs/results and the README
+    gta synth --out /tmp/gta-eval --seed 1
+    gta eval --data /tmp/gta-eval --backbones geometry --out /tmp/gta-eval-out
+    gta eval --data /tmp/gta-eval --click-noise 0 --out /tmp/exact-clicks   # the exact annotated pixels
     gta eval --pairs docs/realdata/dev_pairs.json --backbone geometry --out /tmp/gta-realpairs
+    gta eval --readme       # re-render the README's results sections from docs/results
+
+Failures count: a pair that cannot be grounded is an infinite error in every median and percentile and a failed
+pair in the success rate (every position error <= 2 cm and rotation error <= 10 deg). Reference clicks carry a
+seeded 2 px Gaussian, as a person's do (``--click-noise``).
 
 Writes ``results.json`` (one row per pair and controller), ``eval_summary.md`` (median and IQR per
 class x controller type x backbone, overall, depth vs RGB-only references, the cross-object table),

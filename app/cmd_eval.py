@@ -117,9 +117,10 @@ def _readme() -> Path:
 
 
 def update_readme_sections() -> None:
-    """Re-render the README's results sections from docs/results and say which changed."""
-    from app.publish import update_readme
+    """Re-render the README's results sections (and docs/results/eval_summary.md) from docs/results."""
+    from app.publish import render_summary, update_readme
 
+    render_summary(RESULTS)
     changed = update_readme(_readme(), RESULTS)
     print(f"README.md: {'updated ' + ', '.join(changed) if changed else 'results sections already up to date'}")
 

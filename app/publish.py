@@ -13,7 +13,8 @@ section        source                                          written by
 =============  ==============================================  ================================================
 
 Each command writes its source files, then :func:`update_readme` re-renders every section from what is in
-``docs/results``; ``gta eval --readme`` re-renders without running anything. ``tests/test_results_readme.py``
+``docs/results``; ``gta eval --readme`` re-renders them (and ``eval_summary.md`` from ``eval.json``) without running
+anything. ``tests/test_results_readme.py``
 fails when the README's text differs from the rendering of ``docs/results``.
 """
 
@@ -126,6 +127,16 @@ SECTIONS: dict[str, tuple[Callable[[Path], str | None], str]] = {
     "realpairs": (realpairs_section, "gta eval --pairs docs/realdata/dev_pairs.json --publish"),
     "bench": (bench_section, "gta bench --publish"),
 }
+
+
+def render_summary(results: Path = RESULTS) -> bool:
+    """Rewrite ``results/eval_summary.md`` from ``results/eval.json`` (False when there is no eval.json)."""
+    from gta_core.evaluation.heldout import load_doc, summary_markdown
+
+    if not (results / "eval.json").is_file():
+        return False
+    atomic_write_text(results / "eval_summary.md", summary_markdown(load_doc(results)))
+    return True
 
 
 def _read(p: Path) -> Any:

@@ -24,6 +24,13 @@ def test_readme_results_sections_match_docs_results() -> None:
     )
 
 
+def test_eval_summary_is_the_rendering_of_eval_json() -> None:
+    from gta_core.evaluation.heldout import load_doc
+
+    results = ROOT / "docs" / "results"
+    assert (results / "eval_summary.md").read_text() == summary_markdown(load_doc(results))
+
+
 def test_readme_eval_numbers_are_those_of_eval_json() -> None:
     """Every number of the README's evaluation section is a figure of docs/results/eval.json."""
     doc = json.loads((ROOT / "docs" / "results" / "eval.json").read_text())
@@ -91,7 +98,7 @@ def test_sections_render_failures_as_infinite_and_list_them() -> None:
     md = readme_markdown(doc)
     # Four pairs: 0.2, 0.4, 3.0 and a failure (inf): median (0.4 + 3.0) / 2 = 1.70 cm; 2 of 4 pairs succeed.
     row = next(ln for ln in md.splitlines() if ln.startswith("| spatula |"))
-    assert "1.70 / 11.00 / 50% (2 failed)" in row and row.endswith("| no (0 of 2) |")
+    assert "1.70 / 11.00 / 50% (2 failed rows)" in row and row.endswith("| no (0 of 2) |")
     assert "| seed 1 | seed 2 | seed 0 (development) |" in md
     assert "**50.0%** (4 of 8)" in md
     assert "| 1 | 0.90 / 9.00 / 100% | 1.70 / 11.00 / 50% | -0.80 / -2.00 |" in md

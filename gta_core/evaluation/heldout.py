@@ -284,7 +284,8 @@ def comparison_table(doc: dict[str, Any]) -> list[str]:
         cells = []
         for s in seeds:
             g = doc["seeds"][s]["classes"].get(c)
-            cells.append("-" if g is None else _cell(g) + (f" ({_failed(g)} failed)" if _failed(g) else ""))
+            n = 0 if g is None else _failed(g)
+            cells.append("-" if g is None else _cell(g) + (f" ({n} failed row{'s' if n > 1 else ''})" if n else ""))
         met = [doc["seeds"][s]["classes"].get(c, {}).get("goal", False) for s in held]
         lines.append(f"| {c} | {' | '.join(cells)} | {'yes' if all(met) else 'no'} ({sum(met)} of {len(held)}) |")
     alls = []

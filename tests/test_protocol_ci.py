@@ -19,6 +19,9 @@ import pytest
 
 from gta_core.evaluation.heldout import run_protocol
 
+#: About 50 s on an idle 2-core machine (data and evaluation of 162 pairs), so it is marked slow; it still runs.
+pytestmark = pytest.mark.slow
+
 SEED = 1
 CLASSES = ("spatula", "whisk")
 MARGIN_CM, MARGIN_DEG, MARGIN_SUCCESS = 0.10, 0.50, 0.04

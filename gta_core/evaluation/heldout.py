@@ -266,7 +266,9 @@ def _failed(g: dict[str, Any]) -> int:
 
 
 def _order(doc: dict[str, Any]) -> list[str]:
-    return [str(s) for s in doc["heldout_seeds"]] + [str(doc["dev_seed"])]
+    """The seeds run: the held-out ones, then the development seed (when it was run)."""
+    run = {str(s) for s in doc["seeds"]}
+    return [s for s in [str(x) for x in doc["heldout_seeds"]] + [str(doc["dev_seed"])] if s in run]
 
 
 def comparison_table(doc: dict[str, Any]) -> list[str]:

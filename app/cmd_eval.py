@@ -262,6 +262,7 @@ def run_pairs(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         photo_references=args.photo_references,
         point_targets=args.point_targets,
+        images=not args.publish,  # the pair images show the real frames, which the repository must not hold
     )
     warn_auto_fallback(args.backbone, res.method, res.backbone_reason)
     print(method_table(res.summaries))

@@ -179,6 +179,7 @@ class Extractor:
             return
         self.uploads += 1
         self.started = now
+        self.pg.get_by_role("tab", name="Scenes").click()  # the upload lives in the Scenes tab
         upload = self.pg.locator('input[type="file"]:not([accept=".json"])').first
         upload.set_input_files(
             files=[{"name": f"t{self.uploads}.zip", "mimeType": "application/zip", "buffer": self.data}]

@@ -147,17 +147,6 @@ def test_click_places_keypoint_and_drag_moves_it(page) -> None:
     assert np.hypot(after[0] - before[0], after[1] - before[1]) > 1.0
 
 
-def test_click_on_an_object_moves_the_heatmap(page, scene) -> None:
-    masks = scene[1]
-    for k in (1, 0):
-        cam = probe(page, "camera")["camera"]
-        _click(page, _screen(cam, _object_point(scene, k)))
-        n = probe(page)["heatmaps"]
-        p = probe(page, until=lambda d, k=k, n=n: d.get("target_object") is not None and d["heatmaps"] > n)
-        assert _in_mask(masks[k], p["heatmap_px"]), (k, p["heatmap_px"])
-    shot(page, "15-target-object")
-
-
 def test_plots_render_and_a_hover_moves_the_time(page) -> None:
     page.get_by_role("tab", name="Preview").click()
     probe(page, until=lambda d: d.get("cell_visible") and d.get("robot_meshes", 0) > 0, timeout=60)

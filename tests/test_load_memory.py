@@ -70,6 +70,7 @@ def _frame_zip(workdir: Path) -> bytes:
 def _upload(pg, data: bytes, name: str, log_path: Path) -> dict:  # noqa: ANN001 - a Playwright page
     """Upload one frame zip as the page's target; returns the probe once the page shows it."""
     before = _probe(pg).get("target")
+    pg.get_by_role("tab", name="Scenes").click()  # the upload lives in the Scenes tab
     pg.locator('input[type="file"]:not([accept=".json"])').first.set_input_files(
         files=[{"name": name, "mimeType": "application/zip", "buffer": data}]
     )

@@ -1,5 +1,6 @@
-"""Real-browser tests of the first ten minutes: the quick start, a click and a drag on the reference, the target
-object picked by click in a two-object scene, the interactive plots, and the robot of ``gta app --urdf``.
+"""Real-browser tests of the first ten minutes: the quick start, a click and a drag on the reference, and the
+interactive plots, with a two-object target scene (the target object picked by click is unit-tested in
+``tests/test_app_first_view.py``).
 
 The app runs on the user's own target frame: a generated scene with two mugs (``tests/scene_files.py``), so
 no real data is needed. Clicks go through the canvas at screen positions the test computes from the camera
@@ -78,35 +79,9 @@ def page(scene, tmp_path_factory: pytest.TempPathFactory) -> Iterator[object]:
         _stop(proc, log, "browser-first-view.log")
 
 
-def _screen(cam: dict, p: np.ndarray) -> tuple[float, float]:
-    from scipy.spatial.transform import Rotation
-
-    w, x, y, z = cam["wxyz"]
-    R = Rotation.from_quat([x, y, z, w]).as_matrix()
-    pc = R.T @ (np.asarray(p, dtype=float) - np.asarray(cam["position"]))
-    t = np.tan(cam["fov"] / 2)
-    return 0.5 + pc[0] / pc[2] / (2 * t * cam["aspect"]), 0.5 + pc[1] / pc[2] / (2 * t)
-
-
 def _click(pg, uv: tuple[float, float]) -> None:
     box = pg.locator("canvas").first.bounding_box()
     pg.mouse.click(box["x"] + uv[0] * box["width"], box["y"] + uv[1] * box["height"])
-
-
-def _object_point(scene, k: int) -> np.ndarray:
-    """A world point (3,) in the middle of the k-th object of the generated scene."""
-    from gta_core.scene import load_frame
-
-    frame = load_frame(scene[0])
-    mask = scene[1][k] & frame.valid
-    vv, uu = np.nonzero(mask)
-    i = int(np.argmin((vv - np.median(vv)) ** 2 + (uu - np.median(uu)) ** 2))
-    return frame.lift(np.array([[uu[i], vv[i]]], dtype=float))[0]
-
-
-def _in_mask(mask: np.ndarray, px: list[float], grow: int = 3) -> bool:
-    u, v = int(round(px[0])), int(round(px[1]))
-    return bool(mask[max(0, v - grow) : v + grow + 1, max(0, u - grow) : u + grow + 1].any())
 
 
 def test_first_view_teaches(page) -> None:

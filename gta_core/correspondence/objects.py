@@ -50,7 +50,8 @@ class ObjectChoice:
             ``"best match"`` (the best signature), ``"only object"``, or ``"whole frame"``.
         center_px: (2,) [u, v] the mean pixel of the object.
         bbox: (u0, v0, u1, v1) pixel box.
-        score: the signature similarity to the reference object (``best match``), in [0, 1].
+        score: the match to the reference object (``best match``): the signature similarity in [0, 1], plus
+            ``W_SHAPE`` times the alignment quality in [0, 1] for the re-ranked RGB-D candidates.
         runner_up: the second-best object and its score.
         n_objects: how many objects the frame's parse found.
         warnings: what could not be done as asked.

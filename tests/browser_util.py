@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 #: Debian's Chromium; Playwright never downloads a browser of its own here.
 CHROMIUM = "/usr/bin/chromium"
@@ -54,3 +55,20 @@ def wait_port(port: int, proc: subprocess.Popen, timeout: float = 60.0) -> None:
 def gta_executable() -> str:
     """The ``gta`` console script of the running interpreter's environment."""
     return shutil.which("gta") or str(Path(sys.executable).parent / "gta")
+
+
+#: Where the app logs of the browser and load tests are kept for reading after a run.
+ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
+
+
+def stop_app(proc: subprocess.Popen, log: Any, keep_as: str = "") -> None:
+    """Stop a ``gta app`` started by a test (kill it after 10 s), close its log and keep a copy as ``keep_as``."""
+    proc.terminate()
+    try:
+        proc.wait(10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+    log.close()
+    if keep_as:
+        ARTIFACTS.mkdir(exist_ok=True)
+        shutil.copy(log.name, ARTIFACTS / keep_as)

@@ -13,7 +13,6 @@ from __future__ import annotations
 import io
 import json
 import os
-import shutil
 import subprocess
 import time
 import zipfile
@@ -22,14 +21,12 @@ from pathlib import Path
 
 import pytest
 
-from tests.browser_util import CHROMIUM, FLAGS, gta_executable
+from tests.browser_util import ARTIFACTS, CHROMIUM, FLAGS, gta_executable, stop_app
 from tests.browser_util import free_port as _free_port
 from tests.browser_util import wait_port as _wait_port
 from tests.conftest import ROOT, SAMPLE_DATA
 
 pytestmark = pytest.mark.browser
-
-ARTIFACTS = ROOT / "test-artifacts"
 
 
 @pytest.fixture(scope="module")
@@ -64,14 +61,7 @@ def app_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
         _wait_port(port, proc)
         yield f"http://127.0.0.1:{port}"
     finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        log.close()
-        ARTIFACTS.mkdir(exist_ok=True)
-        shutil.copy(tmp / "app.log", ARTIFACTS / "browser-app.log")
+        stop_app(proc, log, "browser-app.log")
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,6 @@ the app publishes in its probe (``GTA_APP_TEST_HOOKS=1``).
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import time
 from collections.abc import Iterator
@@ -19,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.browser_util import CHROMIUM, FLAGS, free_port, gta_executable, wait_port
+from tests.browser_util import CHROMIUM, FLAGS, free_port, gta_executable, stop_app, wait_port
 from tests.conftest import ROOT, SAMPLE_DATA
 from tests.test_browser_app import ARTIFACTS, probe, shot
 
@@ -34,18 +33,6 @@ def _serve(tmp: Path, *extra: str) -> tuple[subprocess.Popen, str, object]:
     proc = subprocess.Popen([*cmd, *extra], stdout=log, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
     wait_port(port, proc)
     return proc, f"http://127.0.0.1:{port}", log
-
-
-def _stop(proc: subprocess.Popen, log: object, keep_as: str = "") -> None:
-    proc.terminate()
-    try:
-        proc.wait(10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-    log.close()  # type: ignore[attr-defined]
-    if keep_as:
-        ARTIFACTS.mkdir(exist_ok=True)
-        shutil.copy(log.name, ARTIFACTS / keep_as)  # type: ignore[attr-defined]
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +63,7 @@ def page(scene, tmp_path_factory: pytest.TempPathFactory) -> Iterator[object]:
             yield pg
             browser.close()
     finally:
-        _stop(proc, log, "browser-first-view.log")
+        stop_app(proc, log, "browser-first-view.log")
 
 
 def _click(pg, uv: tuple[float, float]) -> None:

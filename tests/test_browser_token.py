@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import os
 import re
-import shutil
 import subprocess
 import threading
 import time
@@ -24,13 +23,12 @@ from pathlib import Path
 
 import pytest
 
-from tests.browser_util import CHROMIUM, FLAGS, free_port, gta_executable, wait_port
+from tests.browser_util import ARTIFACTS, CHROMIUM, FLAGS, free_port, gta_executable, stop_app, wait_port
 from tests.conftest import ROOT, SAMPLE_DATA
 
 pytestmark = pytest.mark.browser
 
 TOKEN = "lab-token-7f3a9c2e"
-ARTIFACTS = ROOT / "test-artifacts"
 #: Messages that carry the session's data (scene content, images) or open an upload.
 DATA_MESSAGES = {
     "PointCloudMessage",
@@ -87,14 +85,7 @@ def gated_app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, P
         wait_port(port, proc)
         yield f"http://127.0.0.1:{port}/", log_path
     finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        log.close()
-        ARTIFACTS.mkdir(exist_ok=True)
-        shutil.copy(log_path, ARTIFACTS / "browser-token.log")
+        stop_app(proc, log, "browser-token.log")
 
 
 def _serving_line(log_path: Path, timeout: float = 30.0) -> str:

@@ -21,7 +21,6 @@ import io
 import json
 import os
 import re
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -33,12 +32,12 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 if __package__:
-    from tests.browser_util import CHROMIUM, FLAGS, free_port, gta_executable
+    from tests.browser_util import CHROMIUM, FLAGS, free_port, gta_executable, stop_app
     from tests.test_app_util import make_frame_dir
     from tests.test_load_app import LoadRunError, _probe, _wait
 else:  # python tests/test_load_memory.py
     sys.path.insert(0, str(ROOT))
-    from tests.browser_util import CHROMIUM, FLAGS, free_port, gta_executable
+    from tests.browser_util import CHROMIUM, FLAGS, free_port, gta_executable, stop_app
     from tests.test_app_util import make_frame_dir
     from tests.test_load_app import LoadRunError, _probe, _wait
 
@@ -165,15 +164,7 @@ def run_memory(workdir: Path, uploads_per_page: int = 4, cache_mb: int = CACHE_M
             "seconds": round(time.time() - t0, 1),
         }
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-        log.close()
-        (ROOT / "test-artifacts").mkdir(exist_ok=True)
-        shutil.copy(log_path, ROOT / "test-artifacts" / "load-memory.log")
+        stop_app(proc, log, "load-memory.log")
 
 
 @pytest.mark.browser

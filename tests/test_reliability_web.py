@@ -24,7 +24,7 @@ import pytest
 
 from gta_core.errors import FrameError, UploadError
 from tests.browser_util import free_port as _free_port
-from tests.browser_util import gta_executable
+from tests.browser_util import gta_executable, stop_app
 from tests.conftest import ROOT
 from tests.test_app_util import make_frame_dir
 
@@ -327,12 +327,7 @@ def test_gta_app_listens_on_loopback_only(tmp_path: Path) -> None:
             with pytest.raises(OSError):
                 socket.create_connection((other, port), timeout=2).close()
     finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        log.close()
+        stop_app(proc, log)
 
 
 # --------------------------------------------------------------------------- safe loading

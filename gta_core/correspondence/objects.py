@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 
 from gta_core.errors import GroundingError
+from gta_core.features.geometry_segment import fill_holes
 from gta_core.parsing import SceneParse, parse_scene
 from gta_core.scene import Frame
 
@@ -110,13 +111,9 @@ FRAGMENT_GAP_M = 0.01
 def _touches(parse: SceneParse, region: np.ndarray, other: np.ndarray, kernel: np.ndarray) -> bool:
     """Whether ``other`` comes within the kernel of ``region`` in the image at a depth within the gap."""
     near = cv2.dilate(region.astype(np.uint8), kernel).astype(bool) & other
-    if not near.any():
-        return False
-    zr = parse.depth[region]
-    zr = zr[zr > 0]
     zo = parse.depth[near]
     zo = zo[zo > 0]
-    if not len(zr) or not len(zo):
+    if not len(zo):
         return False
     ring = cv2.dilate(other.astype(np.uint8), kernel).astype(bool) & region
     zring = parse.depth[ring]
@@ -144,10 +141,7 @@ def focus_region(parse: SceneParse, index: int, margin_px: int = FOCUS_MARGIN_PX
                 grown = True
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin_px + 1, 2 * margin_px + 1))
     near = cv2.dilate(obj.astype(np.uint8), k).astype(bool)
-    inv = (~obj).astype(np.uint8)
-    _, lab = cv2.connectedComponents(inv, connectivity=4)
-    border = np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))
-    enclosed = ~obj & ~np.isin(lab, border)  # a pan's flat bottom inside its rim
+    enclosed = fill_holes(obj) & ~obj  # a pan's flat bottom inside its rim
     region = obj | ((near | enclosed) & (parse.labels < 0))
     for o in parse.objects:  # small fragments inside it (bits of that bottom) are its own
         if o.index not in taken and o.n_pixels < 0.1 * main.n_pixels and not (o.mask & ~enclosed).any():

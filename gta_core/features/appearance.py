@@ -109,16 +109,13 @@ def dense_sift(gray: np.ndarray, u: np.ndarray, v: np.ndarray, patch_px: float) 
     return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
 
 
-def describe_cells(
-    frame: Frame, cells: np.ndarray, config: dict[str, Any], depth: np.ndarray | None = None
-) -> np.ndarray:
+def describe_cells(frame: Frame, cells: np.ndarray, config: dict[str, Any]) -> np.ndarray:
     """Appearance descriptors of the grid cells ``cells`` ((Hg, Wg) bool, stride ``config['stride']``).
 
     Args:
-        frame: the frame (its colour; its depth sets the metric patch size unless ``depth`` is given).
+        frame: the frame (its colour; its depth sets the metric patch size).
         cells: which cells to describe.
         config: a full appearance configuration (:data:`DEFAULT_APPEARANCE` keys).
-        depth: optional (H, W) metres to use instead of the frame's (e.g. with holes filled).
 
     Returns:
         (N, D) float32 descriptors of the True cells in row-major order, each block unit-norm then weighted;
@@ -133,7 +130,7 @@ def describe_cells(
         return out
     u = np.minimum(gx * s + (s - 1) // 2, frame.width - 1).astype(np.int64)
     v = np.minimum(gy * s + (s - 1) // 2, frame.height - 1).astype(np.int64)
-    z = depth if depth is not None else frame.depth
+    z = frame.depth
     f = 0.5 * (frame.camera.fx + frame.camera.fy)
     if z is not None:
         zz = z[v, u].astype(np.float64)

@@ -133,6 +133,13 @@ __all__ = ["DEFAULT_FUSION", "GeometrySiftBackbone"]
 def _cell_points(frame: Frame, valid: np.ndarray, stride: int) -> np.ndarray:
     """(N, 3) world point at the centre pixel of each valid cell (nearest valid depth in a hole)."""
     gy, gx = np.nonzero(valid)
-    u = np.minimum(gx * stride + (stride - 1) // 2, frame.width - 1).astype(np.float64)
-    v = np.minimum(gy * stride + (stride - 1) // 2, frame.height - 1).astype(np.float64)
-    return frame.lift(np.stack([u, v], axis=1), max_radius=4 * stride)
+    u = np.minimum(gx * stride + (stride - 1) // 2, frame.width - 1)
+    v = np.minimum(gy * stride + (stride - 1) // 2, frame.height - 1)
+    uv = np.stack([u, v], axis=1).astype(np.float64)
+    z = frame.require_depth()[v, u].astype(np.float64)
+    pts = np.empty((len(uv), 3))
+    ok = z > 0
+    pts[ok] = frame.camera.pixel_to_world(uv[ok], z[ok])  # what Frame.lift gives, without its per-pixel loop
+    if (~ok).any():
+        pts[~ok] = frame.lift(uv[~ok], max_radius=4 * stride)
+    return pts

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from tests.browser_util import CHROMIUM, FLAGS
+from tests.browser_util import CHROMIUM, FLAGS, stop_app
 from tests.test_browser_app import probe
-from tests.test_browser_first_view import _serve, _stop
+from tests.test_browser_first_view import _serve
 
 pytestmark = pytest.mark.browser
 
@@ -35,4 +35,4 @@ def test_app_urdf_shows_its_meshes(tmp_path: Path) -> None:
             assert 12 in d["robot_faces"]  # the package's STL cube, drawn from the loaded description
             browser.close()
     finally:
-        _stop(proc, log)
+        stop_app(proc, log)

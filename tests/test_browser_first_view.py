@@ -126,7 +126,22 @@ def test_plots_render_and_a_hover_moves_the_time(page) -> None:
         time.sleep(0.4)
     p = probe(page, until=lambda d: d["jumps"] > jumps, timeout=20)
     t1 = p["preview_time"]
-    page.mouse.click(box["x"] + 0.25 * box["width"], box["y"] + 0.45 * box["height"])
-    p = probe(page, until=lambda d: abs(d["preview_time"] - t1) > 1e-3, timeout=20)
+    # Each jump redraws the four figures with the time line; a pointer event that lands while Plotly
+    # redraws is dropped, so approach the sample the way a hand does (a few moves) and click again
+    # if the first click found no hover data. The time must still move to where the click was.
+    moved = None
+    for attempt in range(4):
+        fx = 0.25 - 0.02 * attempt
+        for step in (0.06, 0.03, 0.0):
+            page.mouse.move(box["x"] + (fx + step) * box["width"], box["y"] + 0.45 * box["height"])
+            time.sleep(0.15)
+        page.mouse.click(box["x"] + fx * box["width"], box["y"] + 0.45 * box["height"])
+        try:
+            moved = probe(page, until=lambda d: d["preview_time"] < t1 - 1e-3, timeout=8)
+            break
+        except AssertionError:
+            continue
+    assert moved is not None, "neither a hover nor a click on the left of the plot moved the time back"
+    p = moved
     assert not p["playing"]
     shot(page, "15-plots")

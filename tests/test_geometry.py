@@ -113,6 +113,50 @@ def test_canonical_frame_follows_the_object(yaw, x, y):
     assert abs(cf.size - 0.26) < 0.01
 
 
+def _ring_with_handle(yaw: float, t: np.ndarray, handle: bool = True) -> np.ndarray:
+    """A mug seen from the side: a ring of rim points and a square handle at +x."""
+    g = np.mgrid[-0.07:0.07:0.0015, -0.07:0.07:0.0015].reshape(2, -1).T
+    r = np.linalg.norm(g, axis=1)
+    keep = (r > 0.036) & (r < 0.041)
+    if handle:
+        keep |= (g[:, 0] > 0.041) & (g[:, 0] < 0.07) & (np.abs(g[:, 1]) < 0.006)
+    c, s = np.cos(yaw), np.sin(yaw)
+    xy = g[keep] @ np.array([[c, s], [-s, c]]) + t
+    return np.column_stack([xy, np.full(len(xy), 0.05)])
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.floats(-np.pi, np.pi), st.floats(0.2, 0.6))
+def test_round_body_frame_points_to_the_handle(yaw, x):
+    """A round body's frame turns with its one protrusion (a mug's handle seen from the side: a ring)."""
+    pts = _ring_with_handle(yaw, np.array([x, 0.1]))
+    cf = canonical_frame(pts, np.array([0.0, 0, 1]), 0.0, DEFAULT_CONFIG)
+    assert cf.sign_source == "round-body"
+    assert cf.R[:, 0] @ np.array([np.cos(yaw), np.sin(yaw), 0.0]) > np.cos(np.radians(5))
+
+
+def test_round_body_rule_needs_a_round_body_and_a_protrusion():
+    """A bare ring (no handle) and an elongated tool are not round bodies with a protrusion."""
+    from gta_core.features.canonical import canonical_frame as cframe
+
+    ring = cframe(_ring_with_handle(0.3, np.zeros(2), handle=False), np.array([0.0, 0, 1]), 0.0, DEFAULT_CONFIG)
+    assert ring.sign_source != "round-body"
+    tool = cframe(_tool_cloud(0.3, np.zeros(2)), np.array([0.0, 0, 1]), 0.0, DEFAULT_CONFIG)
+    assert tool.sign_source == "thin-end"
+
+
+def test_alike_ends_take_the_lower_end():
+    """A rod whose two ends cover the same area: with depth, e1 points to the end that stands lower."""
+    g = np.mgrid[-0.04:0.04:0.001, -0.005:0.005:0.001].reshape(2, -1).T
+    h = np.where(g[:, 0] < 0, 0.016, 0.010)  # a screw's head (left) against its tip (right)
+    pts = np.column_stack([g, h])
+    cf = canonical_frame(pts, np.array([0.0, 0, 1]), 0.0, DEFAULT_CONFIG)
+    assert cf.sign_source == "low-end"
+    assert cf.R[0, 0] > 0.99
+    flipped = canonical_frame(pts * [-1, 1, 1], np.array([0.0, 0, 1]), 0.0, DEFAULT_CONFIG)
+    assert flipped.R[0, 0] < -0.99
+
+
 def test_transfer_between_instances_spatula():
     """Nearest-descriptor transfer between different spatulas (one RGB-D, one RGB-only reference)."""
     from gta_core.correspondence import match
@@ -141,4 +185,4 @@ def test_real_frame_pan(realdata):
     fm = bb.extract(frame)
     assert fm.valid.sum() > 500
     geo = bb.analyze(frame)
-    assert geo.frame.sign_source in ("thin-end", "skew", "world-x")
+    assert geo.frame.sign_source in ("round-body", "thin-end", "low-end", "skew", "world-x")

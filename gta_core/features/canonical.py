@@ -2,8 +2,15 @@
 
 The object's points are dropped onto the support plane, rasterised into ``footprint_cell`` cells and closed
 (``close_m``), so the statistics do not depend on the camera's pixel density and a whisk's wires become one
-blob. The up axis is the table normal; ``e1`` is the footprint's major principal axis, pointing to the *thin*
-end (see :func:`canonical_frame`); ``e2 = up x e1``. Coordinates are normalised per axis by the footprint's
+blob. The up axis is the table normal and ``e2 = up x e1``; ``e1`` is, in this order:
+
+1. for a *round body with one protrusion* (a mug's or pan's body and its handle): the direction from the body's
+   circle to the protrusion (:func:`round_body_protrusion`), since the principal axes of a circle are a guess;
+2. for a nearly isotropic footprint (bowls, square plates): world x;
+3. else the footprint's major principal axis, pointing to the *thin* end (the end whose outer ``end_fraction``
+   holds clearly less area); when the ends hold alike areas, to the end that stands *lower* (depth frames: a
+   screw's tip against its head); failing that by the skewness, and failing that world +x.
+ Coordinates are normalised per axis by the footprint's
 extent and the height by the object's height, so instances of different size align.
 """
 
@@ -26,7 +33,8 @@ class CanonicalFrame:
         R: (3, 3) columns e1, e2, up in world coordinates.
         lo, hi: (2,) footprint extent along e1, e2 (metres, relative to ``origin``; lo = -hi).
         height_scale: metres that map to uh = 1.
-        sign_source: how the sign of e1 was chosen ("skew", "world-x" for isotropic footprints).
+        sign_source: how e1 was chosen: "round-body", "thin-end", "low-end", "skew", or "world-x" (isotropic
+            footprints, or nothing to tell the ends apart).
         skew: the footprint's skewness along e1 (after the sign choice: >= 0 when sign_source is "skew").
         anisotropy: major/minor eigenvalue ratio of the footprint.
     """
@@ -111,34 +119,16 @@ def canonical_frame(
     cov = np.cov((xy - mu).T)
     evals, evecs = np.linalg.eigh(cov)
     anis = float(evals[1] / max(evals[0], 1e-12))
-    if anis < cfg["isotropy_ratio"]:
+    round_dir = round_body_protrusion(img, xy, (r + 1) - ij0, cell, cfg)
+    if round_dir is not None:
+        d2, sign_source = round_dir, "round-body"
+        s = (xy - mu) @ d2
+        skew = float(np.mean(s**3) / max(np.std(s) ** 3, 1e-12))
+    elif anis < cfg["isotropy_ratio"]:
         d2 = np.array([1.0, 0.0])  # world x in the (t1, t2) basis (t1 follows world x)
         sign_source, skew = "world-x", 0.0
     else:
-        d2 = evecs[:, 1]
-        s = (xy - mu) @ d2
-        lo_s, hi_s = float(s.min()), float(s.max())
-        f = float(cfg["end_fraction"]) * (hi_s - lo_s)
-        a_hi, a_lo = int(np.sum(s > hi_s - f)), int(np.sum(s < lo_s + f))
-        skew = float(np.mean(s**3) / max(np.std(s) ** 3, 1e-12))
-        if min(a_hi, a_lo) < cfg["end_ratio"] * max(a_hi, a_lo):
-            sign_source = "thin-end"
-            if a_hi > a_lo:
-                d2, skew, s = -d2, -skew, -s
-            # refine: e1 from the footprint centroid to the thin end's centroid (PCA of a round body with a
-            # short handle, as a mug, is poorly conditioned)
-            end = xy[s > s.max() - f]
-            v = end.mean(axis=0) - mu
-            if np.linalg.norm(v) > 1e-6:
-                d2 = v / np.linalg.norm(v)
-        elif abs(skew) > cfg["min_skew"]:
-            sign_source = "skew"
-            if skew < 0:
-                d2, skew = -d2, -skew
-        else:
-            sign_source = "world-x"
-            if d2[0] < 0:
-                d2, skew = -d2, -skew
+        d2, sign_source, skew = _major_axis_sign(xy, mu, evecs[:, 1], ab, h, cfg)
     e1 = d2[0] * t1 + d2[1] * t2
     e2 = np.cross(n, e1)
     q = float(cfg["extent_quantile"])
@@ -150,3 +140,126 @@ def canonical_frame(
     origin = centre2[0] * t1 + centre2[1] * t2 - offset * n
     hs = max(float(np.quantile(h, 0.98)) if len(h) else 0.0, float(cfg["min_height_scale"]))
     return CanonicalFrame(origin, np.column_stack([e1, e2, n]), -half, half, hs, sign_source, skew, anis)
+
+
+def _major_axis_sign(
+    xy: np.ndarray, mu: np.ndarray, d2: np.ndarray, ab: np.ndarray, h: np.ndarray, cfg: dict[str, Any]
+) -> tuple[np.ndarray, str, float]:
+    """The sign of the major axis d2 (and its refined direction): the thin end, else the low end, else the skew.
+
+    Returns (d2, sign_source, skew): "thin-end" when one end's outer ``end_fraction`` holds clearly less
+    footprint area; "low-end" when the areas are alike but one end stands clearly lower (``end_height_ratio``;
+    a screw's tip against its head, seen with depth); "skew" from the footprint's skewness; else "world-x".
+    """
+    s = (xy - mu) @ d2
+    lo_s, hi_s = float(s.min()), float(s.max())
+    f = float(cfg["end_fraction"]) * (hi_s - lo_s)
+    a_hi, a_lo = int(np.sum(s > hi_s - f)), int(np.sum(s < lo_s + f))
+    skew = float(np.mean(s**3) / max(np.std(s) ** 3, 1e-12))
+    if min(a_hi, a_lo) < cfg["end_ratio"] * max(a_hi, a_lo):
+        if a_hi > a_lo:
+            d2, skew, s = -d2, -skew, -s
+        # refine: e1 from the footprint centroid to the thin end's centroid
+        v = xy[s > s.max() - f].mean(axis=0) - mu
+        return (v / np.linalg.norm(v) if np.linalg.norm(v) > 1e-6 else d2), "thin-end", skew
+    sp = (ab - mu) @ d2
+    top_hi, top_lo = _end_height(h, sp > hi_s - f), _end_height(h, sp < lo_s + f)
+    ratio = float(cfg["end_height_ratio"])
+    if min(top_hi, top_lo) > 0 and min(top_hi, top_lo) < ratio * max(top_hi, top_lo):
+        return (-d2 if top_hi > top_lo else d2), "low-end", (-skew if top_hi > top_lo else skew)
+    if abs(skew) > cfg["min_skew"]:
+        return (-d2, "skew", -skew) if skew < 0 else (d2, "skew", skew)
+    return (-d2, "world-x", -skew) if d2[0] < 0 else (d2, "world-x", skew)
+
+
+def _end_height(h: np.ndarray, sel: np.ndarray) -> float:
+    """The height (90th percentile) of the points at one end; 0 without points or heights."""
+    v = h[sel]
+    return float(np.quantile(v, 0.9)) if len(v) >= 5 else 0.0
+
+
+def round_body_protrusion(
+    img: np.ndarray, xy: np.ndarray, to_index: np.ndarray, cell: float, cfg: dict[str, Any]
+) -> np.ndarray | None:
+    """The direction from a round body's centre to its one protrusion (a mug's handle), or None.
+
+    A round footprint makes the principal axes a guess (a mug's body is a circle; seen from the side its depth
+    points make a ring and a partial handle), while the handle is its one asymmetric part. The footprint's
+    outline (``cv2.findContours`` on the closed raster ``img``) is fitted with a circle, robustly (algebraic
+    fit, then refits on the points within ``round_tolerance`` body radii). The body is round when at least
+    ``round_min_fit`` of the outline lies on the circle and those points go around at least 3/4 of it; the
+    protrusion is the footprint beyond the circle by ``protrusion_margin`` radii: at least
+    ``protrusion_min_area`` (m^2), on one side (unit directions with a mean length of at least 0.7).
+
+    Args:
+        img: (H, W) closed footprint raster; ``xy`` (N, 2) its cells' centres in metres (plane basis);
+        to_index: the offset with ``index = xy / cell - 0.5 + to_index``.
+    """
+    import cv2
+
+    if float(cfg.get("protrusion_min_area", 0.0)) <= 0 or len(xy) < 30:
+        return None
+    contours, _ = cv2.findContours(img.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return None
+    c = max(contours, key=len)[:, 0, ::-1].astype(np.float64)  # (row, col) = (t1, t2) indices
+    pts = (c - to_index + 0.5) * cell
+    if len(pts) < 20:
+        return None
+    tol = float(cfg["round_tolerance"])
+    fit = _ransac_circle(pts, tol, 1.5 * cell)
+    if fit is None:
+        return None
+    centre, rad, keep = fit
+    if keep.mean() < float(cfg["round_min_fit"]):
+        return None
+    ang = np.arctan2(*(pts[keep] - centre).T[::-1])
+    if len(np.unique(np.floor((ang + np.pi) / (np.pi / 6)))) < 9:  # 30-degree sectors covered
+        return None
+    d = xy - centre
+    dist = np.linalg.norm(d, axis=1)
+    out = dist > rad * (1 + float(cfg["protrusion_margin"])) + cell
+    if out.sum() * cell * cell < float(cfg["protrusion_min_area"]):
+        return None
+    u = d[out] / dist[out, None]
+    if np.linalg.norm(u.mean(axis=0)) < 0.7:
+        return None
+    v = d[out].mean(axis=0)
+    return v / np.linalg.norm(v)
+
+
+def _circle(pts: np.ndarray) -> tuple[np.ndarray, float]:
+    """The algebraic least-squares circle (centre, radius) through points (N >= 3, 2)."""
+    A = np.column_stack([2 * pts, np.ones(len(pts))])
+    sol, *_ = np.linalg.lstsq(A, (pts**2).sum(axis=1), rcond=None)
+    return sol[:2], float(np.sqrt(max(sol[2] + sol[:2] @ sol[:2], 0.0)))
+
+
+def _ransac_circle(
+    pts: np.ndarray, tol: float, min_tol: float, iters: int = 200
+) -> tuple[np.ndarray, float, np.ndarray] | None:
+    """A circle through most of an outline (a handle's part of it does not pull the fit): (centre, radius, inliers).
+
+    Deterministic (seeded) RANSAC over triples of outline points, then two least-squares refits on the points
+    within ``max(tol * radius, min_tol)`` of the circle.
+    """
+    rng = np.random.default_rng(0)
+    extent = float(np.ptp(pts, axis=0).max())
+    best, best_n = None, 0
+    for tri in rng.integers(0, len(pts), size=(iters, 3)):
+        centre, rad = _circle(pts[tri])
+        if not (2 * min_tol < rad < extent):
+            continue
+        n_in = int(np.sum(np.abs(np.linalg.norm(pts - centre, axis=1) - rad) < max(tol * rad, min_tol)))
+        if n_in > best_n:
+            best, best_n = (centre, rad), n_in
+    if best is None:
+        return None
+    centre, rad = best
+    for _ in range(2):
+        keep = np.abs(np.linalg.norm(pts - centre, axis=1) - rad) < max(tol * rad, min_tol)
+        if keep.sum() < 10:
+            return None
+        centre, rad = _circle(pts[keep])
+    keep = np.abs(np.linalg.norm(pts - centre, axis=1) - rad) < max(tol * rad, min_tol)
+    return centre, rad, keep

@@ -105,7 +105,12 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "close_m": 0.005,  # m: closing radius of the footprint raster (bridges a whisk's wires)
     "end_fraction": 0.2,  # sign of e1: footprint area in this outer fraction of the length at each end ...
     "end_ratio": 0.75,  # ... e1 points to the end with less area when the smaller/larger ratio is below this
+    "end_height_ratio": 0.75,  # ... else e1 points to the end standing lower, when its height is below this ratio
     "min_skew": 0.15,  # otherwise the footprint skewness decides when larger than this, else world x
+    "round_tolerance": 0.08,  # a round body (see canonical.round_body_protrusion): outline within this many radii
+    "round_min_fit": 0.6,  # ... of at least this fraction of the outline
+    "protrusion_margin": 0.1,  # ... and a protrusion beyond the circle by this many radii
+    "protrusion_min_area": 2e-4,  # m^2 (2 cm^2): e1 points to it; 0 turns the rule off
     "min_height_scale": 0.02,  # m: heights are divided by max(object height, this)
     "extent_quantile": 0.005,  # robust footprint extent: this quantile and its complement
     "frame_without_holes": True,  # depth frames: the canonical frame ignores interior-hole pixels (see-through)

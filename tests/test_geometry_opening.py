@@ -80,3 +80,20 @@ def test_hole_centre_matches_hole_centre_across_instances() -> None:
         s = ft.scale[0]
         u, v = gx * s + ft.offset[0], gy * s + ft.offset[1]
         assert np.hypot(u - 345, v - 215) <= 4, (depth, u, v)
+
+
+def test_an_outline_only_mask_fills_its_hull_and_a_solid_one_stays():
+    """RGB-only: edges alone (a grey plate's top taken for shadow) stand for what they enclose."""
+    from gta_core.features.geometry_segment import fill_outline
+
+    outline = np.zeros((120, 160), dtype=bool)
+    outline[20:100, 30:34] = outline[20:100, 126:130] = outline[96:100, 30:130] = True
+    outline[20:23, 30:90] = True  # a gap in the top edge: the outline is not closed
+    filled = fill_outline(outline, 0.3)
+    assert filled[60, 80] and filled[30, 100]
+    assert not filled[10, 80] and not filled[110, 80]
+    solid = np.zeros_like(outline)
+    solid[30:90, 40:120] = True
+    solid[50:70, 60:100] = False  # a solid object with a hole keeps its hole
+    assert np.array_equal(fill_outline(solid, 0.3), solid)
+    assert np.array_equal(fill_outline(outline, 0.0), outline)

@@ -96,6 +96,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "shadow_ratio": 0.45,  # RGB-only: darker than this fraction of the table's lightness is object, not shadow
     "color_noise": 2.0,  # RGB-only: Lab units added to the table colour spread
     "color_threshold": 6.0,  # RGB-only: Mahalanobis distance beyond which a pixel is object
+    "outline_fill": 0.3,  # RGB-only: a mask under this fraction of its convex hull is an outline; the hull is object
     "thin_window_px": 15,  # RGB-only: median window of the local background for thin parts (0 = off)
     "thin_contrast": 6.0,  # ... a thin part differs from it by this many border spreads ...
     "thin_min_delta": 10.0,  # ... and at least this many Lab lightness units

@@ -318,6 +318,7 @@ def segment_color(frame: Frame, cfg: dict[str, Any]) -> Segment:
     mask = _select_component(
         cand, cfg["min_pixels"], cfg["open_px"], frame.name, "no pixel whose colour differs from the table's"
     )
+    mask = fill_outline(mask, float(cfg.get("outline_fill", 0.0)))
     n, d = WORLD_PLANE
     cam = frame.camera
     if n @ cam.position + d <= 0.01:
@@ -341,6 +342,23 @@ def segment_color(frame: Frame, cfg: dict[str, Any]) -> Segment:
         raise BackboneError(f"{frame.name}: the object's pixel rays do not meet the table plane z = 0")
     opening = color_opening(frame, mask, cfg)
     return Segment(mask, pts, height, n.copy(), d, "world", False, holes, opening, 0.0)
+
+
+def fill_outline(mask: np.ndarray, ratio: float) -> np.ndarray:
+    """The mask and its convex hull when the mask is only an outline (its area below ``ratio`` of the hull's).
+
+    An RGB-only object whose top has the table's hue and a shadow's lightness (a grey plate on a white table)
+    segments as its lit or dark edges alone; what those edges enclose is the object, not its shadow. A solid
+    object fills most of its hull (dev frames: 0.7 to 0.99 of it), an outline a small part (0.12).
+    """
+    if ratio <= 0 or not mask.any():
+        return mask
+    cnts, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    hull = np.zeros(mask.shape, dtype=np.uint8)
+    cv2.fillPoly(hull, [cv2.convexHull(np.concatenate(cnts))], 1)
+    if mask.sum() >= ratio * hull.sum():
+        return mask
+    return mask | hull.astype(bool)
 
 
 def find_opening(surround: np.ndarray, outline: np.ndarray, cfg: dict[str, Any]) -> np.ndarray | None:

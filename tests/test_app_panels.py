@@ -221,6 +221,28 @@ def test_click_on_the_reference_image_places_the_next_keypoint_and_the_heatmap_f
     assert list(ctx.state.annotation.keypoints) == ["handle"] and heatmap.count == 1
 
 
+def test_a_click_ray_goes_to_the_cloud_in_front(ctx: PanelContext) -> None:
+    """A ray through a target point and on to the reference cloud behind it selects on the target."""
+    from app.web.panels.target_pick import TargetPicker
+
+    _scenes, annotate, _heatmap = _three_panels(ctx)
+    picker = TargetPicker(ctx)
+    picked: list[np.ndarray] = []
+    annotate.target_click, annotate.target_hit = (lambda o, d: picked.append(o)), picker.hit
+    ref_cloud = ctx.frames.ref.cloud
+    p_ref = (ref_cloud.points + ctx.frames.ref_offset)[
+        np.argmin(np.linalg.norm(ref_cloud.pixels - _pixel(ctx, "tip"), axis=1))
+    ]
+    p_tgt = ctx.frames.tgt.cloud.points[len(ctx.frames.tgt.cloud.points) // 2]
+    d = (p_ref - p_tgt) / np.linalg.norm(p_ref - p_tgt)
+    o = p_tgt - 0.3 * d  # in front of the target, looking through it at the reference
+    assert annotate.reference_hit(o, d) is not None and picker.hit(o, d) is not None
+    annotate._click_ray(o, d)
+    assert len(picked) == 1 and ctx.state.annotation.keypoints == {}
+    annotate._click_ray(p_ref - 0.05 * d, d)  # the same line from just before the reference: it is in front
+    assert len(picked) == 1 and len(ctx.state.annotation.keypoints) == 1
+
+
 def test_rename_updates_the_list_without_recomputing_the_heatmap(ctx: PanelContext) -> None:
     _scenes, annotate, heatmap = _three_panels(ctx)
     annotate.place_keypoint(_pixel(ctx, "handle"))

@@ -1,6 +1,5 @@
-"""Real-browser tests of the first ten minutes: the quick start, a click and a drag on the reference, and the
-interactive plots, with a two-object target scene (the target object picked by click is unit-tested in
-``tests/test_app_first_view.py``).
+"""Real-browser tests of the first ten minutes: the quick start, a click and a drag on the reference, the target
+object picked by click in a two-object scene (the heatmap follows), and the interactive plots.
 
 The app runs on the user's own target frame: a generated scene with two mugs (``tests/scene_files.py``), so
 no real data is needed. Clicks go through the canvas at screen positions the test computes from the camera
@@ -71,6 +70,32 @@ def _click(pg, uv: tuple[float, float]) -> None:
     pg.mouse.click(box["x"] + uv[0] * box["width"], box["y"] + uv[1] * box["height"])
 
 
+def _screen(cam: dict, p: np.ndarray) -> tuple[float, float]:
+    from scipy.spatial.transform import Rotation
+
+    w, x, y, z = cam["wxyz"]
+    R = Rotation.from_quat([x, y, z, w]).as_matrix()
+    pc = R.T @ (np.asarray(p, dtype=float) - np.asarray(cam["position"]))
+    t = np.tan(cam["fov"] / 2)
+    return 0.5 + pc[0] / pc[2] / (2 * t * cam["aspect"]), 0.5 + pc[1] / pc[2] / (2 * t)
+
+
+def _object_point(scene, k: int) -> np.ndarray:
+    """A world point (3,) in the middle of the k-th object of the generated scene."""
+    from gta_core.scene import load_frame
+
+    frame = load_frame(scene[0])
+    mask = scene[1][k] & frame.valid
+    vv, uu = np.nonzero(mask)
+    i = int(np.argmin((vv - np.median(vv)) ** 2 + (uu - np.median(uu)) ** 2))
+    return frame.lift(np.array([[uu[i], vv[i]]], dtype=float))[0]
+
+
+def _in_mask(mask: np.ndarray, px: list[float], grow: int = 3) -> bool:
+    u, v = int(round(px[0])), int(round(px[1]))
+    return bool(mask[max(0, v - grow) : v + grow + 1, max(0, u - grow) : u + grow + 1].any())
+
+
 def test_first_view_teaches(page) -> None:
     p = probe(page, "ref_screen")
     assert page.get_by_text("Quick start", exact=False).count() >= 1
@@ -107,6 +132,36 @@ def test_click_places_keypoint_and_drag_moves_it(page) -> None:
     p = probe(page, until=lambda d: d.get("drags", 0) >= 1, timeout=20)
     after = p["keypoint_px"][p["keypoints"][0]]
     assert np.hypot(after[0] - before[0], after[1] - before[1]) > 1.0
+
+
+def _steady_camera(pg) -> dict:
+    """The client camera once it has settled (the first view frames the scene after the page loads)."""
+    last = None
+    for _ in range(40):
+        cam = probe(pg, "camera")["camera"]
+        if cam == last:
+            return cam
+        last = cam
+        time.sleep(0.5)
+    return last
+
+
+def test_click_on_an_object_moves_the_heatmap(page, scene) -> None:
+    p = probe(page, "ref_screen")
+    if not p.get("heatmaps"):  # a heatmap needs a reference keypoint (this test may run alone)
+        page.get_by_role("tab", name="Annotate").click()
+        page.get_by_role("button", name="Load the reference's keypoints").click()
+        probe(page, until=lambda d: len(d.get("keypoints", [])) >= 1 and d.get("heatmaps", 0) >= 1, timeout=90)
+    masks = scene[1]
+    for k in (1, 0):
+        cam = _steady_camera(page)
+        p = probe(page)
+        kps, n = len(p.get("keypoints", [])), p["heatmaps"]
+        _click(page, _screen(cam, _object_point(scene, k)))
+        p = probe(page, until=lambda d, n=n: d.get("target_object") is not None and d["heatmaps"] > n, timeout=60)
+        assert _in_mask(masks[k], p["heatmap_px"]), (k, p["heatmap_px"])
+        assert len(p.get("keypoints", [])) == kps  # a click on the target is not a reference keypoint
+    shot(page, "15-target-object")
 
 
 def test_plots_render_and_a_hover_moves_the_time(page) -> None:

@@ -104,6 +104,14 @@ def pick_image(origin: np.ndarray, direction: np.ndarray, plane: ImagePlane) -> 
     return np.array([u, v])
 
 
+def ray_distance(origin: np.ndarray, direction: np.ndarray, point: np.ndarray) -> float:
+    """How far along the ray (origin, direction (3,)) a point (3,) lies, metres: which of two hits is in front."""
+    d = np.asarray(direction, dtype=np.float64).reshape(3)
+    return float((np.asarray(point, dtype=np.float64).reshape(3) - np.asarray(origin, dtype=np.float64)) @ d) / max(
+        float(np.linalg.norm(d)), 1e-12
+    )
+
+
 class ClickDeduper:
     """Drops the scene-level copy of a click already handled by a node's own callback."""
 

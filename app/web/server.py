@@ -322,7 +322,8 @@ class ClientSession:
             preview = PreviewPanel(ctx, ground=grounding.ground)
         self.panels = [scenes, annotate, heatmap, grounding, preview]
         scenes.reference_image_click = annotate.on_image_click
-        annotate.target_click = TargetPicker(ctx).pick
+        picker = TargetPicker(ctx)
+        annotate.target_click, annotate.target_hit = picker.pick, picker.hit
         gui.add_button("Help", icon=viser.Icon.HELP).on_click(lambda _: self._help())
         self.bridge = Bridge(gui, on_time=preview.jump_to, on_tab=preview.on_tab)
         self.probe_md = gui.add_markdown("", visible=self.app.cfg.test_hooks)

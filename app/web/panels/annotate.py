@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import viser
 
-from app.web.annotate import ClickDeduper, pick_cloud, pick_image
+from app.web.annotate import ClickDeduper, pick_cloud, pick_image, ray_distance
 from app.web.panels.context import Panel, PanelContext
 from app.web.panels.events import KeypointsChanged, ReferenceChanged
 from app.web.panels.keypoint_drag import KeypointDrag
@@ -43,6 +43,8 @@ class AnnotatePanel(Panel):
         self.dedupe = ClickDeduper()
         #: Called with a click ray (origin, direction) that missed the reference (set by the session).
         self.target_click: Callable[[np.ndarray, np.ndarray], None] | None = None
+        #: where a click ray meets the target (pixel, distance along the ray), or None: set by the app
+        self.target_hit: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, float] | None] | None = None
         self.drag = KeypointDrag(ctx)
         gui = ctx.client.gui
         self.required_md = gui.add_markdown("")
@@ -87,23 +89,37 @@ class AnnotatePanel(Panel):
         self.ctx.guarded("Click", self._click_ray, np.asarray(o), np.asarray(d))
 
     def _click_ray(self, o: np.ndarray, d: np.ndarray) -> None:
-        """Ray origin o (3,) and direction d (3,), world metres -> a keypoint on the reference, if it hits it."""
-        frames = self.ctx.frames
-        ref = frames.ref
-        if ref is None:
+        """Ray origin o (3,) and direction d (3,), world metres -> a keypoint on the reference, if it hits it.
+
+        A ray that meets both clouds goes to the one in front (the surface the user sees under the pointer):
+        a click on the target object must not place a reference keypoint on the cloud behind it.
+        """
+        if self.ctx.frames.ref is None:
             return
-        uv = None
-        if frames.ref_plane is not None:
-            uv = pick_image(o, d, frames.ref_plane)
-        if uv is None and ref.cloud is not None:
-            idx = pick_cloud(o, d, ref.cloud.points + frames.ref_offset)
-            if idx is not None:
-                uv = ref.cloud.pixels[idx].astype(np.float64)
-        if uv is None:  # on the target or nothing: not an annotation
+        ref_hit = self.reference_hit(o, d)
+        tgt_hit = self.target_hit(o, d) if self.target_hit is not None else None
+        if ref_hit is None or (tgt_hit is not None and tgt_hit[1] < ref_hit[1]):
             if self.target_click is not None:
                 self.target_click(o, d)
             return
-        self.place_keypoint(uv)
+        self.place_keypoint(ref_hit[0])
+
+    def reference_hit(self, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, float] | None:
+        """(pixel (2,), distance along the ray) where a click ray meets the reference image or cloud, or None."""
+        frames = self.ctx.frames
+        ref = frames.ref
+        if ref is None:
+            return None
+        if frames.ref_plane is not None:
+            uv = pick_image(o, d, frames.ref_plane)
+            if uv is not None:
+                return uv, ray_distance(o, d, frames.ref_plane.pixel_to_scene(uv)[0])
+        if ref.cloud is not None:
+            pts = ref.cloud.points + frames.ref_offset
+            idx = pick_cloud(o, d, pts)
+            if idx is not None:
+                return ref.cloud.pixels[idx].astype(np.float64), ray_distance(o, d, pts[idx])
+        return None
 
     def place_keypoint(self, uv: np.ndarray) -> str:
         """Add the next required keypoint at reference pixel uv (2,) (or move the selected one); its name."""

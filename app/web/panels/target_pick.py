@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from app.web import target_object
-from app.web.annotate import pick_cloud, pick_image
+from app.web.annotate import pick_cloud, pick_image, ray_distance
 from app.web.panels.context import PanelContext
 from app.web.panels.events import TargetObjectChanged
 from app.web.panels.widgets import remove_node
@@ -21,21 +21,30 @@ class TargetPicker:
     def __init__(self, ctx: PanelContext) -> None:
         self.ctx = ctx
 
+    def hit(self, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, float] | None:
+        """(pixel (2,), distance along the ray) where a click ray meets the target image or cloud, or None."""
+        tgt = self.ctx.frames.tgt
+        if tgt is None or not tgt.frame.has_depth:
+            return None
+        plane = self.ctx.frames.tgt_plane
+        if plane is not None:
+            uv = pick_image(o, d, plane)
+            if uv is not None:
+                return uv, ray_distance(o, d, plane.pixel_to_scene(uv)[0])
+        if tgt.cloud is not None:
+            idx = pick_cloud(o, d, tgt.cloud.points)
+            if idx is not None:
+                return tgt.cloud.pixels[idx].astype(np.float64), ray_distance(o, d, tgt.cloud.points[idx])
+        return None
+
     def pick(self, o: np.ndarray, d: np.ndarray) -> None:
         """A click ray (origin o, direction d (3,)) on the target: select the object under it, show its outline."""
         ctx = self.ctx
         tgt = ctx.frames.tgt
-        if tgt is None or not tgt.frame.has_depth:
+        found = self.hit(o, d)
+        if tgt is None or found is None:
             return
-        uv = None
-        if ctx.frames.tgt_plane is not None:
-            uv = pick_image(o, d, ctx.frames.tgt_plane)
-        if uv is None and tgt.cloud is not None:
-            idx = pick_cloud(o, d, tgt.cloud.points)
-            if idx is not None:
-                uv = tgt.cloud.pixels[idx].astype(np.float64)
-        if uv is None:
-            return
+        uv = found[0]
         obj = target_object.object_at(tgt.frame, uv)
         if obj is None:
             ctx.notify("Target object", "no object there: click on an object of the target", "yellow", 4)

@@ -1,7 +1,7 @@
 """`gta synth`: generate synthetic RGB-D scenes with ground truth.
 
 gta synth --out DIR [--classes a,b] [--variants N] [--configs N] [--references N] [--seed S]
-          [--width W --height H] [--quiet]
+          [--width W --height H] [--no-photos] [--quiet]
 """
 
 from __future__ import annotations
@@ -22,6 +22,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed; same seed, same bytes (default 0)")
     p.add_argument("--width", type=int, default=640, help="image width in pixels (default 640)")
     p.add_argument("--height", type=int, default=480, help="image height in pixels (default 480)")
+    p.add_argument(
+        "--no-photos",
+        action="store_true",
+        help="do not also write each RGB-only reference as a pose-free photo (<class>/photo_<k>: a cropped JPEG)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -39,6 +44,7 @@ def run(args: argparse.Namespace) -> int:
         width=args.width,
         height=args.height,
         progress=not args.quiet,
+        photos=not args.no_photos,
     )
     dt = time.perf_counter() - t0
     n = len(index["frames"])

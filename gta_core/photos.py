@@ -30,6 +30,12 @@ MAX_SIDE = 16384
 
 _FORMATS = {"png": "PNG", "jpeg": "JPEG", "webp": "WEBP"}
 
+#: photo references made from frames: margin around the keypoints (fraction of the image's shorter side), the
+#: photo's longer side (px), JPEG quality
+PHOTO_MARGIN = 0.25
+PHOTO_SIDE = 512
+PHOTO_QUALITY = 85
+
 
 def sniff(data: bytes) -> str | None:
     """``png``, ``jpeg`` or ``webp`` from the magic bytes, else None."""
@@ -93,3 +99,43 @@ def decode_photo(data: bytes, where: str, max_pixels: int) -> np.ndarray:
 
 
 __all__ = ["MAX_SIDE", "MIN_SIDE", "PHOTO_SUFFIXES", "decode_photo", "sniff"]
+
+
+def photo_crop(
+    color: np.ndarray,
+    keypoints: dict[str, tuple[float, float]],
+    margin: float = PHOTO_MARGIN,
+    side: int = PHOTO_SIDE,
+    quality: int = PHOTO_QUALITY,
+) -> tuple[bytes, dict[str, tuple[float, float]]]:
+    """A colour image (H, W, 3) uint8 RGB turned into a photo: cropped around its keypoints, scaled, JPEG bytes.
+
+    The crop is the keypoints' bounding box grown by ``margin`` times the image's shorter side on every side
+    (clipped to the image); it is scaled so its longer side is ``side`` pixels. Keypoints follow the crop and
+    the scale, pixel centres kept at integers.
+
+    Returns:
+        the JPEG bytes and the keypoints ``{name: (u, v)}`` in the photo.
+    """
+    import cv2
+
+    if not keypoints:
+        raise FrameError("a photo crop needs at least one keypoint to crop around")
+    h0, w0 = color.shape[:2]
+    uv = np.array(list(keypoints.values()), dtype=np.float64).reshape(-1, 2)
+    m = margin * min(w0, h0)
+    x0 = int(max(0, np.floor(uv[:, 0].min() - m)))
+    y0 = int(max(0, np.floor(uv[:, 1].min() - m)))
+    x1 = int(min(w0, np.ceil(uv[:, 0].max() + m) + 1))
+    y1 = int(min(h0, np.ceil(uv[:, 1].max() + m) + 1))
+    crop = color[y0:y1, x0:x1]
+    h, w = crop.shape[:2]
+    s = side / max(w, h)
+    nw, nh = max(1, round(w * s)), max(1, round(h * s))
+    resized = cv2.resize(crop, (nw, nh), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_CUBIC)
+    ok, jpg = cv2.imencode(".jpg", np.ascontiguousarray(resized[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:  # pragma: no cover - OpenCV cannot fail on a uint8 image
+        raise FrameError("could not encode the photo")
+    sx, sy = nw / w, nh / h
+    kps = {n: ((u - x0 + 0.5) * sx - 0.5, (v - y0 + 0.5) * sy - 0.5) for n, (u, v) in keypoints.items()}
+    return jpg.tobytes(), kps

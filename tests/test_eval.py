@@ -84,6 +84,48 @@ def test_cross_object_pairs_whisk_references_on_spatula_targets():
     assert not any(p.experiment == "cross" for p in ev.make_pairs(_index(), classes=["spatula"]))
 
 
+def test_photo_references_make_their_own_experiment():
+    """Pose-free photo references pair with every target of their class, apart from the main pairs."""
+    idx = _index() + [
+        ev.FrameEntry(f"{c}/photo_{k}", c, "reference", False, photo=True) for c in ("mug",) for k in (3, 4)
+    ]
+    pairs = ev.make_pairs(idx)
+    photo = [p for p in pairs if p.experiment == "photo"]
+    assert len(photo) == 2 * 9 and {p.cls for p in photo} == {"mug"} and all(p.reference.photo for p in photo)
+    assert len([p for p in pairs if p.experiment == "main"]) == 432  # the main pairs are unchanged
+    assert not any(p.reference.photo for p in pairs if p.experiment in ("main", "cross"))
+
+
+def test_photo_rows_get_their_own_tables():
+    """The report and the held-out summary show photo references beside the same references posed."""
+    from gta_core.evaluation import heldout
+
+    def row(exp: str, ref: str, err: float) -> dict:
+        return {
+            "experiment": exp,
+            "class": "bowl",
+            "reference": ref,
+            "reference_has_depth": False,
+            "target": "t",
+            "backbone": "geometry",
+            "controller": "PosAlign(center)",
+            "controller_type": "position",
+            "position_error_cm": err,
+        }
+
+    rows = [row("main", "r0", 0.5), row("main", "r1", 0.7), row("photo", "p0", 3.0), row("photo", "p1", 5.0)]
+    md = ev.summary_markdown(rows)
+    assert "Pose-free photo references" in md
+    assert "| bowl | 4.00 [3.50, 4.50] |" in md and "0.60 [0.55, 0.65]" in md
+    fig = heldout.seed_figures(rows, "geometry")
+    assert fig["photo_references"]["photo"]["position_cm"]["median"] == pytest.approx(4.0)
+    assert fig["photo_references"]["posed"]["position_cm"]["median"] == pytest.approx(0.6)
+    assert fig["all"]["pairs"] == 2  # photo pairs are not main pairs
+    doc = {"seeds": {"1": fig}, "seeds_run": [1], "heldout_seeds": [1], "dev_seed": 0}
+    table = "\n".join(heldout.photo_table(doc))
+    assert "| 1 | 4.00 /" in table and "0.60 /" in table
+
+
 def test_pairing_filters_and_refuses():
     pairs = ev.make_pairs(_index(), classes=["pan", "bowl"])
     assert {p.cls for p in pairs} == {"pan", "bowl"} and len(pairs) == 108

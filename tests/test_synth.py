@@ -179,8 +179,22 @@ def test_done_when_backprojection_within_5mm(done_dataset: Path) -> None:
 
 def test_index_and_frame_layout(done_dataset: Path) -> None:
     index = json.loads((done_dataset / "index.json").read_text())
-    frames = index["frames"]
+    photos = [f for f in index["frames"] if f.get("photo")]
+    frames = [f for f in index["frames"] if not f.get("photo")]
     assert len(frames) == 2 * (1 * 2 + 2)
+    # each RGB-only reference is also a pose-free photo: a cropped JPEG and its keypoints, nothing else
+    assert sorted(f["path"] for f in photos) == ["mug/photo_1", "spatula/photo_1"]
+    for f in photos:
+        d = done_dataset / f["path"]
+        assert f["role"] == "reference" and not f["has_depth"]
+        assert sorted(x.name for x in d.iterdir()) == ["color.jpg", "keypoints.json"]
+        photo = load_frame(d)
+        assert not photo.has_depth and not photo.camera.posed and max(photo.width, photo.height) == 512
+        kp = load_keypoints(d / "keypoints.json")
+        src = json.loads((done_dataset / f["path"].replace("photo_", "reference_") / "gt.json").read_text())
+        assert set(kp) == {n for n, k in src["keypoints"].items() if k["visible"]}
+        for u, v in kp.values():
+            assert 0 <= u < photo.width and 0 <= v < photo.height
     paths = {f["path"] for f in frames}
     assert {"mug/target_v0_c0", "mug/target_v0_c1", "mug/reference_0", "mug/reference_1"} <= paths
     for f in frames:

@@ -93,7 +93,17 @@ def seed_figures(rows: Sequence[dict[str, Any]], backbone: str) -> dict[str, Any
             else None
         ),
         "failures": failures,
+        "photo_references": photo_figures(rows, backbone),
     }
+
+
+def photo_figures(rows: Sequence[dict[str, Any]], backbone: str) -> dict[str, Any] | None:
+    """Pose-free photo references against the same references with their pose (the posed RGB-only rows), or None."""
+    photo = _sel(rows, experiment="photo", backbone=backbone)
+    if not photo:
+        return None
+    posed = _sel(_sel(rows, experiment="main", backbone=backbone), reference_has_depth=False)
+    return {"photo": _group(photo), "posed": _group(posed)}
 
 
 # --------------------------------------------------------------------------- the run
@@ -321,6 +331,25 @@ def cross_table(doc: dict[str, Any]) -> list[str]:
     return lines
 
 
+_EXPERIMENT_LABEL = {"cross": "cross-object", "photo": "photo reference"}
+
+
+def photo_table(doc: dict[str, Any]) -> list[str]:
+    """Per seed: pose-free photo references (cropped JPEGs, no camera) against the same references with their pose."""
+    seeds = [s for s in _order(doc) if doc["seeds"][s].get("photo_references")]
+    if not seeds:
+        return []
+    lines = [
+        "| seed | photo references (no camera) | the same references, posed (RGB-only rows) |",
+        "|---|---|---|",
+    ]
+    for s in seeds:
+        ph = doc["seeds"][s]["photo_references"]
+        role = " (development)" if s == str(doc["dev_seed"]) else ""
+        lines.append(f"| {s}{role} | {_cell(ph['photo'])} | {_cell(ph['posed'])} |")
+    return lines
+
+
 def failures_table(doc: dict[str, Any], seeds: Sequence[str] | None = None) -> list[str]:
     """Every failed row of the seeds (default: all), with its reason."""
     seeds = list(seeds) if seeds is not None else _order(doc)
@@ -329,7 +358,7 @@ def failures_table(doc: dict[str, Any], seeds: Sequence[str] | None = None) -> l
         return ["No grounding failed."]
     lines = ["| seed | class | reference | target | controller | reason |", "|---|---|---|---|---|---|"]
     for s, f in rows:
-        cls = f["class"] if f["experiment"] == "main" else f"{f['class']} (cross-object)"
+        cls = f["class"] if f["experiment"] == "main" else f"{f['class']} ({_EXPERIMENT_LABEL[f['experiment']]})"
         why = str(f["failure"]).replace("|", "/")
         lines.append(f"| {s} | {cls} | {f['reference']} | {f['target']} | {f['controller']} | {why} |")
     return lines
@@ -355,6 +384,13 @@ def _times(doc: dict[str, Any]) -> str:
         f"{'; '.join(parts)}; {doc['seconds_total'] / 60:.1f} min in all with `--workers {doc['workers']}` on "
         f"{doc['cpu_count']} shared cores{load}{cpu}"
     )
+
+
+PHOTO_NOTE = (
+    "Pose-free photo references, as the paper's internet images: each RGB-only reference also written as a photo "
+    "(`photo_<k>`: cropped around its keypoints, scaled to 512 px, JPEG; no camera, no depth), scored on the same "
+    "targets. Cells as above; the goal for photo references is median <= 1.5 cm and <= 5 deg."
+)
 
 
 def summary_markdown(doc: dict[str, Any]) -> str:
@@ -384,6 +420,7 @@ def summary_markdown(doc: dict[str, Any]) -> str:
         "",
         *cross_table(doc),
         "",
+        *(["## Photo references", "", PHOTO_NOTE, "", *photo_table(doc), ""] if photo_table(doc) else []),
         "## Failed groundings",
         "",
         *failures_table(doc),
@@ -424,6 +461,7 @@ def readme_markdown(doc: dict[str, Any]) -> str:
         "",
         *cross_table(doc),
         "",
+        *([PHOTO_NOTE, "", *photo_table(doc), ""] if photo_table(doc) else []),
         f"Time (data + evaluation): {_times(doc)}.",
         "",
         "![Evaluation: error distributions per class and seed](docs/results/eval.png)",
@@ -438,6 +476,8 @@ __all__ = [
     "cross_table",
     "failures_table",
     "load_doc",
+    "photo_figures",
+    "photo_table",
     "readme_markdown",
     "run_protocol",
     "seed_figures",

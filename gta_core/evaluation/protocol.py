@@ -165,6 +165,7 @@ class FrameEntry:
         role: ``"reference"`` or ``"target"``.
         has_depth: whether the frame carries depth.
         variant, config: the target's object variant and configuration indices (None for references).
+        photo: a pose-free photo reference (no camera: ``photo_<k>`` of ``gta synth``).
     """
 
     path: str
@@ -173,6 +174,7 @@ class FrameEntry:
     has_depth: bool
     variant: int | None = None
     config: int | None = None
+    photo: bool = False
 
     @property
     def name(self) -> str:
@@ -184,7 +186,8 @@ class Pair:
     """One reference-target pair of the protocol.
 
     Attributes:
-        experiment: ``"main"`` (same class) or ``"cross"`` (whisk references on spatula targets).
+        experiment: ``"main"`` (same class), ``"photo"`` (same class, from pose-free photo references) or
+            ``"cross"`` (whisk references on spatula targets).
         reference, target: the two frames.
         cls: the class whose controllers are grounded (the target's).
     """
@@ -238,6 +241,7 @@ def load_index(data: str | os.PathLike[str]) -> list[FrameEntry]:
                 bool(has_depth),
                 _opt_int(f.get("variant")),
                 _opt_int(f.get("config")),
+                f.get("photo") is True,
             )
         )
     return out
@@ -250,8 +254,9 @@ def _opt_int(x: Any) -> int | None:
 def make_pairs(
     index: Sequence[FrameEntry], classes: Sequence[str] | None = None, cross_object: bool = True
 ) -> list[Pair]:
-    """All protocol pairs, sorted: per class every target x every reference of that class, then the
-    cross-object pairs (whisk references x spatula targets) when both classes are selected.
+    """All protocol pairs, sorted: per class every target x every reference of that class (``"main"``; photo
+    references make ``"photo"`` pairs), then the cross-object pairs (whisk references x spatula targets) when both
+    classes are selected.
 
     Targets without depth cannot be scored and raise; references may be RGB-only.
 
@@ -274,11 +279,15 @@ def make_pairs(
         for t in targets:
             if not t.has_depth:
                 raise GTAError(f"target {t.path} has no depth; targets must be RGB-D to be scored in 3D")
-        pairs.extend(Pair("main", r, t) for t in targets for r in refs)
+        pairs.extend(Pair("main", r, t) for t in targets for r in refs if not r.photo)
+        pairs.extend(Pair("photo", r, t) for t in targets for r in refs if r.photo)
     rc, tc = CROSS_OBJECT
     if cross_object and rc in chosen and tc in chosen:
         pairs.extend(
-            Pair("cross", r, t) for t in by_role.get((tc, "target"), []) for r in by_role.get((rc, "reference"), [])
+            Pair("cross", r, t)
+            for t in by_role.get((tc, "target"), [])
+            for r in by_role.get((rc, "reference"), [])
+            if not r.photo
         )
     return pairs
 

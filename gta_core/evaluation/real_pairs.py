@@ -48,6 +48,7 @@ import numpy as np
 from gta_core.correspondence import transfer
 from gta_core.errors import FrameError, GTAError, KeypointsError, SchemaError
 from gta_core.io import atomic_write_bytes, atomic_write_text, write_json
+from gta_core.photos import PHOTO_MARGIN, PHOTO_QUALITY, PHOTO_SIDE, photo_crop
 from gta_core.scene import Frame, load_frame
 
 #: side of the square depth window used to lift an annotated pixel, pixels
@@ -57,10 +58,6 @@ BAND = 0.03
 #: the thresholds reported, centimetres
 THRESHOLDS_CM = (3.0, 2.0)
 IDENTITY = "identity"
-#: photo references: margin around the keypoints (fraction of the image's shorter side), longer side (px), JPEG quality
-PHOTO_MARGIN = 0.25
-PHOTO_SIDE = 512
-PHOTO_QUALITY = 85
 
 
 # --------------------------------------------------------------------------- the pairs file
@@ -407,27 +404,13 @@ def photo_reference(
     Returns:
         the photo (no depth, nominal unposed camera) and its keypoints ``{name: (u, v)}``.
     """
-    import cv2
-
     from gta_core.scene import photo_from_bytes
 
-    uv = np.array(list(keypoints.values()), dtype=np.float64).reshape(-1, 2)
-    m = margin * min(frame.width, frame.height)
-    x0 = int(max(0, np.floor(uv[:, 0].min() - m)))
-    y0 = int(max(0, np.floor(uv[:, 1].min() - m)))
-    x1 = int(min(frame.width, np.ceil(uv[:, 0].max() + m) + 1))
-    y1 = int(min(frame.height, np.ceil(uv[:, 1].max() + m) + 1))
-    crop = frame.color[y0:y1, x0:x1]
-    h, w = crop.shape[:2]
-    s = side / max(w, h)
-    nw, nh = max(1, round(w * s)), max(1, round(h * s))
-    resized = cv2.resize(crop, (nw, nh), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_CUBIC)
-    ok, jpg = cv2.imencode(".jpg", resized[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
-    if not ok:  # pragma: no cover - OpenCV cannot fail on a uint8 image
-        raise GTAError(f"{frame.name}: could not encode the photo reference")
-    photo = photo_from_bytes(jpg.tobytes(), name=f"{frame.name}-photo", where=f"{frame.name} (photo)")
-    sx, sy = nw / w, nh / h
-    kps = {n: ((u - x0 + 0.5) * sx - 0.5, (v - y0 + 0.5) * sy - 0.5) for n, (u, v) in keypoints.items()}
+    try:
+        jpg, kps = photo_crop(frame.color, keypoints, margin, side, quality)
+    except FrameError as e:
+        raise GTAError(f"{frame.name}: could not make the photo reference ({e})") from None
+    photo = photo_from_bytes(jpg, name=f"{frame.name}-photo", where=f"{frame.name} (photo)")
     return photo, kps
 
 

@@ -124,6 +124,28 @@ def summary_markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any] | None
                     cs = _sel(sub, controller=ctrl)
                     unit = "cm" if cs[0]["controller_type"] == "position" else "deg"
                     lines.append(f"| {label} | {npairs} | {ctrl} | {stat(cs).cell()} {unit} | {_rate(sub)} |")
+        photo = _sel(rows, experiment="photo", backbone=b)
+        if photo:
+            lines += [
+                "",
+                "Pose-free photo references (each RGB-only reference as a cropped JPEG with no camera) against the same "
+                "references with their pose:",
+                "",
+                "| class | photo: position (cm) | photo: rotation (deg) | photo: success | posed: position (cm) | "
+                "posed: rotation (deg) | posed: success |",
+                "|---|---|---|---|---|---|---|",
+            ]
+            posed_all = _sel(main, reference_has_depth=False)
+            for c, sub_ph, sub_po in [
+                *((c, _sel(photo, **{"class": c}), _sel(posed_all, **{"class": c})) for c in goals),
+                ("**all classes**", photo, posed_all),
+            ]:
+                cells = []
+                for sub in (sub_ph, sub_po):
+                    sp = stat(_sel(sub, controller_type="position"))
+                    sr = stat(_sel(sub, controller_type="rotation"))
+                    cells += [sp.cell(), sr.cell(), _rate(sub)]
+                lines.append(f"| {c} | {' | '.join(cells)} |")
         lines.append("")
     floor = meta.get("floor") or []
     if floor:

@@ -5,12 +5,16 @@ Layout written by :func:`generate_dataset` (and ``gta synth --out DIR``)::
     DIR/index.json
     DIR/<class>/target_v<i>_c<j>/   color.png depth.png camera.json gt.json mask.png
     DIR/<class>/reference_<k>/      color.png [depth.png] camera.json gt.json keypoints.json mask.png
+    DIR/<class>/photo_<k>/          color.jpg keypoints.json     (each RGB-only reference as a photo)
 
 Targets: ``variants`` instances x ``configs`` poses each, seen by a wrist-like camera
 0.35-0.55 m away at 30-70 degrees elevation. References: ``references`` further
 instances (never one of the targets'); the first ``ceil(references / 2)`` are RGB-D
 in the target look, the rest are RGB-only "internet-style" pictures (studio backdrop,
-other light, other distance, angle and focal length, no depth file).
+other light, other distance, angle and focal length, no depth file). Each RGB-only reference is
+also written as an internet *photo*, ``photo_<k>``: its picture cropped around its keypoints, scaled and
+JPEG-encoded (:func:`gta_core.photos.photo_crop`), with no camera, no depth and no ground truth beside its
+keypoints, as a reference found on the web comes (``photos=False`` leaves them out).
 
 Everything is a pure function of ``seed``, the class name and the frame's indices,
 so a class's frames do not depend on which other classes are generated with it, and
@@ -309,6 +313,20 @@ def write_frame(sf: SynthFrame, path: Path, reference: bool) -> None:
         write_json(path / "keypoints.json", {"keypoints": vis, "class": sf.gt["class"]})
 
 
+def write_photo(sf: SynthFrame, path: Path) -> None:
+    """Write a reference as a photo directory: ``color.jpg`` (cropped around its keypoints, scaled) and keypoints."""
+    from gta_core.photos import photo_crop
+
+    vis = {n: tuple(k["pixel"]) for n, k in sf.gt["keypoints"].items() if k["visible"]}
+    jpg, kps = photo_crop(sf.render.frame.color, vis)
+    path.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(path / "color.jpg", jpg)
+    write_json(
+        path / "keypoints.json",
+        {"keypoints": {n: {"pixel": [float(u), float(v)]} for n, (u, v) in kps.items()}, "class": sf.gt["class"]},
+    )
+
+
 def _positive(name: str, n: int, lo: int = 1) -> int:
     if not isinstance(n, (int, np.integer)) or n < lo or n > 1000:
         raise SynthError(f"--{name} must be an integer from {lo} to 1000, got {n!r}")
@@ -338,6 +356,7 @@ def generate_dataset(
     width: int = 640,
     height: int = 480,
     progress: bool = True,
+    photos: bool = True,
 ) -> dict[str, Any]:
     """Generate a dataset under ``out`` and return the index.json dict.
 
@@ -349,6 +368,7 @@ def generate_dataset(
         seed: everything is a pure function of it.
         width, height: image size (the default 640x480 is the D405-like wrist camera).
         progress: show a tqdm bar on stderr.
+        photos: also write each RGB-only reference as a pose-free photo (``<class>/photo_<k>``).
 
     Raises:
         SynthError: on an unknown class, a bad count or an image size out of range.
@@ -391,6 +411,13 @@ def generate_dataset(
         frames.append(
             {"path": rel, "class": cls, "role": role, "has_depth": has_depth, "variant": v, "config": c, "style": style}
         )
+        if photos and role == "reference" and not has_depth:
+            photo_rel = f"{cls}/photo_{k}"
+            write_photo(sf, out / photo_rel)
+            frames.append(
+                {"path": photo_rel, "class": cls, "role": "reference", "has_depth": False, "photo": True}
+                | {"variant": v, "config": c, "style": "photo"}
+            )
     index = {
         "version": 1,
         "seed": int(seed),

@@ -97,6 +97,27 @@ def test_a_click_selects_the_object_under_it_and_limits_the_heatmap(two: tuple[P
     assert segs.shape[1:] == (2, 3) and len(segs) > 20
 
 
+def test_a_selected_object_is_what_the_weights_free_features_describe(two: tuple[Path, np.ndarray]) -> None:
+    """The heatmap of a picked object comes from features of the target focused on it (geometry describes one)."""
+    from gta_core.features.geometry import GeometryBackbone
+
+    frame = load_frame(two[0])
+    masks = two[1]
+    bb = GeometryBackbone()
+    described = []
+    for k in (0, 1):
+        vv, uu = np.nonzero(masks[k] & frame.valid)
+        obj = target_object.object_at(frame, np.array([np.median(uu), np.median(vv)]))
+        focused = target_object.focused_frame(frame, obj)
+        assert focused is target_object.focused_frame(frame, obj)  # one Frame per object: the caches hold
+        assert focused.focus is not None and np.array_equal(focused.focus, obj.mask)
+        tfm = bb.extract_pair(frame, focused)[1]
+        on = tfm.pixel_mask if tfm.pixel_mask is not None else np.ones_like(masks[k])
+        described.append((on & masks[k]).sum() / max(1, (on & (masks[0] | masks[1])).sum()))
+    assert min(described) > 0.9, described  # each object's features are that object's
+    assert target_object.focused_frame(frame, None) is frame
+
+
 # --------------------------------------------------------------------------- plots and the bridge
 
 

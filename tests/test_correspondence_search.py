@@ -67,6 +67,27 @@ def test_prepare_search_follows_a_new_depth_array_and_frame():
     assert prepare_search(g, fm) is not s2
 
 
+def test_a_pixel_mask_restricts_the_search_and_survives_the_cache():
+    """A target map's pixel_mask (the object's own pixels) is searched only, and is kept by the feature cache."""
+    from gta_core.features.cache import from_bytes, to_bytes
+
+    clear_cache()
+    h, w = 12, 16
+    f = _frame(h, w, _holed_depth(h, w))
+    fm = _fm(4, 3, 4, h, w)
+    pm = np.zeros((h, w), bool)
+    pm[6:10, 2:14] = True
+    masked = FeatureMap(fm.grid, fm.image_size, fm.scale, fm.offset, fm.backbone, fm.config, None, pm)
+    s = prepare_search(f, masked)
+    assert np.array_equal(np.sort(s.idx), np.flatnonzero(f.valid & pm))
+    assert prepare_search(f, fm) is not s and len(prepare_search(f, fm).idx) == f.valid.sum()
+    back = from_bytes(to_bytes(masked))
+    assert back.pixel_mask is not None and np.array_equal(back.pixel_mask, pm)
+    assert from_bytes(to_bytes(fm)).pixel_mask is None
+    gone = FeatureMap(fm.grid, fm.image_size, fm.scale, fm.offset, fm.backbone, fm.config, None, ~f.valid)
+    assert len(prepare_search(f, gone).idx) == f.valid.sum()  # no valid pixel in the mask: it is ignored
+
+
 def test_prepare_search_without_depth_and_errors():
     h, w = 6, 8
     fm = _fm(3, 2, 2, h, w)

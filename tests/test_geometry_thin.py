@@ -63,3 +63,23 @@ def test_depth_holes_are_lifted_onto_the_object_for_the_frame():
     assert np.allclose(heights[n_mask:], 0.03, atol=2e-3)
     assert np.allclose(pts[n_mask:, 2], 0.03, atol=2e-3)
     assert np.isfinite(pts).all()
+
+
+def test_a_targets_matches_stay_on_its_own_pixels_not_the_table_seen_through_it():
+    """A depth target's pixel_mask is its object's pixels: not the table seen through its middle."""
+    from gta_core.features.geometry import GeometryBackbone
+
+    h, w, H = 480, 640, 0.45
+    color = np.full((h, w, 3), 235, np.uint8)
+    z = np.full((h, w), H, np.float32)
+    z[200:280, 250:390] = H - 0.03
+    z[210:270, 260:380] = H
+    color[200:280, 250:390] = (40, 160, 60)
+    cage = Frame(color, _top_camera(H), z, name="cage")
+    bb = GeometryBackbone()
+    fr, ft = bb.extract_pair(cage, cage)
+    assert fr.pixel_mask is None  # a reference describes its holes too (a click may land there)
+    assert ft.pixel_mask is not None and ft.pixel_mask[205, 300] and not ft.pixel_mask[240, 320]
+    assert bb.analyze(cage).segment.holes.any()
+    off = GeometryBackbone(match_on_object=False).extract_pair(cage, cage)[1]
+    assert off.pixel_mask is None

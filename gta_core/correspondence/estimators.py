@@ -193,6 +193,9 @@ def _searched_pixels(frame: Frame | None, fm: FeatureMap) -> SearchSpace:
             mask &= frame.focus  # a scene of several objects: only the chosen target object
         if not mask.any():
             raise GroundingError(f"{frame.name}: the target has no valid depth pixel to match against")
+        pm = fm.pixel_mask
+        if pm is not None and pm.shape == mask.shape and (mask & pm).any():
+            mask &= pm  # the pixels the descriptors describe (the object's own, not what is seen through it)
         v, u = np.nonzero(mask)
         v, u = v.astype(np.int32), u.astype(np.int32)
         np.logical_not(mask, out=mask)
@@ -202,7 +205,9 @@ def _searched_pixels(frame: Frame | None, fm: FeatureMap) -> SearchSpace:
     return SearchSpace(np.arange(h * w, dtype=np.int32), uv, None, None, None, (h, w))
 
 
-_SEARCH_CACHE: dict[tuple[int, int, int, int], tuple[Frame | None, np.ndarray | None, SearchSpace]] = {}
+_SEARCH_CACHE: dict[
+    tuple[int, int, int, int, int], tuple[Frame | None, np.ndarray | None, SearchSpace, np.ndarray | None]
+] = {}
 _SEARCH_CACHE_SIZE = 8
 _SEARCH_LOCK = threading.Lock()
 
@@ -212,7 +217,7 @@ def prepare_search(frame: Frame | None, fm: FeatureMap) -> SearchSpace:
 
     Args:
         frame: the target frame (its valid depth is the search), or None (every pixel is searched).
-        fm: the target feature map (only its image size is used).
+        fm: the target feature map (its image size, and its ``pixel_mask`` where it has one).
 
     The cache holds the last few targets, keyed by identity (the frame object and its depth array)
     and the image size, so repeated :func:`match` calls on one target skip the per-target work. A
@@ -227,10 +232,11 @@ def prepare_search(frame: Frame | None, fm: FeatureMap) -> SearchSpace:
             f"target feature map is for a {w}x{h} image but the target frame is {frame.width}x{frame.height}"
         )
     depth = None if frame is None else frame.depth
-    key = (id(frame), id(depth), h, w)  # a frame's focus is fixed with it: a new focus is a new Frame
+    pm = fm.pixel_mask
+    key = (id(frame), id(depth), id(pm), h, w)  # a frame's focus is fixed with it: a new focus is a new Frame
     with _SEARCH_LOCK:
         hit = _SEARCH_CACHE.get(key)
-        if hit is not None and hit[0] is frame and hit[1] is depth:
+        if hit is not None and hit[0] is frame and hit[1] is depth and hit[3] is pm:
             return hit[2]
     space = _searched_pixels(frame, fm)
     for arr in (space.idx, space.uv, space.z, space.outside):
@@ -240,7 +246,7 @@ def prepare_search(frame: Frame | None, fm: FeatureMap) -> SearchSpace:
         _SEARCH_CACHE.pop(key, None)
         while len(_SEARCH_CACHE) >= _SEARCH_CACHE_SIZE:
             _SEARCH_CACHE.pop(next(iter(_SEARCH_CACHE)))
-        _SEARCH_CACHE[key] = (frame, depth, space)
+        _SEARCH_CACHE[key] = (frame, depth, space, pm)
     return space
 
 

@@ -35,6 +35,10 @@ class FeatureMap:
         backbone: the backbone's registry name.
         config: the backbone's full configuration (everything that changes the output).
         valid: optional (Hg, Wg) bool mask of cells that carry a descriptor (e.g. on the object).
+        pixel_mask: optional (H, W) bool mask of the pixels the descriptors describe (the object's own pixels).
+            A target's matches are searched there only: the interpolated feature of a pixel next to a valid cell
+            has that cell's cosine, so without it a thin part's neighbours (the table seen between a whisk's
+            wires, centimetres behind it) would share its score.
     """
 
     grid: np.ndarray
@@ -44,6 +48,7 @@ class FeatureMap:
     backbone: str
     config: dict[str, Any] = field(default_factory=dict)
     valid: np.ndarray | None = None
+    pixel_mask: np.ndarray | None = None
 
     @staticmethod
     def covering(

@@ -95,6 +95,8 @@ def to_bytes(fm: FeatureMap) -> bytes:
     }
     if fm.valid is not None:
         arrays["valid"] = np.asarray(fm.valid, dtype=bool)
+    if fm.pixel_mask is not None:
+        arrays["pixel_mask"] = np.asarray(fm.pixel_mask, dtype=bool)
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     return buf.getvalue()
@@ -106,6 +108,7 @@ def from_bytes(data: bytes) -> FeatureMap:
         meta = json.loads(z["meta"].tobytes().decode("utf-8"))
         grid = z["grid"].astype(np.float32)
         valid = z["valid"] if "valid" in z.files else None
+        pixel_mask = z["pixel_mask"] if "pixel_mask" in z.files else None
     if meta.get("format") != FORMAT:
         raise ValueError(f"feature cache format {meta.get('format')} != {FORMAT}")
     return FeatureMap(
@@ -116,6 +119,7 @@ def from_bytes(data: bytes) -> FeatureMap:
         str(meta["backbone"]),
         dict(meta["config"]),
         valid,
+        pixel_mask,
     )
 
 

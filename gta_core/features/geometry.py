@@ -136,6 +136,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "opening_top_tol": 0.003,  # m: depth frames: the flat top is within max(this, 0.15 top height) of the top
     "opening_dark": 0.7,  # RGB-only: an opening's pixels are darker than this fraction of the object's lightness
     "ref_fill_px": 6,  # extract_pair: reference descriptors reach this many pixels off the object
+    "match_on_object": True,  # extract_pair: a depth target's matches on its object's own pixels (pixel_mask)
     "virtual_view": True,  # extract_pair: virtual-camera shadows for RGB-only references
 }
 
@@ -361,7 +362,12 @@ class GeometryBackbone(BaseBackbone):
     # ------------------------------------------------------------------ descriptor
 
     def describe(
-        self, frame: Frame, geo: ObjectGeometry, planar_local: np.ndarray | None = None, fill_px: int = 0
+        self,
+        frame: Frame,
+        geo: ObjectGeometry,
+        planar_local: np.ndarray | None = None,
+        fill_px: int = 0,
+        holes_valid: bool = True,
     ) -> FeatureMap:
         """The feature map of a frame analysed by :meth:`analyze`.
 
@@ -369,19 +375,27 @@ class GeometryBackbone(BaseBackbone):
             planar_local: (H, W, >=2) replacement planar coordinates (an RGB-only reference's virtual view),
                 else the frame's own.
             fill_px: extend descriptors this many pixels off the object (references).
+            holes_valid: False for a depth target: its ``pixel_mask`` is the object's own pixels (and its opening),
+                not the see-through holes, whose depth is the table behind the object.
         """
         if self._frame_memo is None or planar_local is not None:
-            return self._describe(frame, geo, planar_local, fill_px)
+            return self._describe(frame, geo, planar_local, fill_px, holes_valid)
         memo = self._frame_memo[1]
-        key = (id(frame), id(geo), int(fill_px))
+        key = (id(frame), id(geo), int(fill_px), bool(holes_valid))
         if key not in memo:
-            memo[key] = self._describe(frame, geo, fill_px=fill_px)
+            memo[key] = self._describe(frame, geo, fill_px=fill_px, holes_valid=holes_valid)
         return memo[key]
 
     def _describe(
-        self, frame: Frame, geo: ObjectGeometry, planar_local: np.ndarray | None = None, fill_px: int = 0
+        self,
+        frame: Frame,
+        geo: ObjectGeometry,
+        planar_local: np.ndarray | None = None,
+        fill_px: int = 0,
+        holes_valid: bool = True,
     ) -> FeatureMap:
-        """The feature map of an analysed frame (``planar_local``: replacement planar coordinates)."""
+        """The feature map of an analysed frame (``planar_local``: replacement planar coordinates; ``holes_valid``
+        False: a depth target, whose ``pixel_mask`` keeps its matches on the object's own pixels)."""
         cfg = self.config
         s = int(cfg["stride"])
         seg, cf = geo.segment, geo.frame
@@ -451,6 +465,11 @@ class GeometryBackbone(BaseBackbone):
         vfull = np.zeros((Hg, Wg), dtype=bool)
         vfull[gy : gy + hg, gx : gx + wg] = valid[: Hg - gy, : Wg - gx]
         valid = vfull
+        pixel_mask = None
+        if not holes_valid and seg.has_depth and cfg["match_on_object"]:  # a target: see FeatureMap.pixel_mask
+            pixel_mask = np.zeros((frame.height, frame.width), dtype=bool)
+            y0, y1, x0, x1 = geo.box
+            pixel_mask[y0:y1, x0:x1] = seg.mask if seg.opening is None else seg.mask | seg.opening
         if fill_px > 0:
             grid, valid = fill_near(grid, valid, fill_px / s)
         if not np.isfinite(grid).all():  # pragma: no cover - guarded above; never hand NaNs on
@@ -463,6 +482,7 @@ class GeometryBackbone(BaseBackbone):
             self.name,
             dict(cfg),
             valid,
+            pixel_mask,
         )
 
     def extract(self, frame: Frame) -> FeatureMap:
@@ -488,9 +508,9 @@ class GeometryBackbone(BaseBackbone):
         fr = self.describe(reference, ref_geo, fill_px=int(self.config["ref_fill_px"]))
         tgt_geo = self.analyze(target)
         if ref_geo.segment.has_depth or not tgt_geo.segment.has_depth or not self.config["virtual_view"]:
-            return fr, self.describe(target, tgt_geo)
+            return fr, self.describe(target, tgt_geo, holes_valid=False)
         planar = self._virtual_shadows(reference, ref_geo, tgt_geo)
-        ft = self.describe(target, tgt_geo, planar_local=planar)
+        ft = self.describe(target, tgt_geo, planar_local=planar, holes_valid=False)
         ft.config["paired_with"] = _frame_digest(reference)
         return fr, ft
 

@@ -93,9 +93,8 @@ class GeometrySiftBackbone(GeometryBackbone):
         out = []
         for fm, b in zip((fr, ft), blocks, strict=True):
             cfg = {**fm.config, "registration": info}
-            out.append(
-                FeatureMap(np.concatenate([fm.grid, b]), fm.image_size, fm.scale, fm.offset, self.name, cfg, fm.valid)
-            )
+            grid = np.concatenate([fm.grid, b])
+            out.append(FeatureMap(grid, fm.image_size, fm.scale, fm.offset, self.name, cfg, fm.valid, fm.pixel_mask))
         return out[0], out[1]
 
     def extract(self, frame: Frame) -> FeatureMap:
@@ -103,9 +102,8 @@ class GeometrySiftBackbone(GeometryBackbone):
         fm = super().extract(frame)
         width = 2 * int(self.config["registered_frequencies"])
         zero = np.zeros((width, *fm.grid_size), np.float32)
-        return FeatureMap(
-            np.concatenate([fm.grid, zero]), fm.image_size, fm.scale, fm.offset, self.name, fm.config, fm.valid
-        )
+        grid = np.concatenate([fm.grid, zero])
+        return FeatureMap(grid, fm.image_size, fm.scale, fm.offset, self.name, fm.config, fm.valid, fm.pixel_mask)
 
     def _appearance_config(self) -> dict[str, Any]:
         cfg = {k[4:]: v for k, v in self.config.items() if k.startswith("app_")}
@@ -113,9 +111,14 @@ class GeometrySiftBackbone(GeometryBackbone):
         return cfg
 
     def _describe(
-        self, frame: Frame, geo: ObjectGeometry, planar_local: np.ndarray | None = None, fill_px: int = 0
+        self,
+        frame: Frame,
+        geo: ObjectGeometry,
+        planar_local: np.ndarray | None = None,
+        fill_px: int = 0,
+        holes_valid: bool = True,
     ) -> FeatureMap:
-        fm = super()._describe(frame, geo, planar_local, fill_px)
+        fm = super()._describe(frame, geo, planar_local, fill_px, holes_valid)
         valid = fm.valid if fm.valid is not None else np.any(fm.grid != 0, axis=0)
         g = fm.grid[:, valid].T.astype(np.float64)
         g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
@@ -124,7 +127,7 @@ class GeometrySiftBackbone(GeometryBackbone):
         fused = np.concatenate([float(self.config["w_geometry"]) * g, float(self.config["w_appearance"]) * a], axis=1)
         grid = np.zeros((fused.shape[1], *valid.shape), dtype=np.float32)
         grid[:, valid] = fused.T
-        return FeatureMap(grid, fm.image_size, fm.scale, fm.offset, self.name, dict(self.config), valid)
+        return FeatureMap(grid, fm.image_size, fm.scale, fm.offset, self.name, dict(self.config), valid, fm.pixel_mask)
 
 
 __all__ = ["DEFAULT_FUSION", "GeometrySiftBackbone"]

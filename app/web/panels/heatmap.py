@@ -24,7 +24,7 @@ from app.web.panels.context import Panel, PanelContext
 from app.web.panels.events import KeypointsChanged, TargetChanged, TargetObjectChanged
 from app.web.panels.widgets import draw_image, image_step
 from app.web.state import BACKBONES, ESTIMATORS
-from app.web.target_object import TargetObject, peak_pixel, restrict_heatmap
+from app.web.target_object import TargetObject, focused_frame, peak_pixel, restrict_heatmap
 from gta_core.errors import GTAError
 
 log = logging.getLogger("gta.app")
@@ -80,13 +80,17 @@ class HeatmapPanel(Panel):
         if ref is None or tgt is None or not sel or sel not in state.annotation.keypoints:
             return
         hs = state.heatmap
-        pair = ctx.app.features.cached(hs.backbone, state.reference, state.target)
-        if pair is None and extracted is not None and extracted[0] == (hs.backbone, state.reference, state.target):
+        obj = ctx.frames.tgt_object
+        # A selected object is the target's focus: the features describe that object (a weights-free backbone
+        # describes one object of a scene), cached under the object's own key.
+        tframe = focused_frame(tgt.frame, obj)
+        rk, tk = state.reference, state.target if obj is None else f"{state.target}#object{obj.index}"
+        pair = ctx.app.features.cached(hs.backbone, rk, tk)
+        if pair is None and extracted is not None and extracted[0] == (hs.backbone, rk, tk):
             pair = extracted[1]
         if pair is not None:
-            self._draw(pair, sel)
+            self._draw(pair, sel, tframe)
             return
-        rk, tk = state.reference, state.target
 
         def extract() -> None:
             t0 = time.perf_counter()
@@ -94,8 +98,8 @@ class HeatmapPanel(Panel):
                 "Extracting features", f"{hs.backbone} on {ref.entry.label} and {tgt.entry.label}", loading=True
             )
             try:
-                pair = ctx.app.features.get(hs.backbone, rk, ref.frame, tk, tgt.frame)
-                warm_target(pair, tgt.frame)  # per-target prep now, so the first click is fast too
+                pair = ctx.app.features.get(hs.backbone, rk, ref.frame, tk, tframe)
+                warm_target(pair, tframe)  # per-target prep now, so the first click is fast too
             finally:
                 note.remove()
             log.info("features %s: %.2fs", hs.backbone, time.perf_counter() - t0)
@@ -103,14 +107,14 @@ class HeatmapPanel(Panel):
 
         ctx.background("Extracting features", extract)
 
-    def _draw(self, pair: Any, sel: str) -> None:
+    def _draw(self, pair: Any, sel: str, tframe: Any) -> None:
         ctx = self.ctx
         ref, tgt, hs = ctx.frames.ref, ctx.frames.tgt, ctx.state.heatmap
         assert ref is not None and tgt is not None
         uv = ctx.state.annotation.keypoints[sel]
         t0 = time.perf_counter()
         res = on_object(
-            compute_heatmap(pair, sel, uv, tgt.frame, hs.estimator, hs.temperature), tgt.frame, ctx.frames.tgt_object
+            compute_heatmap(pair, sel, uv, tframe, hs.estimator, hs.temperature), tgt.frame, ctx.frames.tgt_object
         )
         valid = tgt.frame.valid if tgt.frame.has_depth else None
         lo, hi = heat_range(res.heatmap, valid)

@@ -133,6 +133,11 @@ def test_round_body_frame_points_to_the_handle(yaw, x):
     cf = canonical_frame(pts, np.array([0.0, 0, 1]), 0.0, DEFAULT_CONFIG)
     assert cf.sign_source == "round-body"
     assert cf.R[:, 0] @ np.array([np.cos(yaw), np.sin(yaw), 0.0]) > np.cos(np.radians(5))
+    # coordinates in body radii from the body's axis (a longer handle does not move them)
+    assert np.linalg.norm(cf.origin[:2] - [x, 0.1]) < 0.003 and abs(cf.hi[0] - 0.041) < 0.003
+    assert cf.size > 0.09 and cf.extent_centre[0] > 0.005  # the extent (with the handle) is kept apart
+    plain = canonical_frame(pts, np.array([0.0, 0, 1]), 0.0, {**DEFAULT_CONFIG, "round_body_frame": False})
+    assert np.allclose(plain.extent_centre, 0) and plain.hi[0] > 0.045
 
 
 def test_round_body_rule_needs_a_round_body_and_a_protrusion():

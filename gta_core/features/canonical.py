@@ -6,6 +6,8 @@ blob. The up axis is the table normal and ``e2 = up x e1``; ``e1`` is, in this o
 
 1. for a *round body with one protrusion* (a mug's or pan's body and its handle): the direction from the body's
    circle to the protrusion (:func:`round_body_protrusion`), since the principal axes of a circle are a guess;
+   in depth frames (``round_body_frame``) the origin is then the circle's centre and both planar axes are
+   normalised by its radius, so a handle's start keeps its coordinates whatever the handle's length;
 2. for a nearly isotropic footprint (bowls, square plates): world x;
 3. else the footprint's major principal axis, pointing to the *thin* end (the end whose outer ``end_fraction``
    holds clearly less area); when the ends hold alike areas, to the end that stands *lower* (depth frames: a
@@ -16,7 +18,7 @@ extent and the height by the object's height, so instances of different size ali
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -37,6 +39,9 @@ class CanonicalFrame:
             footprints, or nothing to tell the ends apart).
         skew: the footprint's skewness along e1 (after the sign choice: >= 0 when sign_source is "skew").
         anisotropy: major/minor eigenvalue ratio of the footprint.
+        length: the footprint's extent along e1 (metres), whatever the normalisation (a round body's is its radius).
+        extent_centre: (2,) the footprint extent's centre in metric local coordinates (s1, s2): zero, except for
+            a round body, whose origin is its circle's centre.
     """
 
     origin: np.ndarray
@@ -47,6 +52,8 @@ class CanonicalFrame:
     sign_source: str
     skew: float
     anisotropy: float
+    length: float = 0.0
+    extent_centre: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
     def to_local(self, points: np.ndarray) -> np.ndarray:
         """World points (N, 3) -> metric canonical coordinates (N, 3) [s1, s2, h]."""
@@ -64,7 +71,7 @@ class CanonicalFrame:
     @property
     def size(self) -> float:
         """Footprint length along e1 (metres)."""
-        return float(self.hi[0] - self.lo[0])
+        return float(self.length) if self.length > 0 else float(self.hi[0] - self.lo[0])
 
 
 def plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -119,9 +126,9 @@ def canonical_frame(
     cov = np.cov((xy - mu).T)
     evals, evecs = np.linalg.eigh(cov)
     anis = float(evals[1] / max(evals[0], 1e-12))
-    round_dir = round_body_protrusion(img, xy, (r + 1) - ij0, cell, cfg)
-    if round_dir is not None:
-        d2, sign_source = round_dir, "round-body"
+    body = round_body_protrusion(img, xy, (r + 1) - ij0, cell, cfg)
+    if body is not None:
+        d2, sign_source = body[0], "round-body"
         s = (xy - mu) @ d2
         skew = float(np.mean(s**3) / max(np.std(s) ** 3, 1e-12))
     elif anis < cfg["isotropy_ratio"]:
@@ -137,9 +144,19 @@ def canonical_frame(
     hi = np.array([np.quantile(s1, 1 - q), np.quantile(s2, 1 - q)])
     centre2 = mu + ((lo[0] + hi[0]) / 2) * d2 + ((lo[1] + hi[1]) / 2) * np.array([-d2[1], d2[0]])
     half = (hi - lo) / 2
+    length = float(hi[0] - lo[0])
+    extent_centre = np.zeros(2)
+    if body is not None and cfg.get("round_body_frame", False):
+        # a round body's coordinates are in body radii from its axis: where a handle starts does not move
+        # with the handle's length (an extent-centred frame slides by half of it)
+        off = centre2 - body[1]
+        extent_centre = np.array([off @ d2, off @ np.array([-d2[1], d2[0]])])
+        centre2, half = body[1], np.full(2, body[2])
     origin = centre2[0] * t1 + centre2[1] * t2 - offset * n
     hs = max(float(np.quantile(h, 0.98)) if len(h) else 0.0, float(cfg["min_height_scale"]))
-    return CanonicalFrame(origin, np.column_stack([e1, e2, n]), -half, half, hs, sign_source, skew, anis)
+    return CanonicalFrame(
+        origin, np.column_stack([e1, e2, n]), -half, half, hs, sign_source, skew, anis, length, extent_centre
+    )
 
 
 def _major_axis_sign(
@@ -180,8 +197,8 @@ def _end_height(h: np.ndarray, sel: np.ndarray) -> float:
 
 def round_body_protrusion(
     img: np.ndarray, xy: np.ndarray, to_index: np.ndarray, cell: float, cfg: dict[str, Any]
-) -> np.ndarray | None:
-    """The direction from a round body's centre to its one protrusion (a mug's handle), or None.
+) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """A round body with one protrusion (a mug's handle): (unit direction to it, body centre, body radius), or None.
 
     A round footprint makes the principal axes a guess (a mug's body is a circle; seen from the side its depth
     points make a ring and a partial handle), while the handle is its one asymmetric part. The footprint's
@@ -225,7 +242,7 @@ def round_body_protrusion(
     if np.linalg.norm(u.mean(axis=0)) < 0.7:
         return None
     v = d[out].mean(axis=0)
-    return v / np.linalg.norm(v)
+    return v / np.linalg.norm(v), centre, rad
 
 
 def _circle(pts: np.ndarray) -> tuple[np.ndarray, float]:

@@ -112,6 +112,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "round_min_fit": 0.6,  # ... of at least this fraction of the outline
     "protrusion_margin": 0.1,  # ... and a protrusion beyond the circle by this many radii
     "protrusion_min_area": 2e-4,  # m^2 (2 cm^2): e1 points to it; 0 turns the rule off
+    "round_body_frame": True,  # ... and coordinates are in body radii from the body's centre
     "min_height_scale": 0.02,  # m: heights are divided by max(object height, this)
     "extent_quantile": 0.005,  # robust footprint extent: this quantile and its complement
     "frame_without_holes": True,  # depth frames: the canonical frame ignores interior-hole pixels (see-through)
@@ -351,7 +352,9 @@ class GeometryBackbone(BaseBackbone):
             fp, fh = _relift_holes(frame, seg, box)
             cf = canonical_frame(fp, seg.normal, seg.offset, cfg, heights=fh)
         else:
-            cf = canonical_frame(pts, seg.normal, seg.offset, cfg, heights=seg.height[region])
+            # RGB-only: a shadow footprint; body-radius coordinates need the body's own outline (depth frames)
+            fcfg = cfg if seg.has_depth else {**cfg, "round_body_frame": False}
+            cf = canonical_frame(pts, seg.normal, seg.offset, fcfg, heights=seg.height[region])
         local = np.full(seg.points.shape, np.nan)
         loc = cf.to_local(pts)
         if not seg.has_depth:
@@ -518,8 +521,10 @@ class GeometryBackbone(BaseBackbone):
         """(H, W, 3) target canonical coordinates of virtual-camera shadow points (NaN off the object)."""
         rf, tf = ref_geo.frame, tgt_geo.frame
         c_ref = rf.to_local(reference.camera.position[None])[0]
+        c_ref[:2] -= rf.extent_centre  # relative to the footprint extent's centre in both frames
         ratio = tf.size / max(rf.size, 1e-6)
         cam = c_ref * ratio  # virtual camera in target canonical coordinates
+        cam[:2] += tf.extent_centre
         m = tgt_geo.segment.region
         P = tgt_geo.local[m]
         H = cam[2]
@@ -530,7 +535,9 @@ class GeometryBackbone(BaseBackbone):
         # Recompute the target's frame from its virtual shadow footprint so both frames are built alike.
         world = tf.to_world(S)
         seg = tgt_geo.segment
-        cf2 = canonical_frame(world, seg.normal, seg.offset, self.config, heights=np.zeros(len(world)))
+        cf2 = canonical_frame(
+            world, seg.normal, seg.offset, {**self.config, "round_body_frame": False}, heights=np.zeros(len(world))
+        )
         # Keep the original axes' orientation (a re-estimate may flip e1 on near-symmetric footprints).
         if cf2.R[:, 0] @ tf.R[:, 0] < 0:
             cf2.R[:, :2] *= -1

@@ -144,8 +144,12 @@ def test_round_body_rule_needs_a_round_body_and_a_protrusion():
     """A bare ring (no handle) and an elongated tool are not round bodies with a protrusion."""
     from gta_core.features.canonical import canonical_frame as cframe
 
-    ring = cframe(_ring_with_handle(0.3, np.zeros(2), handle=False), np.array([0.0, 0, 1]), 0.0, DEFAULT_CONFIG)
+    ring = cframe(
+        _ring_with_handle(0.3, np.array([0.4, 0.1]), handle=False), np.array([0.0, 0, 1]), 0.0, DEFAULT_CONFIG
+    )
     assert ring.sign_source != "round-body"
+    # a bowl-like ring is still centred on its circle and scaled by its radius
+    assert np.linalg.norm(ring.origin[:2] - [0.4, 0.1]) < 0.002 and abs(ring.hi[0] - 0.041) < 0.003
     tool = cframe(_tool_cloud(0.3, np.zeros(2)), np.array([0.0, 0, 1]), 0.0, DEFAULT_CONFIG)
     assert tool.sign_source == "thin-end"
 

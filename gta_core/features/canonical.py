@@ -7,7 +7,8 @@ blob. The up axis is the table normal and ``e2 = up x e1``; ``e1`` is, in this o
 1. for a *round body with one protrusion* (a mug's or pan's body and its handle): the direction from the body's
    circle to the protrusion (:func:`round_body_protrusion`), since the principal axes of a circle are a guess;
    in depth frames (``round_body_frame``) the origin is then the circle's centre and both planar axes are
-   normalised by its radius, so a handle's start keeps its coordinates whatever the handle's length;
+   normalised by its radius, so a handle's start keeps its coordinates whatever the handle's length (a round,
+   isotropic footprint without a protrusion, a bowl, is centred and scaled the same way);
 2. for a nearly isotropic footprint (bowls, square plates): world x;
 3. else the footprint's major principal axis, pointing to the *thin* end (the end whose outer ``end_fraction``
    holds clearly less area); when the ends hold alike areas, to the end that stands *lower* (depth frames: a
@@ -127,7 +128,9 @@ def canonical_frame(
     evals, evecs = np.linalg.eigh(cov)
     anis = float(evals[1] / max(evals[0], 1e-12))
     body = round_body_protrusion(img, xy, (r + 1) - ij0, cell, cfg)
-    if body is not None:
+    if body is not None and body[0] is None and anis >= cfg["isotropy_ratio"]:
+        body = None  # a circle fits, but the footprint is elongated: not a round body
+    if body is not None and body[0] is not None:
         d2, sign_source = body[0], "round-body"
         s = (xy - mu) @ d2
         skew = float(np.mean(s**3) / max(np.std(s) ** 3, 1e-12))
@@ -148,7 +151,8 @@ def canonical_frame(
     extent_centre = np.zeros(2)
     if body is not None and cfg.get("round_body_frame", False):
         # a round body's coordinates are in body radii from its axis: where a handle starts does not move
-        # with the handle's length (an extent-centred frame slides by half of it)
+        # with the handle's length (an extent-centred frame slides by half of it), and a bowl seen from the
+        # side is centred on its rim's circle, not on the extent of what the camera sees
         off = centre2 - body[1]
         extent_centre = np.array([off @ d2, off @ np.array([-d2[1], d2[0]])])
         centre2, half = body[1], np.full(2, body[2])
@@ -197,8 +201,9 @@ def _end_height(h: np.ndarray, sel: np.ndarray) -> float:
 
 def round_body_protrusion(
     img: np.ndarray, xy: np.ndarray, to_index: np.ndarray, cell: float, cfg: dict[str, Any]
-) -> tuple[np.ndarray, np.ndarray, float] | None:
-    """A round body with one protrusion (a mug's handle): (unit direction to it, body centre, body radius), or None.
+) -> tuple[np.ndarray | None, np.ndarray, float] | None:
+    """A round body and its one protrusion (a mug's handle): (unit direction to the protrusion or None, body
+    centre, body radius), or None when the footprint is not round.
 
     A round footprint makes the principal axes a guess (a mug's body is a circle; seen from the side its depth
     points make a ring and a partial handle), while the handle is its one asymmetric part. The footprint's
@@ -237,10 +242,10 @@ def round_body_protrusion(
     dist = np.linalg.norm(d, axis=1)
     out = dist > rad * (1 + float(cfg["protrusion_margin"])) + cell
     if out.sum() * cell * cell < float(cfg["protrusion_min_area"]):
-        return None
+        return None, centre, rad
     u = d[out] / dist[out, None]
     if np.linalg.norm(u.mean(axis=0)) < 0.7:
-        return None
+        return None, centre, rad
     v = d[out].mean(axis=0)
     return v / np.linalg.norm(v), centre, rad
 

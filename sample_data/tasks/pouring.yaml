@@ -1,5 +1,5 @@
 # Pouring: grasp the mug by its handle, carry it over the bowl with its rim facing +x, tilt it
-# 75 deg about its pour axis (the rim tangent), put it down beside the bowl, then grasp the
+# 65 deg about its pour axis (the rim tangent), put it down beside the bowl, then grasp the
 # whisk and stir a circle in the bowl.
 name: pouring
 description: Grasp the mug, pour into the bowl about the rim's edge axis, then grasp the whisk and stir.
@@ -52,8 +52,9 @@ steps:
     termination: {converged: {position: 0.003, rotation: 1.5}, timeout: 20}
   - name: pour
     controllers:
-      # tilt 75 deg about the pour axis (90 deg puts joint_5_b past its 123 deg limit with this grasp)
-      - AxisAlign: {a1: mug.up, a2: world.up, theta: [0, 0, 75], ref: world.x}
+      # tilt 65 deg about the pour axis: with the mug held at its handle (grounded within 1 cm), 75 deg puts
+      # joint_5_b at its 123 deg limit
+      - AxisAlign: {a1: mug.up, a2: world.up, theta: [0, 0, 65], ref: world.x}
       - AxisAlign: {a1: mug.pour_axis, a2: world.y}
       - PosAlign: {g1: mug.rim, g2: bowl.center, theta: 0.10, alpha: world.up}
     termination: {converged: {position: 0.004, rotation: 1.5}, timeout: 20}

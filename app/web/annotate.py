@@ -112,6 +112,28 @@ def ray_distance(origin: np.ndarray, direction: np.ndarray, point: np.ndarray) -
     )
 
 
+def ray_hit(
+    origin: np.ndarray,
+    direction: np.ndarray,
+    plane: ImagePlane | None,
+    points: np.ndarray | None,
+    pixels: np.ndarray | None,
+) -> tuple[np.ndarray, float] | None:
+    """(pixel (2,), distance along the ray) where a click ray meets a frame's image or its cloud, or None.
+
+    The image plane is tried first; the cloud's ``points`` (N, 3), scene metres, carry their frame ``pixels``.
+    """
+    if plane is not None:
+        uv = pick_image(origin, direction, plane)
+        if uv is not None:
+            return uv, ray_distance(origin, direction, plane.pixel_to_scene(uv)[0])
+    if points is not None and pixels is not None:
+        idx = pick_cloud(origin, direction, points)
+        if idx is not None:
+            return pixels[idx].astype(np.float64), ray_distance(origin, direction, points[idx])
+    return None
+
+
 class ClickDeduper:
     """Drops the scene-level copy of a click already handled by a node's own callback."""
 

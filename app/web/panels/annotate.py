@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import viser
 
-from app.web.annotate import ClickDeduper, pick_cloud, pick_image, ray_distance
+from app.web.annotate import ClickDeduper, ray_hit
 from app.web.panels.context import Panel, PanelContext
 from app.web.panels.events import KeypointsChanged, ReferenceChanged
 from app.web.panels.keypoint_drag import KeypointDrag
@@ -110,16 +110,9 @@ class AnnotatePanel(Panel):
         ref = frames.ref
         if ref is None:
             return None
-        if frames.ref_plane is not None:
-            uv = pick_image(o, d, frames.ref_plane)
-            if uv is not None:
-                return uv, ray_distance(o, d, frames.ref_plane.pixel_to_scene(uv)[0])
-        if ref.cloud is not None:
-            pts = ref.cloud.points + frames.ref_offset
-            idx = pick_cloud(o, d, pts)
-            if idx is not None:
-                return ref.cloud.pixels[idx].astype(np.float64), ray_distance(o, d, pts[idx])
-        return None
+        cloud = ref.cloud
+        pts = None if cloud is None else cloud.points + frames.ref_offset
+        return ray_hit(o, d, frames.ref_plane, pts, None if cloud is None else cloud.pixels)
 
     def place_keypoint(self, uv: np.ndarray) -> str:
         """Add the next required keypoint at reference pixel uv (2,) (or move the selected one); its name."""

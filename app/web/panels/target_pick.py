@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from app.web import target_object
-from app.web.annotate import pick_cloud, pick_image, ray_distance
+from app.web.annotate import ray_hit
 from app.web.panels.context import PanelContext
 from app.web.panels.events import TargetObjectChanged
 from app.web.panels.widgets import remove_node
@@ -26,16 +26,14 @@ class TargetPicker:
         tgt = self.ctx.frames.tgt
         if tgt is None or not tgt.frame.has_depth:
             return None
-        plane = self.ctx.frames.tgt_plane
-        if plane is not None:
-            uv = pick_image(o, d, plane)
-            if uv is not None:
-                return uv, ray_distance(o, d, plane.pixel_to_scene(uv)[0])
-        if tgt.cloud is not None:
-            idx = pick_cloud(o, d, tgt.cloud.points)
-            if idx is not None:
-                return tgt.cloud.pixels[idx].astype(np.float64), ray_distance(o, d, tgt.cloud.points[idx])
-        return None
+        cloud = tgt.cloud
+        return ray_hit(
+            o,
+            d,
+            self.ctx.frames.tgt_plane,
+            None if cloud is None else cloud.points,
+            None if cloud is None else cloud.pixels,
+        )
 
     def pick(self, o: np.ndarray, d: np.ndarray) -> None:
         """A click ray (origin o, direction d (3,)) on the target: select the object under it, show its outline."""

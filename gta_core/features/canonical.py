@@ -13,13 +13,14 @@ blob. The up axis is the table normal and ``e2 = up x e1``; ``e1`` is, in this o
 3. else the footprint's major principal axis, pointing to the *thin* end (the end whose outer ``end_fraction``
    holds clearly less area); when the ends hold alike areas, to the end that stands *lower* (depth frames: a
    screw's tip against its head); failing that by the skewness, and failing that world +x.
- Coordinates are normalised per axis by the footprint's
-extent and the height by the object's height, so instances of different size align.
+
+Coordinates are normalised per axis by the footprint's extent (a round body's: by its radius) and the height by
+the object's height, so instances of different size align.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -53,8 +54,8 @@ class CanonicalFrame:
     sign_source: str
     skew: float
     anisotropy: float
-    length: float = 0.0
-    extent_centre: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    length: float
+    extent_centre: np.ndarray
 
     def to_local(self, points: np.ndarray) -> np.ndarray:
         """World points (N, 3) -> metric canonical coordinates (N, 3) [s1, s2, h]."""
@@ -72,7 +73,7 @@ class CanonicalFrame:
     @property
     def size(self) -> float:
         """Footprint length along e1 (metres)."""
-        return float(self.length) if self.length > 0 else float(self.hi[0] - self.lo[0])
+        return float(self.length)
 
 
 def plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -132,8 +133,7 @@ def canonical_frame(
         body = None  # a circle fits, but the footprint is elongated: not a round body
     if body is not None and body[0] is not None:
         d2, sign_source = body[0], "round-body"
-        s = (xy - mu) @ d2
-        skew = float(np.mean(s**3) / max(np.std(s) ** 3, 1e-12))
+        skew = _skew((xy - mu) @ d2)
     elif anis < cfg["isotropy_ratio"]:
         d2 = np.array([1.0, 0.0])  # world x in the (t1, t2) basis (t1 follows world x)
         sign_source, skew = "world-x", 0.0
@@ -142,10 +142,11 @@ def canonical_frame(
     e1 = d2[0] * t1 + d2[1] * t2
     e2 = np.cross(n, e1)
     q = float(cfg["extent_quantile"])
-    s1, s2 = (xy - mu) @ d2, (xy - mu) @ np.array([-d2[1], d2[0]])
+    p2 = np.array([-d2[1], d2[0]])  # e2 in the (t1, t2) basis
+    s1, s2 = (xy - mu) @ d2, (xy - mu) @ p2
     lo = np.array([np.quantile(s1, q), np.quantile(s2, q)])
     hi = np.array([np.quantile(s1, 1 - q), np.quantile(s2, 1 - q)])
-    centre2 = mu + ((lo[0] + hi[0]) / 2) * d2 + ((lo[1] + hi[1]) / 2) * np.array([-d2[1], d2[0]])
+    centre2 = mu + ((lo[0] + hi[0]) / 2) * d2 + ((lo[1] + hi[1]) / 2) * p2
     half = (hi - lo) / 2
     length = float(hi[0] - lo[0])
     extent_centre = np.zeros(2)
@@ -154,7 +155,7 @@ def canonical_frame(
         # with the handle's length (an extent-centred frame slides by half of it), and a bowl seen from the
         # side is centred on its rim's circle, not on the extent of what the camera sees
         off = centre2 - body[1]
-        extent_centre = np.array([off @ d2, off @ np.array([-d2[1], d2[0]])])
+        extent_centre = np.array([off @ d2, off @ p2])
         centre2, half = body[1], np.full(2, body[2])
     origin = centre2[0] * t1 + centre2[1] * t2 - offset * n
     hs = max(float(np.quantile(h, 0.98)) if len(h) else 0.0, float(cfg["min_height_scale"]))
@@ -176,7 +177,7 @@ def _major_axis_sign(
     lo_s, hi_s = float(s.min()), float(s.max())
     f = float(cfg["end_fraction"]) * (hi_s - lo_s)
     a_hi, a_lo = int(np.sum(s > hi_s - f)), int(np.sum(s < lo_s + f))
-    skew = float(np.mean(s**3) / max(np.std(s) ** 3, 1e-12))
+    skew = _skew(s)
     if min(a_hi, a_lo) < cfg["end_ratio"] * max(a_hi, a_lo):
         if a_hi > a_lo:
             d2, skew, s = -d2, -skew, -s
@@ -193,6 +194,11 @@ def _major_axis_sign(
     return (-d2, "world-x", -skew) if d2[0] < 0 else (d2, "world-x", skew)
 
 
+def _skew(s: np.ndarray) -> float:
+    """The skewness of coordinates s (N,) about their mean of zero."""
+    return float(np.mean(s**3) / max(np.std(s) ** 3, 1e-12))
+
+
 def _end_height(h: np.ndarray, sel: np.ndarray) -> float:
     """The height (90th percentile) of the points at one end; 0 without points or heights."""
     v = h[sel]
@@ -207,8 +213,8 @@ def round_body_protrusion(
 
     A round footprint makes the principal axes a guess (a mug's body is a circle; seen from the side its depth
     points make a ring and a partial handle), while the handle is its one asymmetric part. The footprint's
-    outline (``cv2.findContours`` on the closed raster ``img``) is fitted with a circle, robustly (algebraic
-    fit, then refits on the points within ``round_tolerance`` body radii). The body is round when at least
+    outline (``cv2.findContours`` on the closed raster ``img``) is fitted with a circle, robustly (seeded RANSAC,
+    then refits on the points within ``round_tolerance`` body radii: :func:`_ransac_circle`). The body is round when at least
     ``round_min_fit`` of the outline lies on the circle and those points go around at least 3/4 of it; the
     protrusion is the footprint beyond the circle by ``protrusion_margin`` radii: at least
     ``protrusion_min_area`` (m^2), on one side (unit directions with a mean length of at least 0.7).

@@ -370,7 +370,7 @@ class GeometryBackbone(BaseBackbone):
         geo: ObjectGeometry,
         planar_local: np.ndarray | None = None,
         fill_px: int = 0,
-        holes_valid: bool = True,
+        on_object: bool = False,
     ) -> FeatureMap:
         """The feature map of a frame analysed by :meth:`analyze`.
 
@@ -378,15 +378,15 @@ class GeometryBackbone(BaseBackbone):
             planar_local: (H, W, >=2) replacement planar coordinates (an RGB-only reference's virtual view),
                 else the frame's own.
             fill_px: extend descriptors this many pixels off the object (references).
-            holes_valid: False for a depth target: its ``pixel_mask`` is the object's own pixels (and its opening),
+            on_object: a depth target's map gets a ``pixel_mask`` of the object's own pixels (and its opening),
                 not the see-through holes, whose depth is the table behind the object.
         """
         if self._frame_memo is None or planar_local is not None:
-            return self._describe(frame, geo, planar_local, fill_px, holes_valid)
+            return self._describe(frame, geo, planar_local, fill_px, on_object)
         memo = self._frame_memo[1]
-        key = (id(frame), id(geo), int(fill_px), bool(holes_valid))
+        key = (id(frame), id(geo), int(fill_px), bool(on_object))
         if key not in memo:
-            memo[key] = self._describe(frame, geo, fill_px=fill_px, holes_valid=holes_valid)
+            memo[key] = self._describe(frame, geo, fill_px=fill_px, on_object=on_object)
         return memo[key]
 
     def _describe(
@@ -395,10 +395,10 @@ class GeometryBackbone(BaseBackbone):
         geo: ObjectGeometry,
         planar_local: np.ndarray | None = None,
         fill_px: int = 0,
-        holes_valid: bool = True,
+        on_object: bool = False,
     ) -> FeatureMap:
-        """The feature map of an analysed frame (``planar_local``: replacement planar coordinates; ``holes_valid``
-        False: a depth target, whose ``pixel_mask`` keeps its matches on the object's own pixels)."""
+        """The feature map of an analysed frame (``planar_local``: replacement planar coordinates; ``on_object``: a
+        depth target, whose ``pixel_mask`` keeps its matches on the object's own pixels)."""
         cfg = self.config
         s = int(cfg["stride"])
         seg, cf = geo.segment, geo.frame
@@ -469,7 +469,7 @@ class GeometryBackbone(BaseBackbone):
         vfull[gy : gy + hg, gx : gx + wg] = valid[: Hg - gy, : Wg - gx]
         valid = vfull
         pixel_mask = None
-        if not holes_valid and seg.has_depth and cfg["match_on_object"]:  # a target: see FeatureMap.pixel_mask
+        if on_object and seg.has_depth and cfg["match_on_object"]:  # a target: see FeatureMap.pixel_mask
             pixel_mask = np.zeros((frame.height, frame.width), dtype=bool)
             y0, y1, x0, x1 = geo.box
             pixel_mask[y0:y1, x0:x1] = seg.mask if seg.opening is None else seg.mask | seg.opening
@@ -511,9 +511,9 @@ class GeometryBackbone(BaseBackbone):
         fr = self.describe(reference, ref_geo, fill_px=int(self.config["ref_fill_px"]))
         tgt_geo = self.analyze(target)
         if ref_geo.segment.has_depth or not tgt_geo.segment.has_depth or not self.config["virtual_view"]:
-            return fr, self.describe(target, tgt_geo, holes_valid=False)
+            return fr, self.describe(target, tgt_geo, on_object=True)
         planar = self._virtual_shadows(reference, ref_geo, tgt_geo)
-        ft = self.describe(target, tgt_geo, planar_local=planar, holes_valid=False)
+        ft = self.describe(target, tgt_geo, planar_local=planar, on_object=True)
         ft.config["paired_with"] = _frame_digest(reference)
         return fr, ft
 

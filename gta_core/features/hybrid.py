@@ -116,9 +116,9 @@ class GeometrySiftBackbone(GeometryBackbone):
         geo: ObjectGeometry,
         planar_local: np.ndarray | None = None,
         fill_px: int = 0,
-        holes_valid: bool = True,
+        on_object: bool = False,
     ) -> FeatureMap:
-        fm = super()._describe(frame, geo, planar_local, fill_px, holes_valid)
+        fm = super()._describe(frame, geo, planar_local, fill_px, on_object)
         valid = fm.valid if fm.valid is not None else np.any(fm.grid != 0, axis=0)
         g = fm.grid[:, valid].T.astype(np.float64)
         g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)

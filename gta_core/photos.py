@@ -98,9 +98,6 @@ def decode_photo(data: bytes, where: str, max_pixels: int) -> np.ndarray:
     return np.ascontiguousarray(rgb)
 
 
-__all__ = ["MAX_SIDE", "MIN_SIDE", "PHOTO_SUFFIXES", "decode_photo", "sniff"]
-
-
 def photo_crop(
     color: np.ndarray,
     keypoints: dict[str, tuple[float, float]],
@@ -139,3 +136,16 @@ def photo_crop(
     sx, sy = nw / w, nh / h
     kps = {n: ((u - x0 + 0.5) * sx - 0.5, (v - y0 + 0.5) * sy - 0.5) for n, (u, v) in keypoints.items()}
     return jpg.tobytes(), kps
+
+
+__all__ = [
+    "MAX_SIDE",
+    "MIN_SIDE",
+    "PHOTO_MARGIN",
+    "PHOTO_QUALITY",
+    "PHOTO_SIDE",
+    "PHOTO_SUFFIXES",
+    "decode_photo",
+    "photo_crop",
+    "sniff",
+]

@@ -395,11 +395,7 @@ def photo_reference(
     side: int = PHOTO_SIDE,
     quality: int = PHOTO_QUALITY,
 ) -> tuple[Frame, dict[str, tuple[float, float]]]:
-    """A reference frame turned into a photo: cropped around its keypoints, scaled, JPEG-encoded, decoded back.
-
-    The crop is the keypoints' bounding box grown by ``margin`` times the image's shorter side on every side
-    (clipped to the image); it is scaled so its longer side is ``side`` pixels. Keypoints follow the crop and
-    the scale, pixel centres kept at integers.
+    """A reference frame turned into a photo (:func:`gta_core.photos.photo_crop`), decoded back as a photo frame.
 
     Returns:
         the photo (no depth, nominal unposed camera) and its keypoints ``{name: (u, v)}``.

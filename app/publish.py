@@ -20,15 +20,13 @@ fails when the README's text differs from the rendering of ``docs/results``.
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 from gta_core.errors import GTAError
-from gta_core.io import atomic_write_text
+from gta_core.io import atomic_write_text, read_json
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
@@ -76,7 +74,7 @@ def bench_section(results: Path) -> str | None:
     p = results / "bench.json"
     if not p.is_file():
         return None
-    figs = {f["name"]: f for f in _read(p)}
+    figs = {f["name"]: f for f in read_json(p)}
     md = results / "bench.md"
     machine = md.read_text(encoding="utf-8").split("\n", 1)[0].strip() if md.is_file() else ""
     lines = [machine, ""] if machine else []
@@ -96,7 +94,7 @@ def realpairs_section(results: Path) -> str | None:
     p = results / "realpairs" / "results.json"
     if not p.is_file():
         return None
-    doc = _read(p)
+    doc = read_json(p)
     sums = []
     for s in doc["summary"]:
         within = {float(k[len("within_") : -2]): float(v) for k, v in s.items() if k.startswith("within_")}
@@ -137,13 +135,6 @@ def render_summary(results: Path = RESULTS) -> bool:
         return False
     atomic_write_text(results / "eval_summary.md", summary_markdown(load_doc(results)))
     return True
-
-
-def _read(p: Path) -> Any:
-    try:
-        return json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise GTAError(f"{p}: not readable JSON ({e})") from None
 
 
 def _pattern(name: str) -> re.Pattern[str]:

@@ -1,4 +1,4 @@
-"""Atomic file writes: nothing a user saved is ever left truncated.
+"""Atomic file writes: nothing a user saved is ever left truncated (and one JSON reader with a clear error).
 
 Every save goes to a temporary file in the destination's folder, is flushed and
 ``fsync``-ed, then renamed over the destination (``os.replace`` is atomic on
@@ -17,6 +17,8 @@ import tempfile
 import threading
 from pathlib import Path
 from typing import Any
+
+from gta_core.errors import GTAError
 
 _umask_lock = threading.Lock()
 
@@ -95,3 +97,16 @@ def to_json(obj: Any, indent: int | None = 2) -> str:
 def write_json(path: str | os.PathLike[str], obj: Any, indent: int | None = 2) -> Path:
     """Serialize ``obj`` (numpy-aware, no NaN) and write it atomically."""
     return atomic_write_text(path, to_json(obj, indent) + "\n")
+
+
+def read_json(path: str | os.PathLike[str]) -> Any:
+    """The JSON document in a file.
+
+    Raises:
+        GTAError: the file cannot be read, or is not UTF-8 JSON (naming the file).
+    """
+    p = Path(path)
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise GTAError(f"{p}: not readable JSON ({e})") from None

@@ -18,7 +18,6 @@ numbers are the published ones (``gta eval --publish``; ``tests/test_results_rea
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import shutil
@@ -42,7 +41,7 @@ from gta_core.evaluation.scoring import (
     stat,
     success_rate,
 )
-from gta_core.io import atomic_write_text, write_json
+from gta_core.io import atomic_write_text, read_json, write_json
 
 #: The development seed (settings are chosen on it) and the held-out seeds (reported, never tuned on).
 DEV_SEED = 0
@@ -248,10 +247,7 @@ def load_doc(results: str | os.PathLike[str]) -> dict[str, Any]:
     p = Path(results) / "eval.json"
     if not p.is_file():
         raise GTAError(f"{p}: missing; write it with `gta eval --publish`")
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise GTAError(f"{p}: not readable JSON ({e})") from None
+    doc = read_json(p)
     if not isinstance(doc, dict) or doc.get("version") != DOC_VERSION:
         raise GTAError(f"{p}: not an eval.json of version {DOC_VERSION}; rewrite it with `gta eval --publish`")
     return doc

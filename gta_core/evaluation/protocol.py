@@ -12,7 +12,6 @@ Pairs come from the synthetic datasets' ``index.json``; a real dataset with the 
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -21,6 +20,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from gta_core.errors import GTAError, SchemaError
+from gta_core.io import read_json
 from gta_core.skills.axes import axis_keypoints, qualified_label
 from gta_core.skills.task_schema import LiftedSkill, LiftedTask, ObjectSpec, bind_skill, load_skill
 
@@ -214,10 +214,7 @@ def load_index(data: str | os.PathLike[str]) -> list[FrameEntry]:
     p = root / "index.json"
     if not p.is_file():
         raise GTAError(f"{p}: missing; make a dataset with `gta synth --out {root}`")
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise GTAError(f"{p}: not readable JSON ({e})") from None
+    doc = read_json(p)
     frames = doc.get("frames") if isinstance(doc, dict) else doc
     if not isinstance(frames, list):
         raise GTAError(f"{p}: expected a list of frames (or an object with a 'frames' list)")

@@ -31,6 +31,16 @@ FLAGS = [
 ]
 
 
+def open_app(playwright: Any, url: str, width: int = 1400, height: int = 860) -> tuple[Any, Any]:
+    """Debian's Chromium (headless, :data:`FLAGS`) on ``url`` at ``width`` x ``height``: (browser, page), once the
+    app's canvas is on the page."""
+    browser = playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+    pg = browser.new_page(viewport={"width": width, "height": height})
+    pg.goto(url)
+    pg.wait_for_selector("canvas", timeout=30_000)
+    return browser, pg
+
+
 def free_port() -> int:
     """A TCP port on 127.0.0.1 that is free now."""
     with socket.socket() as s:

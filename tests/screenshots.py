@@ -21,7 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tests.browser_util import CHROMIUM, FLAGS, free_port, gta_executable, wait_port  # noqa: E402
+from tests.browser_util import free_port, gta_executable, open_app, wait_port  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -78,10 +78,7 @@ def take(out: Path) -> None:
     try:
         wait_port(port, proc)
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
-            pg = browser.new_page(viewport={"width": 1400, "height": 860})
-            pg.goto(f"http://127.0.0.1:{port}")
-            pg.wait_for_selector("canvas", timeout=30_000)
+            browser, pg = open_app(p, f"http://127.0.0.1:{port}")
             d = _probe(pg, lambda d: d.get("ref_screen"))
             time.sleep(2.0)
             box = pg.locator("canvas").first.bounding_box()

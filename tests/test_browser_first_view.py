@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.browser_util import CHROMIUM, FLAGS, free_port, gta_executable, stop_app, wait_port
+from tests.browser_util import CHROMIUM, free_port, gta_executable, open_app, stop_app, wait_port
 from tests.conftest import ROOT, SAMPLE_DATA
 from tests.test_browser_app import ARTIFACTS, probe, shot
 
@@ -55,10 +55,7 @@ def page(scene, tmp_path_factory: pytest.TempPathFactory) -> Iterator[object]:
     ARTIFACTS.mkdir(exist_ok=True)
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
-            pg = browser.new_page(viewport={"width": 1400, "height": 860})
-            pg.goto(url)
-            pg.wait_for_selector("canvas", timeout=30_000)
+            browser, pg = open_app(p, url)
             yield pg
             browser.close()
     finally:

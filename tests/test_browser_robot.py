@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.browser_util import CHROMIUM, FLAGS, stop_app
+from tests.browser_util import CHROMIUM, open_app, stop_app
 from tests.test_browser_app import probe
 from tests.test_browser_first_view import _serve
 
@@ -25,10 +25,7 @@ def test_app_urdf_shows_its_meshes(tmp_path: Path) -> None:
     proc, url, log = _serve(tmp_path, "--urdf", str(urdf), "--package-path", str(pkg_path), "--tcp-link", "my_tcp")
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
-            pg = browser.new_page(viewport={"width": 1400, "height": 860})
-            pg.goto(url)
-            pg.wait_for_selector("canvas", timeout=30_000)
+            browser, pg = open_app(p, url)
             probe(pg, "ref_screen")
             pg.get_by_role("tab", name="Grounding").click()
             d = probe(pg, until=lambda d: d.get("robot_meshes", 0) > 0, timeout=60)

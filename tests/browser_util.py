@@ -5,6 +5,7 @@ Importable both as ``tests.browser_util`` (pytest) and as ``browser_util`` (``py
 
 from __future__ import annotations
 
+import json
 import shutil
 import socket
 import subprocess
@@ -82,3 +83,20 @@ def stop_app(proc: subprocess.Popen, log: Any, keep_as: str = "") -> None:
     if keep_as:
         ARTIFACTS.mkdir(exist_ok=True)
         shutil.copy(log.name, ARTIFACTS / keep_as)
+
+
+def probe(pg, key: str | None = None, timeout: float = 30.0, until=None) -> dict:
+    """The app's test probe (JSON in a markdown element); waits until ``until(probe)`` holds."""
+    t0 = time.time()
+    last: dict = {}
+    while time.time() - t0 < timeout:
+        loc = pg.get_by_text("PROBE ", exact=False)
+        if loc.count():
+            try:
+                last = json.loads(loc.first.inner_text().split("PROBE ", 1)[1])
+            except (ValueError, IndexError):
+                last = {}
+            if (key is None or last.get(key) is not None) and (until is None or until(last)):
+                return last
+        time.sleep(0.25)
+    raise AssertionError(f"probe condition not met in {timeout}s; last probe: {last}")

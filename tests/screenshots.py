@@ -11,7 +11,6 @@ tests check the same steps; this only takes the pictures.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -21,24 +20,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tests.browser_util import free_port, gta_executable, open_app, wait_port  # noqa: E402
+from tests.browser_util import free_port, gta_executable, open_app, probe, wait_port  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _probe(pg, until, timeout: float = 120.0) -> dict:
-    t0, last = time.time(), {}
-    while time.time() - t0 < timeout:
-        loc = pg.get_by_text("PROBE ", exact=False)
-        if loc.count():
-            try:
-                last = json.loads(loc.first.inner_text().split("PROBE ", 1)[1])
-            except (ValueError, IndexError):
-                last = {}
-            if until(last):
-                return last
-        time.sleep(0.25)
-    raise TimeoutError(f"probe condition not met; last: {last}")
 
 
 def _close_notifications(pg) -> None:
@@ -79,25 +63,25 @@ def take(out: Path) -> None:
         wait_port(port, proc)
         with sync_playwright() as p:
             browser, pg = open_app(p, f"http://127.0.0.1:{port}")
-            d = _probe(pg, lambda d: d.get("ref_screen"))
+            d = probe(pg, until=lambda d: d.get("ref_screen"), timeout=120)
             time.sleep(2.0)
             box = pg.locator("canvas").first.bounding_box()
             pg.mouse.click(box["x"] + d["ref_screen"][0] * box["width"], box["y"] + d["ref_screen"][1] * box["height"])
-            _probe(pg, lambda d: d.get("keypoints") and d.get("heatmaps", 0) >= 1)
+            probe(pg, until=lambda d: d.get("keypoints") and d.get("heatmaps", 0) >= 1, timeout=120)
             _shot(pg, out / "step1-keypoints.png")
             pg.get_by_role("tab", name="Heatmap").click()
             _shot(pg, out / "step2-heatmap.png")
             pg.get_by_role("tab", name="Annotate").click()
             pg.get_by_role("button", name="Load the reference's keypoints").click()
-            _probe(pg, lambda d: len(d.get("keypoints", [])) >= 3)
+            probe(pg, until=lambda d: len(d.get("keypoints", [])) >= 3, timeout=120)
             pg.get_by_role("tab", name="Grounding").click()
-            _probe(pg, lambda d: d.get("robot_meshes", 0) > 0)
+            probe(pg, until=lambda d: d.get("robot_meshes", 0) > 0, timeout=120)
             pg.get_by_role("button", name="Ground task on the targets").click()
-            _probe(pg, lambda d: d.get("axes", 0) >= 1)
+            probe(pg, until=lambda d: d.get("axes", 0) >= 1, timeout=120)
             _shot(pg, out / "step3-grounding.png")
             pg.get_by_role("tab", name="Preview").click()
             pg.get_by_role("button", name="Run rollout").click()
-            _probe(pg, lambda d: d.get("tool_moved", 0) > 0.05 and d.get("plots", 0) == 4, timeout=240)
+            probe(pg, until=lambda d: d.get("tool_moved", 0) > 0.05 and d.get("plots", 0) == 4, timeout=240)
             pg.get_by_role("button", name="Play / pause").click()
             pg.get_by_role("button", name="Hide quick start").click()
             pg.locator(".js-plotly-plot").first.scroll_into_view_if_needed()

@@ -11,7 +11,6 @@ camera) only when started with GTA_APP_TEST_HOOKS=1.
 from __future__ import annotations
 
 import io
-import json
 import os
 import subprocess
 import time
@@ -21,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.browser_util import ARTIFACTS, CHROMIUM, FLAGS, gta_executable, stop_app
+from tests.browser_util import ARTIFACTS, CHROMIUM, FLAGS, gta_executable, probe, stop_app
 from tests.browser_util import free_port as _free_port
 from tests.browser_util import wait_port as _wait_port
 from tests.conftest import ROOT, SAMPLE_DATA
@@ -82,23 +81,6 @@ def page(app_url: str, tmp_path_factory: pytest.TempPathFactory):
         pg.goto(app_url)
         yield pg
         ctx.close()
-
-
-def probe(pg, key: str | None = None, timeout: float = 30.0, until=None) -> dict:
-    """The app's test probe (JSON in a markdown element); waits until ``until(probe)`` holds."""
-    t0 = time.time()
-    last: dict = {}
-    while time.time() - t0 < timeout:
-        loc = pg.get_by_text("PROBE ", exact=False)
-        if loc.count():
-            try:
-                last = json.loads(loc.first.inner_text().split("PROBE ", 1)[1])
-            except (ValueError, IndexError):
-                last = {}
-            if (key is None or last.get(key) is not None) and (until is None or until(last)):
-                return last
-        time.sleep(0.25)
-    raise AssertionError(f"probe condition not met in {timeout}s; last probe: {last}")
 
 
 def shot(pg, name: str) -> Path:

@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.browser_util import CHROMIUM, free_port, gta_executable, open_app, stop_app, wait_port
+from tests.browser_util import CHROMIUM, free_port, gta_executable, open_app, probe, stop_app, wait_port
 from tests.conftest import ROOT, SAMPLE_DATA
-from tests.test_browser_app import ARTIFACTS, probe, shot
+from tests.test_browser_app import ARTIFACTS, shot
 
 pytestmark = pytest.mark.browser
 

@@ -6,8 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.browser_util import CHROMIUM, open_app, stop_app
-from tests.test_browser_app import probe
+from tests.browser_util import CHROMIUM, open_app, probe, stop_app
 from tests.test_browser_first_view import _serve
 
 pytestmark = pytest.mark.browser

@@ -17,8 +17,11 @@ heuristics:
 3. **Objects** are the points between ``min_height`` and ``max_height`` above the plane, split into the
    connected parts of the *organised* cloud (:func:`split_objects`): neighbouring pixels whose depths jump
    apart belong to different objects, so objects that touch in the image (one in front of the other) never
-   merge, while a raised handle stays with the body it is attached to. Parts wider than ``max_extent`` (a
-   wall, a shelf) are dropped.
+   merge, while a raised handle stays with the body it is attached to; and pixels across a *concave crease*
+   (normals turning toward each other, :func:`concave_creases`) belong to different objects, so objects
+   side by side at one depth (a can against a mug) come apart, while a single object's mostly convex surface
+   does not. A part enclosed by another (a mug's inside, cut from its rim) joins it. Parts wider than
+   ``max_extent`` (a wall, a shelf) are dropped.
 4. **Parts without depth** (a whisk's wires, a black drill chuck) join the object they touch when their colour
    continues the object's: every depth-less pixel within ``join_px`` of the object whose Lab colour is within
    ``join_delta_e`` of the object's nearby colour. Their depth is *estimated* from the nearest valid pixel of
@@ -57,6 +60,9 @@ DEFAULT_PARSE: dict[str, Any] = {
     "max_height": 0.45,  # m
     "edge_jump": 0.006,  # m: neighbouring pixels whose depths differ by more than this ...
     "edge_jump_rel": 0.015,  # ... plus this fraction of the depth belong to different objects
+    "crease_concavity": 0.35,  # neighbours whose normals turn toward each other by this much (0: off) ...
+    "crease_step_px": 3,  # ... this many pixels apart lie on a concave crease between two objects
+    "enclosed_fraction": 0.8,  # a part whose outline lies this much on one other part belongs to it
     "min_pixels": 150,  # smallest object (pixels)
     "max_extent": 0.6,  # m: wider clusters are background (walls, shelves), not objects
     "join_px": 24,  # depth-less pixels this close to an object may join it ...
@@ -233,7 +239,7 @@ def remove_flying_pixels(depth: np.ndarray, jump: float) -> np.ndarray:
     return np.where(flying, 0.0, d).astype(np.float32)
 
 
-def _nearest(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def nearest_pixels(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For every pixel, the distance to the nearest ``mask`` pixel and that pixel's row and column."""
     dist, idx = cv2.distanceTransformWithLabels(
         (~mask).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
@@ -243,38 +249,154 @@ def _nearest(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return dist, ys[k], xs[k]
 
 
-def split_objects(depth: np.ndarray, cand: np.ndarray, cfg: dict[str, Any]) -> np.ndarray:
+def split_objects(depth: np.ndarray, cand: np.ndarray, cfg: dict[str, Any], K: np.ndarray | None = None) -> np.ndarray:
     """(H, W) int32 labels of the objects among the ``cand`` pixels of the organised cloud (-1 elsewhere).
 
-    Neighbouring pixels are connected unless their depths jump by more than ``edge_jump`` +
-    ``edge_jump_rel`` x depth: objects that only touch in the image (one in front of another) stay apart,
-    while a handle stays with the body it is attached to. Only jumps between two object pixels cut (the step
-    down to the table is every object's outline, and a thin shaft is all outline). Sensors that smooth depth
-    leave ramps of in-between heights between objects that stand close together; those are not cut (a
-    limitation: such objects come out as one).
+    Neighbouring pixels are connected unless
+
+    - their depths jump by more than ``edge_jump`` + ``edge_jump_rel`` x depth: objects that only touch in the
+      image (one in front of another) stay apart, while a handle stays with the body it is attached to; or
+    - (with the intrinsics ``K``) they lie across a *concave crease*: their surface normals, ``crease_step_px``
+      apart, turn toward each other by more than ``crease_concavity`` (:func:`concave_creases`). Objects that
+      touch side by side at one depth meet in such a crease; one object's surface is convex almost
+      everywhere.
+
+    Only cuts between two object pixels count (the step down to the table is every object's outline, and a
+    thin shaft is all outline). The inside of a mug or a bowl is concave too: a part whose outline lies
+    mostly (``enclosed_fraction``) on one other part is joined back to it. Sensors that smooth depth leave
+    ramps of in-between heights between objects that stand close together without a crease; those are not
+    cut (a limitation: such objects come out as one).
     """
     z = depth.astype(np.float32)
     tol = float(cfg["edge_jump"]) + float(cfg["edge_jump_rel"]) * z
     jump = np.zeros(z.shape, dtype=bool)
-    hgt, wid = z.shape
-    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        ys = slice(0, hgt - dy)
-        xa = slice(max(0, -dx), wid - max(0, dx))
-        yb = slice(dy, hgt)
-        xb = slice(max(0, dx), wid + min(0, dx))
+    for (ys, xa), (yb, xb) in _neighbour_slices(z.shape, 1):
         a, b = z[ys, xa], z[yb, xb]
         # Only jumps between two object candidates cut: the step down to the table is every object's outline.
         j = cand[ys, xa] & cand[yb, xb] & (np.abs(a - b) > tol[ys, xa])
         jump[ys, xa] |= j
         jump[yb, xb] |= j
+    if K is not None and float(cfg["crease_concavity"]) > 0:
+        jump |= cand & concave_creases(z, K, int(cfg["crease_step_px"]), float(cfg["crease_concavity"]), cand)
     core = cand & ~jump
     n, lab = cv2.connectedComponents(core.astype(np.uint8), connectivity=8)
     lab = lab.astype(np.int32) - 1
-    rest = cand & jump
+    lab = _join_enclosed(lab, cand, z, float(cfg["enclosed_fraction"]), 2 * int(cfg["crease_step_px"]) + 2)
+    rest = cand & (lab < 0)
     if rest.any() and (lab >= 0).any():
-        dist, ny, nx = _nearest(lab >= 0)
-        take = rest & (dist <= 3.0) & (np.abs(z - z[ny, nx]) <= 2 * tol)
+        dist, ny, nx = nearest_pixels(lab >= 0)
+        take = rest & (dist <= 3.0 + 2 * int(cfg["crease_step_px"])) & (np.abs(z - z[ny, nx]) <= 2 * tol)
         lab[take] = lab[ny[take], nx[take]]
+    return lab
+
+
+def _neighbour_slices(shape: tuple[int, int], step: int) -> list[tuple[tuple[slice, slice], tuple[slice, slice]]]:
+    """Slice pairs (a, b) that pair every pixel with its neighbour ``step`` px right, down and on both diagonals."""
+    hgt, wid = shape
+    out = []
+    for dy, dx in ((0, step), (step, 0), (step, step), (step, -step)):
+        a = (slice(0, hgt - dy), slice(max(0, -dx), wid - max(0, dx)))
+        b = (slice(dy, hgt), slice(max(0, dx), wid + min(0, dx)))
+        out.append((a, b))
+    return out
+
+
+def concave_creases(depth: np.ndarray, K: np.ndarray, step: int, concavity: float, mask: np.ndarray) -> np.ndarray:
+    """(H, W) bool pixels of ``mask`` on a concave crease of the organised cloud.
+
+    Points are box-smoothed over 5x5 valid pixels and normals are the cross product of central differences
+    ``step`` px wide, turned toward the camera. Two mask pixels ``step`` apart lie across a concave crease when
+    ``(n_b - n_a) . (p_b - p_a) / |p_b - p_a| < -concavity``: their normals turn toward each other (on a
+    convex surface they turn apart). Both pixels are marked.
+    """
+    crease = np.zeros(depth.shape, dtype=bool)
+    rows, cols = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
+    if not len(rows):
+        return crease
+    pad = 2 * step + 3  # the smoothing and the differences reach this far
+    y0, y1 = max(int(rows[0]) - pad, 0), int(rows[-1]) + pad + 1
+    x0, x1 = max(int(cols[0]) - pad, 0), int(cols[-1]) + pad + 1
+    z = depth[y0:y1, x0:x1].astype(np.float32)
+    m = mask[y0:y1, x0:x1]
+    valid = (z > 0).astype(np.float32)
+    u, v = np.meshgrid(
+        np.arange(x0, x0 + z.shape[1], dtype=np.float32), np.arange(y0, y0 + z.shape[0], dtype=np.float32)
+    )
+    fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+    cnt = np.maximum(cv2.boxFilter(valid, -1, (5, 5), normalize=False), 1.0)
+    pts = np.stack(
+        [
+            cv2.boxFilter(c * valid, -1, (5, 5), normalize=False) / cnt
+            for c in ((u - cx) / fx * z, (v - cy) / fy * z, z)
+        ],
+        axis=-1,
+    )
+    s = step
+    dx = np.zeros_like(pts)
+    dy = np.zeros_like(pts)
+    dx[:, s:-s] = pts[:, 2 * s :] - pts[:, : -2 * s]
+    dy[s:-s] = pts[2 * s :] - pts[: -2 * s]
+    nrm = np.cross(dx, dy)
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-9)
+    nrm[(nrm * pts).sum(axis=-1) > 0] *= -1.0  # toward the camera
+    out = crease[y0:y1, x0:x1]
+    for a, b in _neighbour_slices(z.shape, s):
+        d = pts[b] - pts[a]
+        c = ((nrm[b] - nrm[a]) * d).sum(axis=-1) / (np.linalg.norm(d, axis=-1) + 1e-9)
+        j = m[a] & m[b] & (c < -concavity)
+        out[a] |= j
+        out[b] |= j
+    return crease
+
+
+def _join_enclosed(lab: np.ndarray, cand: np.ndarray, depth: np.ndarray, fraction: float, reach: int) -> np.ndarray:
+    """Join each part whose outline lies at least ``fraction`` on one other part to that part: the inside of a
+    mug or a bowl, cut from its rim by a crease or a jump.
+
+    The outline is the ring up to ``reach`` px outside the part, less its cut pixels and pixels without depth.
+    """
+    n = int(lab.max()) + 1
+    if n < 2:
+        return lab
+    sizes = np.bincount(lab[lab >= 0], minlength=n)
+    k3 = np.ones((3, 3), np.uint8)
+    from scipy import ndimage
+
+    boxes = dict(enumerate(ndimage.find_objects(lab + 1, max_label=n)))
+    for i in np.argsort(sizes):  # smallest first, so nested parts join outward
+        if sizes[i] == 0 or boxes[int(i)] is None:
+            continue
+        ys, xs = boxes[int(i)]
+        y0, y1, x0, x1 = (
+            max(ys.start - reach - 1, 0),
+            ys.stop + reach + 1,
+            max(xs.start - reach - 1, 0),
+            xs.stop + reach + 1,
+        )
+        crop = lab[y0:y1, x0:x1]
+        sub = crop == i
+        # Grow through the cut and depth-less pixels (up to ``reach``); the ring is what the growth meets.
+        skip = ((cand[y0:y1, x0:x1] & (crop < 0)) | (depth[y0:y1, x0:x1] <= 0)).astype(np.uint8)
+        grown = sub.astype(np.uint8)
+        for _ in range(reach):
+            grown = cv2.dilate(grown, k3) & (skip | sub)
+        ring = cv2.dilate(grown, k3).astype(bool) & ~grown.astype(bool) & ~skip.astype(bool)
+        around = crop[ring]
+        if not len(around):
+            continue
+        others = around[around >= 0]
+        if not len(others):
+            continue
+        j = int(np.bincount(others).argmax())
+        if j != i and np.mean(around == j) >= fraction:
+            lab[y0:y1, x0:x1][sub] = j
+            jy, jx = boxes[j]
+            boxes[j] = (
+                slice(min(jy.start, ys.start), max(jy.stop, ys.stop)),
+                slice(min(jx.start, xs.start), max(jx.stop, xs.stop)),
+            )
+            sizes[j] += sizes[i]
+            sizes[i] = 0
     return lab
 
 
@@ -418,7 +540,7 @@ def _parse(frame: Frame, cfg: dict[str, Any]) -> SceneParse:
     if plane is None:
         labels[cand] = 0
     else:
-        labels[:] = split_objects(depth, cand, cfg)
+        labels[:] = split_objects(depth, cand, cfg, frame.camera.K)
     objects = _objects(frame, depth, labels, pts, flat, n_cam, d_cam, cfg)
     est = np.zeros((h, w), dtype=bool)
     depth_f = depth.copy()
@@ -500,7 +622,7 @@ def _join_depthless(
     nodepth = depth <= 0
     lab = cv2.cvtColor(frame.color, cv2.COLOR_RGB2LAB).astype(np.float32)
     on = (labels >= 0).astype(np.uint8)
-    dist, ny, nx = _nearest(on.astype(bool))
+    dist, ny, nx = nearest_pixels(on.astype(bool))
     near_label = labels[ny, nx]
     join = nodepth & (dist <= float(cfg["join_px"])) & (near_label >= 0)
     if join.any():
@@ -524,4 +646,14 @@ def _join_depthless(
     return out, join, filled
 
 
-__all__ = ["DEFAULT_PARSE", "SceneObject", "SceneParse", "clear_parse_cache", "parse_scene", "remove_flying_pixels"]
+__all__ = [
+    "DEFAULT_PARSE",
+    "SceneObject",
+    "SceneParse",
+    "clear_parse_cache",
+    "concave_creases",
+    "nearest_pixels",
+    "parse_scene",
+    "remove_flying_pixels",
+    "split_objects",
+]

@@ -83,3 +83,22 @@ def test_gta_ground_lists_what_failed_and_strict_refuses(tmp_path: Path, capsys:
     assert json.loads(out.read_text())["objects"]["target"]["how"] == "pointed"
     assert main([*argv, "--target-object", "17x"]) == 2
     assert "expected a pixel U,V" in capsys.readouterr().err
+
+
+def test_a_focus_keeps_out_what_stands_behind_or_in_front_of_its_object() -> None:
+    """A short box right in front of a tall one: the tall box's pixels next to the short one's outline, 15 cm
+    deeper, are neither in the short box's focus nor in its segment, however near they are in the image."""
+    from gta_core.correspondence.objects import focused
+    from gta_core.features.geometry import DEFAULT_CONFIG
+    from gta_core.features.geometry_segment import segment_depth
+    from gta_core.parsing import parse_scene
+
+    f = _scene([(200, 150, 300, 250, 0.2, RED), (200, 250, 300, 330, 0.05, BLUE)], "front and back")
+    p = parse_scene(f)
+    front = p.object_at([250, 290])
+    assert front is not None and front != p.object_at([250, 200])
+    g = focused(f, p, front)
+    assert g.focus[290, 250] and not g.focus[246, 250]  # 4 px above its outline: the tall box
+    seg = segment_depth(g, dict(DEFAULT_CONFIG))
+    rows = np.nonzero(seg.mask.any(axis=1))[0]
+    assert rows.min() >= 248, rows.min()

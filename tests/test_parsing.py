@@ -107,6 +107,47 @@ def test_synthetic_frame_has_its_object_on_the_world_plane(cls: str, share: floa
     assert (big & ~mask).sum() < 0.02 * big.sum()
 
 
+def _surface_scene(height: np.ndarray, name: str, z_table: float = 0.8) -> Frame:
+    """A camera looking straight down at a table with a surface of ``height`` (H, W metres) on it."""
+    depth = (z_table - height).astype(np.float32)
+    color = np.full((480, 640, 3), 150, dtype=np.uint8)
+    color[height > 0] = (200, 120, 40)
+    return Frame(color, Camera(640, 480, K, 1.0), depth, name=name)
+
+
+def _pixel_x(z: float = 0.8) -> np.ndarray:
+    """(H, W) metres: the x of every pixel on a plane ``z`` in front of the camera."""
+    u = np.arange(640, dtype=np.float64)[None, :].repeat(480, axis=0)
+    return (u - K[0, 2]) / K[0, 0] * z
+
+
+def test_objects_side_by_side_at_one_depth_split_at_their_concave_crease() -> None:
+    """Two cans lying side by side, touching: no depth jump between them, but a concave crease."""
+    x, r = _pixel_x(), 0.04
+    v = np.arange(480)[:, None].repeat(640, axis=1)
+    h = np.zeros((480, 640))
+    for xc in (-r, r):
+        inside = (np.abs(x - xc) < r) & (v > 140) & (v < 340)
+        h = np.where(inside, np.maximum(h, r + np.sqrt(np.clip(r**2 - (x - xc) ** 2, 0, None))), h)
+    f = _surface_scene(h, "two cans")
+    p = parse_scene(f)
+    left, right = p.object_at([319.5 - 25, 240]), p.object_at([319.5 + 25, 240])
+    assert len(p.objects) == 2 and left is not None and right is not None and left != right
+    assert len(parse_scene(f, crease_concavity=0.0).objects) == 1  # without the crease test they merge
+
+
+def test_a_cup_seen_from_above_is_one_object() -> None:
+    """The cup's bottom, cut from its rim by the depth jump, lies inside the rim: it is the cup's."""
+    x = _pixel_x()
+    y = (np.arange(480, dtype=np.float64)[:, None].repeat(640, axis=1) - K[1, 2]) / K[1, 1] * 0.8
+    rho = np.hypot(x, y)
+    h = np.where(rho < 0.05, 0.09, 0.0)
+    h = np.where(rho < 0.042, 0.015, h)
+    p = parse_scene(_surface_scene(h, "cup"))
+    assert len(p.objects) == 1
+    assert p.object_at([319.5, 239.5]) == p.object_at([319.5 + 0.046 / 0.8 * 500, 239.5]) == 0
+
+
 REAL_FRAMES = sorted(p.name for p in REAL.iterdir() if p.is_dir()) if REAL.is_dir() else []
 
 

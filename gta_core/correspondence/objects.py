@@ -7,9 +7,10 @@ Real frames hold several objects on a table (:mod:`gta_core.parsing`). A transfe
   per-keypoint failure that names the pixel and the nearest object; the other keypoints still transfer.
 - **the target object** is pointed at (a pixel on it, ``--target-object U,V`` or a click in the app), or else
   the object whose *signature* best matches the reference object's (:func:`choose_target`): its colour
-  (a Hellinger kernel of Lab histograms) and its metric size (the three principal extents of its points); for
-  RGB-D references the few best are re-ranked by how well the reference object's points align onto theirs
-  (coloured ICP). The choice and the runner-up's score are reported.
+  (a Hellinger kernel of Lab histograms) and its metric size (the three principal extents of its points). A
+  re-ranking of the few best by how well the reference object's points align onto theirs (coloured ICP) is
+  available (``W_SHAPE``) but off: on the development pairs it picked the annotated object for 13 of 24
+  pairs, against 17 of 24 without it. The choice and the runner-up's score are reported.
 
 Either way the frame comes back *focused* (:attr:`gta_core.scene.Frame.focus`): the object's mask, its parsed
 support plane, and the depth of its depth-less parts estimated from the nearest valid surface of the same
@@ -27,7 +28,7 @@ import numpy as np
 
 from gta_core.errors import GroundingError
 from gta_core.features.geometry_segment import fill_holes
-from gta_core.parsing import SceneParse, parse_scene
+from gta_core.parsing import SceneParse, nearest_pixels, parse_scene
 from gta_core.scene import Frame
 
 #: Object signature weights: colour and size.
@@ -36,9 +37,9 @@ W_SIZE = 0.4
 #: Size kernel width, in natural-log units of the extents' ratio.
 SIZE_SIGMA = 0.35
 #: RGB-D references: the best REFINE_TOP objects by signature are re-ranked by adding W_SHAPE times the quality
-#: of the reference object's rigid alignment onto each (:mod:`gta_core.features.registration`).
+#: of the reference object's rigid alignment onto each (:mod:`gta_core.features.registration`); 0 turns it off.
 REFINE_TOP = 3
-W_SHAPE = 2.0
+W_SHAPE = 0.0
 
 
 @dataclass
@@ -100,12 +101,18 @@ def _support(frame: Frame, parse: SceneParse) -> tuple[np.ndarray, float]:
 #: Pixels around an object that no other object claims, up to this far (px), belong to its focus: the low,
 #: thin parts (a flat blade a millimetre above the table) that the parser's height threshold left out.
 FOCUS_MARGIN_PX = 25
+#: ... unless their depth lies farther than this (m) from the object's nearest pixel's: that is the
+#: background seen past the object's outline, or another object in front of it, not a part of it.
+FOCUS_DEPTH_GAP_M = 0.05
 
 
 #: Smaller objects that touch an object in the image (within this many px) *and* in depth (within
 #: FRAGMENT_GAP_M) are its fragments: a whisk's wires, cut from its handle where wires cross at other depths.
 FRAGMENT_PX = 4
 FRAGMENT_GAP_M = 0.01
+#: ... and that are thin: no pixel farther than this (px) from their outline. A can beside a can is not a
+#: fragment of it.
+FRAGMENT_HALF_WIDTH_PX = 5.0
 
 
 def _touches(parse: SceneParse, region: np.ndarray, other: np.ndarray, kernel: np.ndarray) -> bool:
@@ -121,11 +128,23 @@ def _touches(parse: SceneParse, region: np.ndarray, other: np.ndarray, kernel: n
     return bool(len(zring)) and abs(float(np.median(zo)) - float(np.median(zring))) <= FRAGMENT_GAP_M
 
 
-def focus_region(parse: SceneParse, index: int, margin_px: int = FOCUS_MARGIN_PX) -> np.ndarray:
+def _thin(mask: np.ndarray) -> bool:
+    """Whether no pixel of ``mask`` lies farther than :data:`FRAGMENT_HALF_WIDTH_PX` from its outline."""
+    v, u = np.nonzero(mask)
+    sub = np.pad(mask[v.min() : v.max() + 1, u.min() : u.max() + 1], 1).astype(np.uint8)
+    return float(cv2.distanceTransform(sub, cv2.DIST_L2, 3).max()) <= FRAGMENT_HALF_WIDTH_PX
+
+
+def focus_region(
+    parse: SceneParse, index: int, margin_px: int = FOCUS_MARGIN_PX, depth: np.ndarray | None = None
+) -> np.ndarray:
     """(H, W) bool: object ``index`` with its fragments, and the unclaimed pixels near it or enclosed by it.
 
-    Fragments are the smaller objects that touch it within :data:`FRAGMENT_PX` in the image and
-    :data:`FRAGMENT_GAP_M` in depth, transitively; the unclaimed pixels are those no object holds within ``margin_px`` of it.
+    Fragments are the smaller, thin (:data:`FRAGMENT_HALF_WIDTH_PX`) objects that touch it within
+    :data:`FRAGMENT_PX` in the image and :data:`FRAGMENT_GAP_M` in depth, transitively; the unclaimed pixels
+    are those no object holds within ``margin_px`` of it, less those whose ``depth`` (default: the parse's;
+    give the frame's own to catch the mixed pixels the parser dropped at depth edges) lies
+    :data:`FOCUS_DEPTH_GAP_M` from its nearest pixel's: the background past its outline, or what stands in front.
     """
     main = parse.objects[index]
     obj = main.mask.copy()
@@ -135,14 +154,26 @@ def focus_region(parse: SceneParse, index: int, margin_px: int = FOCUS_MARGIN_PX
     while grown:
         grown = False
         for o in parse.objects:
-            if o.index not in taken and o.n_pixels < main.n_pixels and _touches(parse, obj, o.mask, kf):
+            if (
+                o.index not in taken
+                and o.n_pixels < main.n_pixels
+                and _thin(o.mask)
+                and _touches(parse, obj, o.mask, kf)
+            ):
                 obj |= o.mask
                 taken.add(o.index)
                 grown = True
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin_px + 1, 2 * margin_px + 1))
     near = cv2.dilate(obj.astype(np.uint8), k).astype(bool)
     enclosed = fill_holes(obj) & ~obj  # a pan's flat bottom inside its rim
-    region = obj | ((near | enclosed) & (parse.labels < 0))
+    free = (near | enclosed) & (parse.labels < 0)
+    z = parse.depth if depth is None else np.where(parse.estimated, parse.depth, depth)
+    if (free & (z > 0)).any():
+        on = obj & (z > 0)
+        if on.any():
+            _, ny, nx = nearest_pixels(on)
+            free &= ~((z > 0) & (np.abs(z - z[ny, nx]) > FOCUS_DEPTH_GAP_M))
+    region = obj | free
     for o in parse.objects:  # small fragments inside it (bits of that bottom) are its own
         if o.index not in taken and o.n_pixels < 0.1 * main.n_pixels and not (o.mask & ~enclosed).any():
             region |= o.mask
@@ -153,9 +184,9 @@ def focused(frame: Frame, parse: SceneParse, index: int, also: tuple[int, ...] =
     """The frame focused on object ``index`` (and the parts ``also``): their regions, the support plane, and
     their estimated depths filled."""
     depth = frame.depth
-    region = focus_region(parse, index)
+    region = focus_region(parse, index, depth=depth)
     for j in also:
-        region |= focus_region(parse, j)
+        region |= focus_region(parse, j, depth=depth)
     est = np.zeros_like(region)
     for j in (index, *also):
         est |= parse.objects[j].estimated
@@ -202,7 +233,7 @@ def focus_reference(
             k = near[0][0]
     failures: dict[str, str] = {}
     also: list[int] = []
-    region = None if k is None else focus_region(parse, k)
+    region = None if k is None else focus_region(parse, k, depth=frame.depth)
     for n, uv in kps.items():
         o = parse.object_at(uv)
         at = f"[{uv[0]:.0f}, {uv[1]:.0f}]"
@@ -287,7 +318,7 @@ def choose_target(
     scores = [_similarity(ref_sig, _signature(target, o.mask, o.extent)) for o in parse.objects]
     order = [int(i) for i in np.argsort(scores)[::-1]]
     frames = {order[0]: focused(target, parse, order[0])}
-    if reference.depth is not None and REFINE_TOP > 1:
+    if reference.depth is not None and REFINE_TOP > 1 and W_SHAPE > 0:
         # Shape decides among the few best-looking objects: how well the reference object aligns onto each.
         from gta_core.features.registration import register_objects
 

@@ -90,7 +90,8 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "min_height": 0.003,  # m above the table for a depth pixel to be object
     "max_height": 0.40,  # m
     "min_pixels": 150,  # smallest object region (pixels)
-    "focus_px": 6,  # frames with a focus object: candidates this close to it (its low, thin parts)
+    "focus_px": 6,  # frames with a focus object: candidates this close to it (its low, thin parts) ...
+    "focus_depth_gap_m": 0.05,  # ... unless this far in depth from its nearest pixel
     "open_px": 1,  # morphological opening radius (pixels)
     "border_px": 12,  # RGB-only: width of the border band that models the table colour
     "shadow_ratio": 0.45,  # RGB-only: darker than this fraction of the table's lightness is object, not shadow

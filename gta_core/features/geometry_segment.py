@@ -40,6 +40,7 @@ import cv2
 import numpy as np
 
 from gta_core.errors import BackboneError
+from gta_core.parsing import nearest_pixels
 from gta_core.scene import Frame
 
 #: World support plane: unit normal n and offset d with n . p + d = 0 (the table top z = 0).
@@ -231,7 +232,9 @@ def segment_depth(frame: Frame, cfg: dict[str, Any]) -> Segment:
     """Segment the object of an RGB-D frame by height above the support plane.
 
     A frame with a :attr:`~gta_core.scene.Frame.focus` (the object of interest of a scene of several, from
-    :mod:`gta_core.parsing`) keeps its candidates in that object's region (dilated by ``focus_px``), and uses
+    :mod:`gta_core.parsing`) keeps its candidates in that object's region (dilated by ``focus_px``, less the
+    pixels ``focus_depth_gap_m`` off the depth of the region's nearest pixel: the background past its
+    outline, another object in front of it), and uses
     the frame's :attr:`~gta_core.scene.Frame.support` plane when it has one.
     """
     points = points_map(frame)
@@ -247,6 +250,11 @@ def segment_depth(frame: Frame, cfg: dict[str, Any]) -> Segment:
         r = int(cfg["focus_px"])
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
         near = cv2.dilate(frame.focus.astype(np.uint8), k).astype(bool)
+        z = frame.require_depth()
+        on = frame.focus & (z > 0)
+        if on.any() and "focus_depth_gap_m" in cfg:
+            _, ny, nx = nearest_pixels(on)
+            near &= frame.focus | ~(np.abs(z - z[ny, nx]) > float(cfg["focus_depth_gap_m"]))
         cand &= near
         why += " near the chosen object"
     mask = _select_component(cand, cfg["min_pixels"], cfg["open_px"], frame.name, why)

@@ -427,6 +427,29 @@ def _extent(points: np.ndarray, n: np.ndarray) -> float:
     return float(ext.min())
 
 
+def _refine_plane(
+    points: np.ndarray, n: np.ndarray, d: float, dist: float, rounds: int = 12
+) -> tuple[np.ndarray, float]:
+    """Least-squares refits of a RANSAC plane on its inliers among ``points`` (within ``dist``), until the
+    inliers stop changing.
+
+    Open3D's RANSAC runs its iterations in parallel threads, so its plane varies a little from run to run; the
+    refits settle on one set of inliers, so the parse is the same every time.
+    """
+    last = None
+    for _ in range(rounds):
+        sel = np.abs(points @ n + d) < dist
+        if sel.sum() < 3 or (last is not None and np.array_equal(sel, last)):
+            break
+        last = sel
+        on = points[sel]
+        c = on.mean(axis=0)
+        m = np.linalg.svd(on - c, full_matrices=False)[2][-1]
+        m = m if float(m @ n) > 0 else -m
+        n, d = m, -float(m @ c)
+    return n, d
+
+
 def _fit_plane(
     pcd: Any, pixels: np.ndarray, up_prior: np.ndarray | None, cfg: dict[str, Any]
 ) -> tuple[np.ndarray, float] | None:
@@ -459,6 +482,7 @@ def _fit_plane(
         n, d = n / s, d / s
         if d < 0:  # the camera (origin) on the positive side
             n, d = -n, -d
+        n, d = _refine_plane(pixels, n, d, float(cfg["plane_distance"]))
         if up_prior is not None:
             ok = float(n @ up_prior) > np.cos(np.radians(cfg["max_tilt_deg"]))
         else:

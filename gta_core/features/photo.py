@@ -339,7 +339,13 @@ def choose_target_object(
     """The target object's mask ((H, W) bool): its focus (the object the transfer chose or was pointed at), else
     the backbone's own segmentation, or the best-looking candidate (see the module docstring)."""
     if target.focus is not None:
-        return fill_holes(target.focus)
+        # What stands on the table in the focus: its margin of low, unclaimed pixels is mostly table, which
+        # would widen the silhouette the photo is matched to.
+        try:
+            seg = segment_depth(target, geometry_cfg)
+            return fill_holes(seg.mask | seg.holes)
+        except BackboneError:
+            return fill_holes(target.focus)
     if not cfg["choose_object"]:
         seg = segment_depth(target, geometry_cfg)
         return seg.mask | seg.holes

@@ -170,3 +170,18 @@ def test_every_real_frame_parses_into_objects_with_features(name: str) -> None:
     fm = GeometrySiftBackbone().extract(focused(f, p, 0))
     assert fm.valid is not None and fm.valid.sum() > 10
     assert np.isfinite(fm.grid).all()
+
+
+def test_the_support_plane_refit_settles_on_one_plane_from_nearby_starts() -> None:
+    """Open3D's threaded RANSAC returns slightly different planes run to run; the refit makes them one."""
+    from gta_core.parsing import _refine_plane
+
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-0.4, 0.4, (20000, 2))
+    pts = np.column_stack([xy, 0.8 + 0.05 * xy[:, 0] + rng.normal(0, 0.002, len(xy))])
+    pts = np.vstack([pts, rng.uniform([-0.4, -0.4, 0.6], [0.4, 0.4, 0.78], (3000, 3))])  # clutter above
+    n0 = np.array([-0.05, 0.0, 1.0]) / np.linalg.norm([-0.05, 0.0, 1.0])
+    starts = [(n0, -0.8 * n0[2]), (n0 + [0.003, -0.002, 0.0], -0.8 * n0[2] + 0.002)]
+    fits = [_refine_plane(pts, n / np.linalg.norm(n), d, 0.008) for n, d in starts]
+    assert np.array_equal(fits[0][0], fits[1][0]) and fits[0][1] == fits[1][1]
+    assert abs(fits[0][0] @ n0) > 0.9999

@@ -304,9 +304,11 @@ def target_candidates(target: Frame, geometry_cfg: dict[str, Any], max_candidate
     """
     from gta_core.parsing import parse_scene
 
-    try:
+    try:  # no crease cuts here: a candidate is a whole object seen alone (a pan's body and handle are one)
         objs = [
-            fill_holes(o.mask) for o in parse_scene(target).objects if o.n_pixels >= int(geometry_cfg["min_pixels"])
+            fill_holes(o.mask)
+            for o in parse_scene(target, crease_concavity=0.0).objects
+            if o.n_pixels >= int(geometry_cfg["min_pixels"])
         ]
     except FrameError:
         objs = []

@@ -53,6 +53,7 @@ BENCH_FIGURES: tuple[tuple[str, str], ...] = (
     ("rollout_ms_screwing", "full rollout: screwing"),
     ("geometry_extract_ms", "`geometry` backbone, one 640x480 RGB-D frame"),
     ("dinov2_vitb_448_forward_ms", "DINOv2 ViT-B/14 forward, random weights, 448 px, CPU"),
+    ("parse_features_ms", "scene parsing plus `geometry-sift` features, one real 640x480 frame (target 300 ms)"),
 )
 
 

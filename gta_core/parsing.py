@@ -61,7 +61,8 @@ DEFAULT_PARSE: dict[str, Any] = {
     "edge_jump": 0.006,  # m: neighbouring pixels whose depths differ by more than this ...
     "edge_jump_rel": 0.015,  # ... plus this fraction of the depth belong to different objects
     "crease_concavity": 0.35,  # neighbours whose normals turn toward each other by this much (0: off) ...
-    "crease_step_px": 3,  # ... this many pixels apart lie on a concave crease between two objects
+    "crease_step_px": 3,  # ... this many pixels apart lie on a concave crease between two objects ...
+    "crease_min_px": 40,  # ... when the crease runs on for this many pixels (shorter ones are depth noise)
     "enclosed_fraction": 0.8,  # a part whose outline lies this much on one other part belongs to it
     "min_pixels": 150,  # smallest object (pixels)
     "max_extent": 0.6,  # m: wider clusters are background (walls, shelves), not objects
@@ -257,13 +258,14 @@ def split_objects(depth: np.ndarray, cand: np.ndarray, cfg: dict[str, Any], K: n
     - their depths jump by more than ``edge_jump`` + ``edge_jump_rel`` x depth: objects that only touch in the
       image (one in front of another) stay apart, while a handle stays with the body it is attached to; or
     - (with the intrinsics ``K``) they lie across a *concave crease*: their surface normals, ``crease_step_px``
-      apart, turn toward each other by more than ``crease_concavity`` (:func:`concave_creases`). Objects that
-      touch side by side at one depth meet in such a crease; one object's surface is convex almost
-      everywhere.
+      apart, turn toward each other by more than ``crease_concavity`` (:func:`concave_creases`), on a crease
+      that runs on for ``crease_min_px`` pixels. Objects that touch side by side at one depth meet in such a
+      crease; one object's surface is convex almost everywhere.
 
     Only cuts between two object pixels count (the step down to the table is every object's outline, and a
     thin shaft is all outline). The inside of a mug or a bowl is concave too: a part whose outline lies
-    mostly (``enclosed_fraction``) on one other part is joined back to it. Sensors that smooth depth leave
+    mostly (``enclosed_fraction``) on one other part is joined back to it. Cut pixels, and parts smaller than
+    ``min_pixels``, go to the nearest part within reach at a similar depth. Sensors that smooth depth leave
     ramps of in-between heights between objects that stand close together without a crease; those are not
     cut (a limitation: such objects come out as one).
     """
@@ -277,11 +279,18 @@ def split_objects(depth: np.ndarray, cand: np.ndarray, cfg: dict[str, Any], K: n
         jump[ys, xa] |= j
         jump[yb, xb] |= j
     if K is not None and float(cfg["crease_concavity"]) > 0:
-        jump |= cand & concave_creases(z, K, int(cfg["crease_step_px"]), float(cfg["crease_concavity"]), cand)
+        crease = concave_creases(z, K, int(cfg["crease_step_px"]), float(cfg["crease_concavity"]), cand)
+        k, cl, stats, _ = cv2.connectedComponentsWithStats(crease.astype(np.uint8), connectivity=8)
+        long = np.zeros(k, dtype=bool)
+        long[1:] = stats[1:, cv2.CC_STAT_AREA] >= int(cfg["crease_min_px"])
+        jump |= cand & long[cl]
     core = cand & ~jump
     n, lab = cv2.connectedComponents(core.astype(np.uint8), connectivity=8)
     lab = lab.astype(np.int32) - 1
     lab = _join_enclosed(lab, cand, z, float(cfg["enclosed_fraction"]), 2 * int(cfg["crease_step_px"]) + 2)
+    # Parts too small to be objects (bits between cuts) go to the part beside them, as the cut pixels do.
+    sizes = np.bincount(lab[lab >= 0], minlength=1)
+    lab[(lab >= 0) & (sizes[np.maximum(lab, 0)] < int(cfg["min_pixels"]))] = -1
     rest = cand & (lab < 0)
     if rest.any() and (lab >= 0).any():
         dist, ny, nx = nearest_pixels(lab >= 0)

@@ -9,8 +9,8 @@ Real frames hold several objects on a table (:mod:`gta_core.parsing`). A transfe
   the object whose *signature* best matches the reference object's (:func:`choose_target`): its colour
   (a Hellinger kernel of Lab histograms) and its metric size (the three principal extents of its points). A
   re-ranking of the few best by how well the reference object's points align onto theirs (coloured ICP) is
-  available (``W_SHAPE``) but off: on the development pairs it picked the annotated object for 13 of 24
-  pairs, against 17 of 24 without it. The choice and the runner-up's score are reported.
+  available (``W_SHAPE``) but off: on the development pairs it picked the annotated object for 14 of 24
+  pairs, against 18 of 24 without it. The choice and the runner-up's score are reported.
 
 Either way the frame comes back *focused* (:attr:`gta_core.scene.Frame.focus`): the object's mask, its parsed
 support plane, and the depth of its depth-less parts estimated from the nearest valid surface of the same
@@ -110,9 +110,12 @@ FOCUS_DEPTH_GAP_M = 0.05
 #: FRAGMENT_GAP_M) are its fragments: a whisk's wires, cut from its handle where wires cross at other depths.
 FRAGMENT_PX = 4
 FRAGMENT_GAP_M = 0.01
-#: ... and that are thin: no pixel farther than this (px) from their outline. A can beside a can is not a
-#: fragment of it.
+#: ... and that are thin: no pixel farther than FRAGMENT_HALF_WIDTH_PX from their outline, or a metric width
+#: of at most FRAGMENT_WIDTH_M at FRAGMENT_ELONGATION times that length (a pan's handle, cut at the concave
+#: crease where it meets the pan). A can beside a can is not a fragment of it.
 FRAGMENT_HALF_WIDTH_PX = 5.0
+FRAGMENT_WIDTH_M = 0.03
+FRAGMENT_ELONGATION = 3.0
 
 
 def _touches(parse: SceneParse, region: np.ndarray, other: np.ndarray, kernel: np.ndarray) -> bool:
@@ -128,8 +131,11 @@ def _touches(parse: SceneParse, region: np.ndarray, other: np.ndarray, kernel: n
     return bool(len(zring)) and abs(float(np.median(zo)) - float(np.median(zring))) <= FRAGMENT_GAP_M
 
 
-def _thin(mask: np.ndarray) -> bool:
-    """Whether no pixel of ``mask`` lies farther than :data:`FRAGMENT_HALF_WIDTH_PX` from its outline."""
+def _thin(mask: np.ndarray, extent: np.ndarray | None = None) -> bool:
+    """Whether a part is thin: in metres (``extent``, its sorted principal extents) or in pixels."""
+    if extent is not None and len(extent) >= 2:
+        if extent[1] <= FRAGMENT_WIDTH_M and extent[0] >= FRAGMENT_ELONGATION * extent[1]:
+            return True
     v, u = np.nonzero(mask)
     sub = np.pad(mask[v.min() : v.max() + 1, u.min() : u.max() + 1], 1).astype(np.uint8)
     return float(cv2.distanceTransform(sub, cv2.DIST_L2, 3).max()) <= FRAGMENT_HALF_WIDTH_PX
@@ -140,7 +146,7 @@ def focus_region(
 ) -> np.ndarray:
     """(H, W) bool: object ``index`` with its fragments, and the unclaimed pixels near it or enclosed by it.
 
-    Fragments are the smaller, thin (:data:`FRAGMENT_HALF_WIDTH_PX`) objects that touch it within
+    Fragments are the smaller, thin (:func:`_thin`) objects that touch it within
     :data:`FRAGMENT_PX` in the image and :data:`FRAGMENT_GAP_M` in depth, transitively; the unclaimed pixels
     are those no object holds within ``margin_px`` of it, less those whose ``depth`` (default: the parse's;
     give the frame's own to catch the mixed pixels the parser dropped at depth edges) lies
@@ -157,7 +163,7 @@ def focus_region(
             if (
                 o.index not in taken
                 and o.n_pixels < main.n_pixels
-                and _thin(o.mask)
+                and _thin(o.mask, o.extent)
                 and _touches(parse, obj, o.mask, kf)
             ):
                 obj |= o.mask
@@ -232,27 +238,30 @@ def focus_reference(
         if near and all(j == near[0][0] and d <= FOCUS_MARGIN_PX for j, d in near):
             k = near[0][0]
     failures: dict[str, str] = {}
-    also: list[int] = []
-    region = None if k is None else focus_region(parse, k, depth=frame.depth)
+    on = {n: parse.object_at(uv) for n, uv in kps.items()}
+    # Keypoints on other parts: the parser cut the clicked object in parts (a whisk's cage from its handle).
+    also = sorted({o for o in on.values() if o is not None and o != k})
+    region = None
+    if k is not None:
+        region = focus_region(parse, k, depth=frame.depth)
+        for j in also:
+            region |= focus_region(parse, j, depth=frame.depth)
     for n, uv in kps.items():
-        o = parse.object_at(uv)
-        at = f"[{uv[0]:.0f}, {uv[1]:.0f}]"
-        if o is None and region is not None and region[int(round(uv[1])), int(round(uv[0]))]:
+        if on[n] is not None:
+            continue
+        v, u = int(round(uv[1])), int(round(uv[0]))
+        if region is not None and region[v, u]:
             continue  # a low, thin part of the reference object, beside what the parser kept
-        if o is None:
-            v, u = int(round(uv[1])), int(round(uv[0]))
-            what = "has no depth and is off every object" if frame.depth[v, u] <= 0 else "is on the table or background"
-            failures[n] = f"reference keypoint '{n}' at {at} {what}; {_where(parse, uv)}: click on the object"
-        elif o != k:
-            also.append(o)  # the parser cut the clicked object in parts (a whisk's cage from its handle)
+        what = "has no depth and is off every object" if frame.depth[v, u] <= 0 else "is on the table or background"
+        failures[n] = (
+            f"reference keypoint '{n}' at [{uv[0]:.0f}, {uv[1]:.0f}] {what}; {_where(parse, uv)}: click on the object"
+        )
     if k is None:
         return frame, None, failures
     warn = list(parse.warnings)
     if also:
-        warn.append(
-            f"{frame.name}: the keypoints lie on {len(set(also)) + 1} parsed parts; they are taken as one object"
-        )
-    return focused(frame, parse, k, tuple(sorted(set(also)))), _choice(parse, k, "keypoints", warnings=warn), failures
+        warn.append(f"{frame.name}: the keypoints lie on {len(also) + 1} parsed parts; they are taken as one object")
+    return focused(frame, parse, k, tuple(also)), _choice(parse, k, "keypoints", warnings=warn), failures
 
 
 def _signature(frame: Frame, mask: np.ndarray, extent: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:

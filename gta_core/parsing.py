@@ -264,8 +264,8 @@ def split_objects(depth: np.ndarray, cand: np.ndarray, cfg: dict[str, Any], K: n
 
     Only cuts between two object pixels count (the step down to the table is every object's outline, and a
     thin shaft is all outline). The inside of a mug or a bowl is concave too: a part whose outline lies
-    mostly (``enclosed_fraction``) on one other part is joined back to it. Cut pixels, and parts smaller than
-    ``min_pixels``, go to the nearest part within reach at a similar depth. Sensors that smooth depth leave
+    mostly (``enclosed_fraction``) on one other part is joined back to it. Cut pixels (and, with creases,
+    parts smaller than ``min_pixels``) go to the nearest part within reach at a similar depth. Sensors that smooth depth leave
     ramps of in-between heights between objects that stand close together without a crease; those are not
     cut (a limitation: such objects come out as one).
     """
@@ -278,7 +278,8 @@ def split_objects(depth: np.ndarray, cand: np.ndarray, cfg: dict[str, Any], K: n
         j = cand[ys, xa] & cand[yb, xb] & (np.abs(a - b) > tol[ys, xa])
         jump[ys, xa] |= j
         jump[yb, xb] |= j
-    if K is not None and float(cfg["crease_concavity"]) > 0:
+    creased = K is not None and float(cfg["crease_concavity"]) > 0
+    if creased:
         crease = concave_creases(z, K, int(cfg["crease_step_px"]), float(cfg["crease_concavity"]), cand)
         k, cl, stats, _ = cv2.connectedComponentsWithStats(crease.astype(np.uint8), connectivity=8)
         long = np.zeros(k, dtype=bool)
@@ -288,9 +289,9 @@ def split_objects(depth: np.ndarray, cand: np.ndarray, cfg: dict[str, Any], K: n
     n, lab = cv2.connectedComponents(core.astype(np.uint8), connectivity=8)
     lab = lab.astype(np.int32) - 1
     lab = _join_enclosed(lab, cand, z, float(cfg["enclosed_fraction"]), 2 * int(cfg["crease_step_px"]) + 2)
-    # Parts too small to be objects (bits between cuts) go to the part beside them, as the cut pixels do.
-    sizes = np.bincount(lab[lab >= 0], minlength=1)
-    lab[(lab >= 0) & (sizes[np.maximum(lab, 0)] < int(cfg["min_pixels"]))] = -1
+    if creased:  # parts too small to be objects (bits between crease cuts) go to the part beside them
+        sizes = np.bincount(lab[lab >= 0], minlength=1)
+        lab[(lab >= 0) & (sizes[np.maximum(lab, 0)] < int(cfg["min_pixels"]))] = -1
     rest = cand & (lab < 0)
     if rest.any() and (lab >= 0).any():
         dist, ny, nx = nearest_pixels(lab >= 0)

@@ -27,8 +27,8 @@ import cv2
 import numpy as np
 
 from gta_core.errors import GroundingError
-from gta_core.features.geometry_segment import fill_holes
-from gta_core.parsing import SceneParse, nearest_pixels, parse_scene
+from gta_core.features.geometry_segment import fill_holes, off_depth
+from gta_core.parsing import SceneParse, parse_scene
 from gta_core.scene import Frame
 
 #: Object signature weights: colour and size.
@@ -175,10 +175,7 @@ def focus_region(
     free = (near | enclosed) & (parse.labels < 0)
     z = parse.depth if depth is None else np.where(parse.estimated, parse.depth, depth)
     if (free & (z > 0)).any():
-        on = obj & (z > 0)
-        if on.any():
-            _, ny, nx = nearest_pixels(on)
-            free &= ~((z > 0) & (np.abs(z - z[ny, nx]) > FOCUS_DEPTH_GAP_M))
+        free &= ~off_depth(obj, z, FOCUS_DEPTH_GAP_M)
     region = obj | free
     for o in parse.objects:  # small fragments inside it (bits of that bottom) are its own
         if o.index not in taken and o.n_pixels < 0.1 * main.n_pixels and not (o.mask & ~enclosed).any():
@@ -186,13 +183,23 @@ def focus_region(
     return region
 
 
-def focused(frame: Frame, parse: SceneParse, index: int, also: tuple[int, ...] = ()) -> Frame:
-    """The frame focused on object ``index`` (and the parts ``also``): their regions, the support plane, and
-    their estimated depths filled."""
-    depth = frame.depth
-    region = focus_region(parse, index, depth=depth)
+def object_region(frame: Frame, parse: SceneParse, index: int, also: tuple[int, ...] = ()) -> np.ndarray:
+    """(H, W) bool the focus regions (:func:`focus_region`, on the frame's own depth) of object ``index`` and
+    the parts ``also``, together."""
+    region = focus_region(parse, index, depth=frame.depth)
     for j in also:
-        region |= focus_region(parse, j, depth=depth)
+        region |= focus_region(parse, j, depth=frame.depth)
+    return region
+
+
+def focused(
+    frame: Frame, parse: SceneParse, index: int, also: tuple[int, ...] = (), region: np.ndarray | None = None
+) -> Frame:
+    """The frame focused on object ``index`` (and the parts ``also``): their regions (``region`` when it is
+    already known, from :func:`object_region`), the support plane, and their estimated depths filled."""
+    depth = frame.depth
+    if region is None:
+        region = object_region(frame, parse, index, also)
     est = np.zeros_like(region)
     for j in (index, *also):
         est |= parse.objects[j].estimated
@@ -241,11 +248,7 @@ def focus_reference(
     on = {n: parse.object_at(uv) for n, uv in kps.items()}
     # Keypoints on other parts: the parser cut the clicked object in parts (a whisk's cage from its handle).
     also = sorted({o for o in on.values() if o is not None and o != k})
-    region = None
-    if k is not None:
-        region = focus_region(parse, k, depth=frame.depth)
-        for j in also:
-            region |= focus_region(parse, j, depth=frame.depth)
+    region = None if k is None else object_region(frame, parse, k, tuple(also))
     for n, uv in kps.items():
         if on[n] is not None:
             continue
@@ -261,7 +264,7 @@ def focus_reference(
     warn = list(parse.warnings)
     if also:
         warn.append(f"{frame.name}: the keypoints lie on {len(also) + 1} parsed parts; they are taken as one object")
-    return focused(frame, parse, k, tuple(also)), _choice(parse, k, "keypoints", warnings=warn), failures
+    return focused(frame, parse, k, tuple(also), region), _choice(parse, k, "keypoints", warnings=warn), failures
 
 
 def _signature(frame: Frame, mask: np.ndarray, extent: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:

@@ -228,6 +228,17 @@ def _snap_to_world(frame: Frame, n: np.ndarray, d: float, cfg: dict[str, Any]) -
     return np.asarray(n, dtype=np.float64), float(d), "parsed"
 
 
+def off_depth(region: np.ndarray, depth: np.ndarray, gap: float) -> np.ndarray:
+    """(H, W) bool pixels with depth that lie more than ``gap`` (m) in depth from the nearest ``region`` pixel
+    with depth: the background seen past a region's outline, or what stands in front of it. All False when the
+    region has no depth."""
+    on = region & (depth > 0)
+    if not on.any():
+        return np.zeros(depth.shape, dtype=bool)
+    _, ny, nx = nearest_pixels(on)
+    return (depth > 0) & (np.abs(depth - depth[ny, nx]) > gap)
+
+
 def segment_depth(frame: Frame, cfg: dict[str, Any]) -> Segment:
     """Segment the object of an RGB-D frame by height above the support plane.
 
@@ -250,11 +261,8 @@ def segment_depth(frame: Frame, cfg: dict[str, Any]) -> Segment:
         r = int(cfg["focus_px"])
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
         near = cv2.dilate(frame.focus.astype(np.uint8), k).astype(bool)
-        z = frame.require_depth()
-        on = frame.focus & (z > 0)
-        if on.any() and "focus_depth_gap_m" in cfg:
-            _, ny, nx = nearest_pixels(on)
-            near &= frame.focus | ~(np.abs(z - z[ny, nx]) > float(cfg["focus_depth_gap_m"]))
+        if "focus_depth_gap_m" in cfg:
+            near &= frame.focus | ~off_depth(frame.focus, frame.require_depth(), float(cfg["focus_depth_gap_m"]))
         cand &= near
         why += " near the chosen object"
     mask = _select_component(cand, cfg["min_pixels"], cfg["open_px"], frame.name, why)

@@ -73,7 +73,15 @@ import numpy as np
 from gta_core.errors import BackboneError
 from gta_core.features.base import BaseBackbone, FeatureMap
 from gta_core.features.canonical import CanonicalFrame, canonical_frame
-from gta_core.features.geometry_segment import Segment, crop, fill_near, segment_color, segment_depth
+from gta_core.features.geometry_segment import (
+    Cells,
+    Segment,
+    crop,
+    fill_cells,
+    pack_cells,
+    segment_color,
+    segment_depth,
+)
 from gta_core.features.photo import photo_dispatch, photo_features
 from gta_core.scene import Frame
 
@@ -400,6 +408,31 @@ class GeometryBackbone(BaseBackbone):
     ) -> FeatureMap:
         """The feature map of an analysed frame (``planar_local``: replacement planar coordinates; ``on_object``: a
         depth target, whose ``pixel_mask`` keeps its matches on the object's own pixels)."""
+        cells = self._cells(frame, geo, planar_local, fill_px, on_object)
+        return self._feature_map(frame, pack_cells(cells.desc, cells.valid), cells)
+
+    def _feature_map(self, frame: Frame, grid: np.ndarray, cells: Cells) -> FeatureMap:
+        s = int(self.config["stride"])
+        return FeatureMap(
+            grid,
+            (frame.height, frame.width),
+            (float(s), float(s)),
+            ((s - 1) / 2, (s - 1) / 2),
+            self.name,
+            dict(self.config),
+            cells.valid,
+            cells.pixel_mask,
+        )
+
+    def _cells(
+        self,
+        frame: Frame,
+        geo: ObjectGeometry,
+        planar_local: np.ndarray | None,
+        fill_px: int,
+        on_object: bool,
+    ) -> Cells:
+        """The descriptor of every valid cell, in row-major order of the frame's grid (see :meth:`_describe`)."""
         cfg = self.config
         s = int(cfg["stride"])
         seg, cf = geo.segment, geo.frame
@@ -459,35 +492,25 @@ class GeometryBackbone(BaseBackbone):
             ab = np.nan_to_num(x[:, c : c + 2])
             ab = ab / np.maximum(np.linalg.norm(ab, axis=1, keepdims=True), 8.0)
             blocks.append(float(cfg["w_color"]) * ab)
-        desc = np.concatenate(blocks, axis=1)
-        win = np.zeros((hg, wg, desc.shape[1]), dtype=np.float32)
-        win[valid] = desc
+        desc = np.concatenate(blocks, axis=1).astype(np.float32)
+        if not np.isfinite(desc).all():  # pragma: no cover - guarded above; never hand NaNs on
+            raise BackboneError(f"{frame.name}: geometry descriptor contains NaN")
         Hg, Wg = -(-frame.height // s), -(-frame.width // s)
         gy, gx = geo.box[0] // s, geo.box[2] // s
-        grid = np.zeros((Hg, Wg, desc.shape[1]), dtype=np.float32)
-        grid[gy : gy + hg, gx : gx + wg] = win[: Hg - gy, : Wg - gx]
         vfull = np.zeros((Hg, Wg), dtype=bool)
         vfull[gy : gy + hg, gx : gx + wg] = valid[: Hg - gy, : Wg - gx]
-        valid = vfull
+        # the window's valid cells that fall inside the grid, in the grid's row-major order
+        keep = np.zeros_like(valid)
+        keep[: Hg - gy, : Wg - gx] = True
+        desc = desc[keep[valid]]
         pixel_mask = None
         if on_object and seg.has_depth and cfg["match_on_object"]:  # a target: see FeatureMap.pixel_mask
             pixel_mask = np.zeros((frame.height, frame.width), dtype=bool)
             y0, y1, x0, x1 = geo.box
             pixel_mask[y0:y1, x0:x1] = seg.mask if seg.opening is None else seg.mask | seg.opening
         if fill_px > 0:
-            grid, valid = fill_near(grid, valid, fill_px / s)
-        if not np.isfinite(grid).all():  # pragma: no cover - guarded above; never hand NaNs on
-            raise BackboneError(f"{frame.name}: geometry descriptor contains NaN")
-        return FeatureMap(
-            np.ascontiguousarray(grid.transpose(2, 0, 1)),
-            (frame.height, frame.width),
-            (float(s), float(s)),
-            ((s - 1) / 2, (s - 1) / 2),
-            self.name,
-            dict(cfg),
-            valid,
-            pixel_mask,
-        )
+            desc, vfull = fill_cells(desc, vfull, fill_px / s)
+        return Cells(desc, vfull, pixel_mask)
 
     def extract(self, frame: Frame) -> FeatureMap:
         """Features of one frame: (C, ceil(H/stride), ceil(W/stride)) grid, zero and invalid off the object.

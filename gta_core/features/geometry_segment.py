@@ -453,14 +453,38 @@ def color_opening(frame: Frame, mask: np.ndarray, cfg: dict[str, Any]) -> np.nda
     return find_opening(surround, mask, cfg)
 
 
-def fill_near(grid: np.ndarray, valid: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """Copy each valid cell's descriptor to the invalid cells within ``radius`` cells of it (nearest first)."""
+@dataclass
+class Cells:
+    """A frame's descriptors, one row per valid grid cell.
+
+    Attributes:
+        desc: (N, C) float32 descriptors of the valid cells, in the grid's row-major order.
+        valid: (Hg, Wg) bool, the cells that carry a descriptor (N of them).
+        pixel_mask: optional (H, W) bool, the pixels described (see :class:`~gta_core.features.base.FeatureMap`).
+    """
+
+    desc: np.ndarray
+    valid: np.ndarray
+    pixel_mask: np.ndarray | None = None
+
+
+def pack_cells(desc: np.ndarray, valid: np.ndarray, extra: int = 0) -> np.ndarray:
+    """(C + extra, Hg, Wg) float32 grid, zero off the valid cells (and in the ``extra`` last channels)."""
+    grid = np.zeros((desc.shape[1] + extra, valid.size), dtype=np.float32)
+    grid[: desc.shape[1], np.flatnonzero(valid)] = desc.T
+    return grid.reshape(-1, *valid.shape)
+
+
+def fill_cells(desc: np.ndarray, valid: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Copy each valid cell's descriptor to the invalid cells within ``radius`` cells of it (nearest first).
+
+    Returns the descriptors of the grown set of cells, in row-major order, and that set."""
     from scipy.ndimage import distance_transform_edt
 
     if valid.all() or not valid.any():
-        return grid, valid
+        return desc, valid
     dist, (iy, ix) = distance_transform_edt(~valid, return_indices=True)
-    near = (~valid) & (dist <= radius)
-    grid = grid.copy()
-    grid[near] = grid[iy[near], ix[near]]
-    return grid, valid | near
+    grown = valid | (dist <= radius)
+    row = np.full(valid.shape, -1, dtype=np.int64)
+    row[valid] = np.arange(int(valid.sum()))
+    return desc[row[iy, ix][grown]], grown

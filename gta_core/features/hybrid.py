@@ -23,6 +23,7 @@ from gta_core.errors import BackboneError
 from gta_core.features.appearance import DEFAULT_APPEARANCE, describe_cells
 from gta_core.features.base import FeatureMap
 from gta_core.features.geometry import GeometryBackbone, ObjectGeometry, _fourier
+from gta_core.features.geometry_segment import pack_cells
 from gta_core.features.registration import register_objects
 from gta_core.scene import Frame
 
@@ -93,13 +94,19 @@ class GeometrySiftBackbone(GeometryBackbone):
         out = []
         for fm, b in zip((fr, ft), blocks, strict=True):
             cfg = {**fm.config, "registration": info}
-            grid = np.concatenate([fm.grid, b])
+            if reference.is_photo:  # silhouette maps (gta_core.features.photo): no block laid out
+                grid = np.concatenate([fm.grid, b])
+            else:  # described here, with a zero block; the map may be memoised, so never write into its grid
+                grid = fm.grid.copy()
+                grid[-width:] = b
             out.append(FeatureMap(grid, fm.image_size, fm.scale, fm.offset, self.name, cfg, fm.valid, fm.pixel_mask))
         return out[0], out[1]
 
     def extract(self, frame: Frame) -> FeatureMap:
         """Fused features of one frame (a zero registered block: registration needs a pair)."""
         fm = super().extract(frame)
+        if not frame.is_photo:  # described here: the zero block is laid out already
+            return fm
         width = 2 * int(self.config["registered_frequencies"])
         zero = np.zeros((width, *fm.grid_size), np.float32)
         grid = np.concatenate([fm.grid, zero])
@@ -118,16 +125,15 @@ class GeometrySiftBackbone(GeometryBackbone):
         fill_px: int = 0,
         on_object: bool = False,
     ) -> FeatureMap:
-        fm = super()._describe(frame, geo, planar_local, fill_px, on_object)
-        valid = fm.valid if fm.valid is not None else np.any(fm.grid != 0, axis=0)
-        g = fm.grid[:, valid].T.astype(np.float64)
+        cells = self._cells(frame, geo, planar_local, fill_px, on_object)
+        g = cells.desc.astype(np.float64)
         g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
-        a = describe_cells(frame, valid, self._appearance_config()).astype(np.float64)
+        a = describe_cells(frame, cells.valid, self._appearance_config()).astype(np.float64)
         a /= np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
         fused = np.concatenate([float(self.config["w_geometry"]) * g, float(self.config["w_appearance"]) * a], axis=1)
-        grid = np.zeros((fused.shape[1], *valid.shape), dtype=np.float32)
-        grid[:, valid] = fused.T
-        return FeatureMap(grid, fm.image_size, fm.scale, fm.offset, self.name, dict(self.config), valid, fm.pixel_mask)
+        # the zero registered-position block is laid out here, so one frame's map needs no second copy
+        grid = pack_cells(fused, cells.valid, extra=2 * int(self.config["registered_frequencies"]))
+        return self._feature_map(frame, grid, cells)
 
 
 __all__ = ["DEFAULT_FUSION", "GeometrySiftBackbone"]

@@ -175,6 +175,14 @@ def _normals_map(points: np.ndarray, camera_pos: np.ndarray) -> np.ndarray:
     return nrm
 
 
+def cell_map(frame: Frame, grid: np.ndarray, cells: Cells, backbone: str, config: dict[str, Any]) -> FeatureMap:
+    """The feature map of a frame whose cells (``config["stride"]`` px square) are laid out in ``grid``."""
+    s = int(config["stride"])
+    step, off = (float(s), float(s)), ((s - 1) / 2, (s - 1) / 2)
+    size = (frame.height, frame.width)
+    return FeatureMap(grid, size, step, off, backbone, dict(config), cells.valid, cells.pixel_mask)
+
+
 def _block_mean(x: np.ndarray, s: int) -> np.ndarray:
     """(H, W, C) with NaN -> (ceil(H/s), ceil(W/s), C): per-channel nan-mean over s x s blocks."""
     if s == 1:
@@ -409,20 +417,7 @@ class GeometryBackbone(BaseBackbone):
         """The feature map of an analysed frame (``planar_local``: replacement planar coordinates; ``on_object``: a
         depth target, whose ``pixel_mask`` keeps its matches on the object's own pixels)."""
         cells = self._cells(frame, geo, planar_local, fill_px, on_object)
-        return self._feature_map(frame, pack_cells(cells.desc, cells.valid), cells)
-
-    def _feature_map(self, frame: Frame, grid: np.ndarray, cells: Cells) -> FeatureMap:
-        s = int(self.config["stride"])
-        return FeatureMap(
-            grid,
-            (frame.height, frame.width),
-            (float(s), float(s)),
-            ((s - 1) / 2, (s - 1) / 2),
-            self.name,
-            dict(self.config),
-            cells.valid,
-            cells.pixel_mask,
-        )
+        return cell_map(frame, pack_cells(cells.desc, cells.valid), cells, self.name, self.config)
 
     def _cells(
         self,

@@ -22,7 +22,7 @@ import numpy as np
 from gta_core.errors import BackboneError
 from gta_core.features.appearance import DEFAULT_APPEARANCE, describe_cells
 from gta_core.features.base import FeatureMap
-from gta_core.features.geometry import GeometryBackbone, ObjectGeometry, _fourier
+from gta_core.features.geometry import GeometryBackbone, ObjectGeometry, _fourier, cell_map
 from gta_core.features.geometry_segment import pack_cells
 from gta_core.features.registration import register_objects
 from gta_core.scene import Frame
@@ -133,7 +133,7 @@ class GeometrySiftBackbone(GeometryBackbone):
         fused = np.concatenate([float(self.config["w_geometry"]) * g, float(self.config["w_appearance"]) * a], axis=1)
         # the zero registered-position block is laid out here, so one frame's map needs no second copy
         grid = pack_cells(fused, cells.valid, extra=2 * int(self.config["registered_frequencies"]))
-        return self._feature_map(frame, grid, cells)
+        return cell_map(frame, grid, cells, self.name, self.config)
 
 
 __all__ = ["DEFAULT_FUSION", "GeometrySiftBackbone"]

@@ -100,3 +100,27 @@ def probe(pg, key: str | None = None, timeout: float = 30.0, until=None) -> dict
                 return last
         time.sleep(0.25)
     raise AssertionError(f"probe condition not met in {timeout}s; last probe: {last}")
+
+
+def image_pixel_screen(p: dict, uv: Any) -> list[float]:
+    """Normalised screen position of reference image pixel ``uv`` ([u, v]) from the probe's image corners.
+
+    The image lies flat in the scene, so its four corners' screen positions fix a homography."""
+    import numpy as np
+
+    w, h = p["ref_image_size"]
+    src = np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], dtype=np.float64)
+    dst = np.array(p["ref_image_corners"], dtype=np.float64)
+    A = []
+    for (x, y), (u, v) in zip(src, dst, strict=True):
+        A.append([x, y, 1, 0, 0, 0, -u * x, -u * y, -u])
+        A.append([0, 0, 0, x, y, 1, -v * x, -v * y, -v])
+    H = np.linalg.svd(np.array(A))[2][-1].reshape(3, 3)
+    q = H @ np.array([float(uv[0]), float(uv[1]), 1.0])
+    return [float(q[0] / q[2]), float(q[1] / q[2])]
+
+
+def click_screen(pg: Any, xy: list[float]) -> None:
+    """Click the scene canvas at normalised screen position ``xy``."""
+    box = pg.locator("canvas").first.bounding_box()
+    pg.mouse.click(box["x"] + xy[0] * box["width"], box["y"] + xy[1] * box["height"])

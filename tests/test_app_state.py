@@ -342,10 +342,15 @@ def test_image_quaternion_matches_rotation() -> None:
     assert np.allclose(Rotation.from_quat([x, y, z, w]).as_matrix(), R_IMAGE, atol=1e-9)
 
 
-def test_click_deduper_drops_the_scene_copy_of_a_node_click() -> None:
+def test_click_deduper_lets_one_copy_of_a_node_click_through_in_either_order() -> None:
     d = ClickDeduper()
     o, r = (0.1, 0.2, 0.3), (0.0, 0.0, -1.0)
-    assert not d.is_duplicate(o, r)
-    d.node_clicked(o, r)
-    assert d.is_duplicate(o, r)
-    assert not d.is_duplicate(o, (0.0, 0.1, -1.0))
+    # the node's copy first, then the scene's; and the scene's first, then the node's: one gets through each time
+    assert d.first(o, r) and not d.first(o, r)
+    assert d.first(o, r) and not d.first(o, r)
+    # viser's node and scene copies of one click differ by about 1 mrad: still one click
+    assert d.first(o, (-0.40330, -0.33744, -0.85058)) and not d.first(o, (-0.40303, -0.33664, -0.85102))
+    # another ray is another click
+    assert d.first(o, r) and d.first(o, (0.0, 0.1, -1.0))
+    late = ClickDeduper(window_s=0.0)
+    assert late.first(o, r) and late.first(o, r)  # past the window: a new click on the same spot

@@ -9,7 +9,7 @@ viser has no click event on point clouds, so a scene click gives a ray
   mapped to a pixel ``[u, v]``.
 
 A click on a clickable node (the image plane, a keypoint sphere) also reaches the
-scene-level callback; :class:`ClickDeduper` drops that second copy.
+scene-level callback, in either order; :class:`ClickDeduper` drops whichever copy comes second.
 """
 
 from __future__ import annotations
@@ -135,21 +135,26 @@ def ray_hit(
 
 
 class ClickDeduper:
-    """Drops the scene-level copy of a click already handled by a node's own callback."""
+    """Lets one copy of a click through: a click on a clickable node reaches both the node's callback and the
+    scene's, in either order, with rays that differ a little (viser computes them apart). The copy that
+    arrives second (a ray from the same origin, within ``angle_rad`` of the first, within ``window_s``) is
+    dropped."""
 
-    def __init__(self, window_s: float = 0.5) -> None:
+    def __init__(self, window_s: float = 0.5, angle_rad: float = 0.01) -> None:
         self.window_s = window_s
-        self._last: tuple[float, tuple[float, ...]] | None = None
+        self.cos = float(np.cos(angle_rad))
+        self._last: tuple[float, np.ndarray, np.ndarray] | None = None
 
-    @staticmethod
-    def _key(origin: tuple[float, ...], direction: tuple[float, ...]) -> tuple[float, ...]:
-        return tuple(round(float(x), 5) for x in (*origin, *direction))
-
-    def node_clicked(self, origin: tuple[float, ...], direction: tuple[float, ...]) -> None:
-        self._last = (time.monotonic(), self._key(origin, direction))
-
-    def is_duplicate(self, origin: tuple[float, ...], direction: tuple[float, ...]) -> bool:
-        if self._last is None:
-            return False
-        t, key = self._last
-        return time.monotonic() - t < self.window_s and key == self._key(origin, direction)
+    def first(self, origin: tuple[float, ...], direction: tuple[float, ...]) -> bool:
+        """True for a click's first copy (and remember it), False for its second."""
+        now = time.monotonic()
+        o = np.asarray(origin, dtype=np.float64)
+        d = np.asarray(direction, dtype=np.float64)
+        d = d / max(float(np.linalg.norm(d)), 1e-12)
+        if self._last is not None:
+            t, o0, d0 = self._last
+            if now - t < self.window_s and np.allclose(o, o0, atol=1e-5) and float(d @ d0) > self.cos:
+                self._last = None  # a third, later click on the same ray is a new click
+                return False
+        self._last = (now, o, d)
+        return True

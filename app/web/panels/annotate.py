@@ -78,15 +78,14 @@ class AnnotatePanel(Panel):
 
     def _on_scene_click(self, event: Any) -> None:
         o, d = tuple(event.ray_origin), tuple(event.ray_direction)
-        if self.dedupe.is_duplicate(o, d):
-            return
-        self.ctx.guarded("Click", self._click_ray, np.asarray(o), np.asarray(d))
+        if self.dedupe.first(o, d):
+            self.ctx.guarded("Click", self._click_ray, np.asarray(o), np.asarray(d))
 
     def on_image_click(self, event: Any) -> None:
         """A click on the reference image node (viser also reports it as a scene click: deduplicated)."""
         o, d = tuple(event.ray_origin), tuple(event.ray_direction)
-        self.dedupe.node_clicked(o, d)
-        self.ctx.guarded("Click", self._click_ray, np.asarray(o), np.asarray(d))
+        if self.dedupe.first(o, d):
+            self.ctx.guarded("Click", self._click_ray, np.asarray(o), np.asarray(d))
 
     def _click_ray(self, o: np.ndarray, d: np.ndarray) -> None:
         """Ray origin o (3,) and direction d (3,), world metres -> a keypoint on the reference, if it hits it.

@@ -308,6 +308,12 @@ class ScenesPanel(Panel):
             j = int(np.argmin(np.linalg.norm(pts - c, axis=1)))
             info["ref_point"] = pts[j].tolist()
             info["ref_screen"] = self._screen(pts[j])
+        plane = ctx.frames.ref_plane
+        if ref and plane is not None:  # the reference image's corner pixels on screen (a photo has no cloud)
+            w, h = plane.width - 1, plane.height - 1
+            corners = plane.pixel_to_scene(np.array([[0, 0], [w, 0], [w, h], [0, h]], dtype=np.float64))
+            info["ref_image_size"] = [plane.width, plane.height]
+            info["ref_image_corners"] = [self._screen(c) for c in corners]
         return info
 
     def _screen(self, p: np.ndarray) -> list[float] | None:

@@ -4,7 +4,9 @@
 
 It starts ``gta app`` on the bundled scraping scene with the test probe on, walks the four steps as a new
 user would (one real click on the reference, the heatmap, grounding, the rollout paused mid-way with the
-robot in view), and writes ``step1-keypoints.png`` ... ``step4-preview.png``. Not a test: the browser
+robot in view), and writes ``step1-keypoints.png`` ... ``step4-preview.png``. Then it starts the app on a bare
+photo reference (``sample_data/spatula/reference_1/color.png``: one image, no depth, no camera), clicks the
+spatula's neck on it and writes ``photo-reference.png`` with the heatmap on the target. Not a test: the browser
 tests check the same steps; this only takes the pictures.
 """
 
@@ -20,7 +22,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tests.browser_util import free_port, gta_executable, open_app, probe, wait_port  # noqa: E402
+from tests.browser_util import (  # noqa: E402
+    click_screen,
+    free_port,
+    gta_executable,
+    image_pixel_screen,
+    open_app,
+    probe,
+    wait_port,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -49,16 +59,47 @@ def _shot(pg, path: Path) -> None:
     print("wrote", path)
 
 
-def take(out: Path) -> None:
-    from playwright.sync_api import sync_playwright
-
-    out.mkdir(parents=True, exist_ok=True)
+def _serve(*extra: str) -> tuple[subprocess.Popen, int, object]:
     port = free_port()
     tmp = Path(tempfile.mkdtemp(prefix="gta-shots-"))
     env = dict(os.environ, GTA_APP_TEST_HOOKS="1", PYTHONUNBUFFERED="1")
     cmd = [gta_executable(), "app", "--port", str(port), "--max-points", "20000", "--workspace", str(tmp / "ws")]
-    log = open(tmp / "app.log", "w")  # noqa: SIM115 - closed below
-    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+    log = open(tmp / "app.log", "w")  # noqa: SIM115 - closed by the caller
+    return subprocess.Popen([*cmd, *extra], stdout=log, stderr=subprocess.STDOUT, env=env, cwd=ROOT), port, log
+
+
+def take_photo(out: Path) -> None:
+    """``photo-reference.png``: a click on a bare photo reference and its heatmap on the target."""
+    import json
+
+    from playwright.sync_api import sync_playwright
+
+    photo = ROOT / "sample_data" / "spatula" / "reference_1" / "color.png"
+    proc, port, log = _serve("--reference", str(photo), "--target", str(photo.parents[1] / "target_v1_c0"))
+    try:
+        wait_port(port, proc)
+        with sync_playwright() as p:
+            browser, pg = open_app(p, f"http://127.0.0.1:{port}")
+            probe(pg, until=lambda d: d.get("camera") and d.get("target") and d.get("ref_image_corners"), timeout=120)
+            time.sleep(3.0)  # the view settles
+            d = probe(pg, until=lambda d: d.get("ref_image_corners"))
+            neck = json.loads((photo.parent / "keypoints.json").read_text())["keypoints"]["neck"]["pixel"]
+            click_screen(pg, image_pixel_screen(d, neck))
+            probe(pg, until=lambda d: d.get("heatmaps", 0) >= 1, timeout=180)
+            pg.get_by_role("tab", name="Heatmap").click()
+            _shot(pg, out / "photo-reference.png")
+            browser.close()
+    finally:
+        proc.terminate()
+        proc.wait(10)
+        log.close()
+
+
+def take(out: Path) -> None:
+    from playwright.sync_api import sync_playwright
+
+    out.mkdir(parents=True, exist_ok=True)
+    proc, port, log = _serve()
     try:
         wait_port(port, proc)
         with sync_playwright() as p:
@@ -96,7 +137,9 @@ def take(out: Path) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=ROOT / "static" / "screenshots")
-    take(ap.parse_args().out)
+    out = ap.parse_args().out
+    take(out)
+    take_photo(out)
     return 0
 
 

@@ -440,23 +440,26 @@ def _extent(points: np.ndarray, n: np.ndarray) -> float:
 def _refine_plane(
     points: np.ndarray, n: np.ndarray, d: float, dist: float, rounds: int = 12
 ) -> tuple[np.ndarray, float]:
-    """Least-squares refits of a RANSAC plane on its inliers among ``points`` (within ``dist``), until the
-    inliers stop changing.
+    """Least-squares refits of a RANSAC plane on its inliers among ``points``, until the inliers stop changing:
+    first those within 3 ``dist``, then 2, then ``dist``.
 
-    Open3D's RANSAC runs its iterations in parallel threads, so its plane varies a little from run to run; the
-    refits settle on one set of inliers, so the parse is the same every time.
+    Open3D's RANSAC runs its iterations in parallel threads, so its plane varies a little from run to run. A
+    refit within ``dist`` alone can rest on any of several planes a few tenths of a degree apart (points at the
+    band's edge go in or out), depending on that start; the wide bands first pull every nearby start to one
+    plane, so the parse is the same every time.
     """
-    last = None
-    for _ in range(rounds):
-        sel = np.abs(points @ n + d) < dist
-        if sel.sum() < 3 or (last is not None and np.array_equal(sel, last)):
-            break
-        last = sel
-        on = points[sel]
-        c = on.mean(axis=0)
-        m = np.linalg.svd(on - c, full_matrices=False)[2][-1]
-        m = m if float(m @ n) > 0 else -m
-        n, d = m, -float(m @ c)
+    for band in (3.0 * dist, 2.0 * dist, dist):
+        last = None
+        for _ in range(rounds):
+            sel = np.abs(points @ n + d) < band
+            if sel.sum() < 3 or (last is not None and np.array_equal(sel, last)):
+                break
+            last = sel
+            on = points[sel]
+            c = on.mean(axis=0)
+            m = np.linalg.svd(on - c, full_matrices=False)[2][-1]
+            m = m if float(m @ n) > 0 else -m
+            n, d = m, -float(m @ c)
     return n, d
 
 

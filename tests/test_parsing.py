@@ -185,3 +185,25 @@ def test_the_support_plane_refit_settles_on_one_plane_from_nearby_starts() -> No
     fits = [_refine_plane(pts, n / np.linalg.norm(n), d, 0.008) for n, d in starts]
     assert np.array_equal(fits[0][0], fits[1][0]) and fits[0][1] == fits[1][1]
     assert abs(fits[0][0] @ n0) > 0.9999
+
+
+def test_the_refit_settles_on_one_plane_in_a_real_frame_wherever_ransac_starts(realdata: Path) -> None:
+    """tum_desk: from 12 starts around its table plane (0.2 deg, 2 mm apart, as Open3D's threaded RANSAC
+    varies), a refit within the inlier band alone rests on 10 different planes; the refit in shrinking bands
+    (3, 2, then 1 times the band) on one."""
+    from gta_core.parsing import DEFAULT_PARSE, _camera_cloud, _refine_plane, remove_flying_pixels
+
+    frame = load_frame(realdata / "tum_desk")
+    parse = parse_scene(frame)
+    depth = remove_flying_pixels(frame.require_depth(), float(DEFAULT_PARSE["flying_jump"]))
+    pts, _ = _camera_cloud(frame, depth)
+    pixels = pts[:: max(1, len(pts) // 20000)]
+    R, t = frame.camera.T_world_camera[:3, :3], frame.camera.T_world_camera[:3, 3]
+    n0, d0 = R.T @ parse.normal, parse.offset + float(parse.normal @ t)
+    rng = np.random.default_rng(1)
+    planes = set()
+    for _ in range(12):
+        n = n0 + rng.normal(0, 0.003, 3)
+        n, d = _refine_plane(pixels, n / np.linalg.norm(n), d0 + rng.normal(0, 0.002), DEFAULT_PARSE["plane_distance"])
+        planes.add((*np.round(n, 6), round(d, 6)))
+    assert len(planes) == 1, planes

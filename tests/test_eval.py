@@ -512,3 +512,33 @@ def test_gta_eval_with_a_users_skill_folder(tiny, tmp_path, fake_backbones, caps
     assert f"skill definitions: `{skills.resolve()}`" in summary and "`normal(center, r=2 cm)`" in summary
     assert main([*base, "--skills", str(tmp_path / "nope")]) == 2
     assert "is not a folder" in capsys.readouterr().err
+
+
+def test_pair_features_get_the_clicks_where_the_backbone_uses_them(tmp_path: Path) -> None:
+    """A photo's object is segmented under its clicks in `gta ground`; the evaluation hands them over too."""
+    from gta_core.evaluation.run import FeatureStore
+
+    seen: list[object] = []
+
+    class Clicks(BaseBackbone):
+        name = "clicks"
+
+        def extract(self, frame: Frame) -> FeatureMap:  # pragma: no cover - pairs only here
+            raise AssertionError
+
+        def extract_pair(self, reference: Frame, target: Frame, keypoints=None):  # noqa: ANN001, ANN201
+            seen.append(keypoints)
+            return None, None
+
+        extract_pair.accepts_keypoints = True  # type: ignore[attr-defined]
+
+    class NoClicks(Clicks):
+        def extract_pair(self, reference: Frame, target: Frame):  # noqa: ANN201
+            seen.append("none")
+            return None, None
+
+    frame = Frame(np.zeros((4, 4, 3), np.uint8), Camera.nominal(4, 4), None, name="f")
+    kps = {"tip": np.array([1.0, 2.0])}
+    FeatureStore(Clicks(), tmp_path).get_pair(frame, frame, kps)
+    FeatureStore(NoClicks(), tmp_path).get_pair(frame, frame, kps)
+    assert seen[0] is kps and seen[1] == "none"

@@ -61,12 +61,18 @@ class FeatureStore:
             self._mem[key] = self.cache.extract(self.backbone, frame if frame is not None else load_frame(frame_dir))
         return self._mem[key]
 
-    def get_pair(self, reference: Frame, target: Frame) -> tuple[FeatureMap, FeatureMap]:
+    def get_pair(
+        self, reference: Frame, target: Frame, keypoints: dict[str, Any] | None = None
+    ) -> tuple[FeatureMap, FeatureMap]:
         """Pair features for backbones that build a pair jointly (not cached on disk: one map per pair).
 
         The per-frame work inside such a backbone is memoised for the run where the backbone exposes it
-        (see :func:`memoize_frame_work`), so each frame is still analysed once.
+        (see :func:`memoize_frame_work`), so each frame is still analysed once. A backbone that can use the
+        reference's clicks (the geometry backbone segments a photo's object under them) gets ``keypoints``, as
+        :func:`gta_core.correspondence.transfer` gives them.
         """
+        if keypoints and getattr(self.backbone.extract_pair, "accepts_keypoints", False):
+            return self.backbone.extract_pair(reference, target, keypoints=keypoints)
         return self.backbone.extract_pair(reference, target)
 
     def clear(self) -> None:
@@ -191,13 +197,13 @@ def _run_target(pairs: list[Pair]) -> list[tuple[str, list[dict[str, Any]]]]:
     for p in pairs:
         ref_dir = root / p.reference.path
         try:
-            if per_frame:
-                ref_fm, t_fm = store.get(ref_dir), store.get(tgt_dir, tgt_frame)
-            else:
-                ref_fm, t_fm = store.get_pair(frame(p.reference.path), tgt_frame)
             clicks = noisy_clicks(
                 reference_keypoints(ref_dir), p.reference.path, config.click_noise_px, config.click_seed
             )
+            if per_frame:
+                ref_fm, t_fm = store.get(ref_dir), store.get(tgt_dir, tgt_frame)
+            else:
+                ref_fm, t_fm = store.get_pair(frame(p.reference.path), tgt_frame, clicks)
             rows = evaluate_pair(p, ref_fm, clicks, t_fm, tgt_frame, truth, name, config, proto)
         except WeightsNotFoundError:
             raise

@@ -261,3 +261,32 @@ def test_ground_from_a_photo_with_the_other_weights_free_backbones(tmp_path: Pat
     got = json.loads(out.read_text())
     assert got["backbone"] == backbone and set(got["keypoints"]) == {"handle", "neck", "tip"}
     assert all(np.isfinite(k["point"]).all() for k in got["keypoints"].values())
+
+
+@pytest.fixture(scope="module")
+def dev_photos(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The development seed's pan and plate photos (``gta synth --seed 0``: the set that tuning may look at)."""
+    out = tmp_path_factory.mktemp("seed0")
+    assert main(["synth", "--out", str(out), "--classes", "plate_hole,pan", "--seed", "0", "--quiet"]) == 0
+    return out
+
+
+@pytest.mark.parametrize(
+    "photo",
+    [
+        "plate_hole/photo_4",  # the colour model takes the grey top for the background's shadow, keeps the side
+        "pan/photo_3",  # cropped into the body: GrabCut keeps the handle, the body runs into the border
+    ],
+)
+def test_the_photo_object_holds_every_click(dev_photos: Path, photo: str) -> None:
+    from scipy.ndimage import distance_transform_edt
+
+    from gta_core.features.geometry import DEFAULT_CONFIG
+    from gta_core.features.photo import PHOTO_CONFIG
+
+    frame = load_frame(dev_photos / photo)
+    kps = np.array([v for v in load_keypoints(dev_photos / photo / "keypoints.json").values()], dtype=float)
+    mask = segment_photo(frame, DEFAULT_CONFIG, PHOTO_CONFIG, kps)
+    off = distance_transform_edt(~mask)[np.round(kps[:, 1]).astype(int), np.round(kps[:, 0]).astype(int)]
+    assert np.all(off <= PHOTO_CONFIG["fill_px"]), off
+    assert mask.mean() > 0.2  # the object, not a part or a seed disk around one click

@@ -8,7 +8,9 @@ both frames of a pair *in their image planes* instead:
    colour spread below ``plain_border``) the background colour model of the backbone's RGB-only path
    (:func:`~gta_core.features.geometry_segment.color_candidates`) decides; on a busy one GrabCut, with the border
    as background and the keypoints as object seeds. The connected part under most keypoints is kept (without
-   keypoints, the best one: large and central), with its interior holes.
+   keypoints, the best one: large and central), with its interior holes. The object holds every click: when the
+   colour model's part leaves one out, GrabCut's parts under the clicks and the colour model's compete, and the
+   silhouette that holds the most clicks wins.
 
    In :func:`gta_core.correspondence.transfer` the photo is focused on that object (:func:`photo_focus`), and the
    transfer's object choice (:mod:`gta_core.correspondence.objects`: the target object pointed at, or the best
@@ -205,19 +207,24 @@ def segment_photo(
     ((K, 2) pixels [u, v]) everything inside the band starts as probable object and the best connected component
     (large and central) is kept. With them, disks of ``seed_radius`` (fraction of the shorter side) at the
     keypoints are object, their surroundings (the keypoints' box grown by ``seed_reach``) probable object, the
-    rest probable background, and the component under most keypoints is kept: the object under the clicks.
+    rest probable background, and the parts under the keypoints are kept: the object under the clicks.
     When GrabCut finds nothing, the border-band colour model
-    (:func:`~gta_core.features.geometry_segment.color_candidates`) decides instead.
+    (:func:`~gta_core.features.geometry_segment.color_candidates`) decides instead. On a plain background that
+    colour model decides first, unless the part it keeps leaves a keypoint out.
     """
     h, w = photo.height, photo.width
     k = min(1.0, float(cfg["grabcut_side"]) / max(h, w))
     sw, sh = max(8, round(w * k)), max(8, round(h * k))
     img = cv2.resize(photo.color[..., ::-1], (sw, sh), interpolation=cv2.INTER_AREA)
     cand = color_candidates(photo, geometry_cfg)
+    tried: list[np.ndarray] = []  # candidate silhouettes, best first; the first that holds every click wins
     if _plain_border(photo, geometry_cfg, float(cfg["plain_border"])):
         picked = _component_under(cand, keypoints, cfg, geometry_cfg)
-        if picked is not None:
+        # a part that leaves a click out is not the object under the clicks (a grey top taken for the
+        # background's shadow, its coloured side kept): GrabCut, seeded at every click, decides instead
+        if picked is not None and _held(picked, keypoints, cfg) == _count(keypoints):
             return picked
+        tried += [] if picked is None else [picked]
     small = cv2.resize(cand.astype(np.uint8), (sw, sh), interpolation=cv2.INTER_NEAREST) > 0
     kp = None if keypoints is None or not len(keypoints) else (np.asarray(keypoints, float).reshape(-1, 2) + 0.5) * k
     gc = np.full((sh, sw), cv2.GC_PR_FGD, dtype=np.uint8)
@@ -244,12 +251,37 @@ def segment_photo(
     except cv2.error:  # pragma: no cover - degenerate colour models: keep the colour candidates
         pass
     full = cv2.resize(fg.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
-    picked = _component_under(full, keypoints, cfg, geometry_cfg)
+    # every part under a click: GrabCut may cut a pan's handle from its body at their junction
+    picked = _component_under(full, keypoints, cfg, geometry_cfg, union=True)
+    if keypoints is not None and len(keypoints):
+        # GrabCut takes the object for background where it runs into the photo's border (a crop into a pan's
+        # body): the colour model's parts under the clicks compete, and the silhouette holding most clicks wins
+        tried += [
+            m for m in (picked, _component_under(cand, keypoints, cfg, geometry_cfg, union=True)) if m is not None
+        ]
+        if tried:
+            return max(tried, key=lambda m: _held(m, keypoints, cfg))  # ties: the earlier
     if picked is not None:
         return picked
     min_px = max(int(geometry_cfg["min_pixels"]), int(0.002 * w * h))
     mask = _select_component(full, min_px, int(geometry_cfg["open_px"]), photo.name, "no pixel unlike the background")
     return fill_holes(mask)
+
+
+def _count(keypoints: np.ndarray | None) -> int:
+    return 0 if keypoints is None else len(np.asarray(keypoints).reshape(-1, 2))
+
+
+def _held(mask: np.ndarray, keypoints: np.ndarray | None, cfg: dict[str, Any]) -> int:
+    """How many keypoints lie on ``mask`` (within ``fill_px``, the reach of a reference's descriptors)."""
+    if not _count(keypoints):
+        return 0
+    from scipy.ndimage import distance_transform_edt
+
+    h, w = mask.shape
+    uv = np.clip(np.round(np.asarray(keypoints, float).reshape(-1, 2)).astype(int), 0, [w - 1, h - 1])
+    dist = distance_transform_edt(~mask)
+    return int(np.sum(dist[uv[:, 1], uv[:, 0]] <= float(cfg["fill_px"])))
 
 
 def _plain_border(photo: Frame, geometry_cfg: dict[str, Any], max_spread: float) -> bool:
@@ -263,10 +295,14 @@ def _plain_border(photo: Frame, geometry_cfg: dict[str, Any], max_spread: float)
 
 
 def _component_under(
-    mask: np.ndarray, keypoints: np.ndarray | None, cfg: dict[str, Any], geometry_cfg: dict[str, Any]
+    mask: np.ndarray,
+    keypoints: np.ndarray | None,
+    cfg: dict[str, Any],
+    geometry_cfg: dict[str, Any],
+    union: bool = False,
 ) -> np.ndarray | None:
-    """The connected part of ``mask`` under most keypoints (each snapped within ``snap_frac``), holes filled;
-    without keypoints the best part (large, central); None when there is none."""
+    """The connected part of ``mask`` under most keypoints (each snapped within ``snap_frac``; ``union``: every
+    part under one), holes filled; without keypoints the best part (large, central); None when there is none."""
     h, w = mask.shape
     if not mask.any():
         return None
@@ -285,7 +321,16 @@ def _component_under(
     hit = labels[iy[uv[:, 1], uv[:, 0]], ix[uv[:, 1], uv[:, 0]]][near]
     if not len(hit):
         return None
-    part = labels == np.bincount(hit).argmax()
+    if union:
+        # the parts under the clicks, but not a bare seed disk (GrabCut keeps a click's disk as object)
+        seed_px = np.pi * (float(cfg["seed_radius"]) * min(w, h)) ** 2
+        sizes = np.bincount(labels.ravel())
+        hit = [c for c in np.unique(hit) if sizes[c] >= max(4.0 * seed_px, float(geometry_cfg["min_pixels"]))]
+        if not hit:
+            return None
+        part = np.isin(labels, hit)
+    else:
+        part = labels == np.bincount(hit).argmax()
     return fill_holes(part) if part.sum() >= int(geometry_cfg["min_pixels"]) else None
 
 

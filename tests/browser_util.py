@@ -124,3 +124,16 @@ def click_screen(pg: Any, xy: list[float]) -> None:
     """Click the scene canvas at normalised screen position ``xy``."""
     box = pg.locator("canvas").first.bounding_box()
     pg.mouse.click(box["x"] + xy[0] * box["width"], box["y"] + xy[1] * box["height"])
+
+
+def settled_view(pg: Any) -> dict:
+    """The probe once the view has settled: the reference image's corners on screen stay put for a second."""
+    last: list | None = None
+    d: dict = {}
+    for _ in range(60):
+        d = probe(pg, until=lambda d: d.get("camera") and d.get("target") and d.get("ref_image_corners"), timeout=120)
+        if d["ref_image_corners"] == last:
+            return d
+        last = d["ref_image_corners"]
+        time.sleep(1.0)
+    raise AssertionError(f"the view did not settle; last probe: {d}")

@@ -29,6 +29,7 @@ from tests.browser_util import (  # noqa: E402
     image_pixel_screen,
     open_app,
     probe,
+    settled_view,
     wait_port,
 )
 
@@ -80,9 +81,7 @@ def take_photo(out: Path) -> None:
         wait_port(port, proc)
         with sync_playwright() as p:
             browser, pg = open_app(p, f"http://127.0.0.1:{port}")
-            probe(pg, until=lambda d: d.get("camera") and d.get("target") and d.get("ref_image_corners"), timeout=120)
-            time.sleep(3.0)  # the view settles
-            d = probe(pg, until=lambda d: d.get("ref_image_corners"))
+            d = settled_view(pg)
             neck = json.loads((photo.parent / "keypoints.json").read_text())["keypoints"]["neck"]["pixel"]
             click_screen(pg, image_pixel_screen(d, neck))
             probe(pg, until=lambda d: d.get("heatmaps", 0) >= 1, timeout=180)

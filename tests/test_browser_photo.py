@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import time
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +23,7 @@ from tests.browser_util import (
     image_pixel_screen,
     open_app,
     probe,
+    settled_view,
     stop_app,
     wait_port,
 )
@@ -34,18 +34,6 @@ pytestmark = pytest.mark.browser
 
 PHOTO = SAMPLE_DATA / "spatula" / "reference_1" / "color.png"
 TARGET = SAMPLE_DATA / "spatula" / "target_v1_c0"
-
-
-def _settled(pg) -> dict:
-    """The probe once the view has settled: the image's corners on screen stay put for a second."""
-    last: list | None = None
-    for _ in range(60):
-        d = probe(pg, until=lambda d: d.get("camera") and d.get("target") and d.get("ref_image_corners"), timeout=120)
-        if d["ref_image_corners"] == last:
-            return d
-        last = d["ref_image_corners"]
-        time.sleep(1.0)
-    raise AssertionError(f"the view did not settle; last probe: {d}")
 
 
 def test_a_click_on_a_photo_reference_places_one_keypoint_and_its_heatmap_finds_the_spatula(tmp_path: Path) -> None:
@@ -74,7 +62,7 @@ def test_a_click_on_a_photo_reference_places_one_keypoint_and_its_heatmap_finds_
         wait_port(port, proc)
         with sync_playwright() as p:
             browser, pg = open_app(p, f"http://127.0.0.1:{port}")
-            ready = _settled(pg)
+            ready = settled_view(pg)
             assert ready.get("ref_screen") is None  # a photo has no cloud: the image is what one clicks
             neck = json.loads((PHOTO.parent / "keypoints.json").read_text())["keypoints"]["neck"]["pixel"]
             click_screen(pg, image_pixel_screen(ready, neck))

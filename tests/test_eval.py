@@ -170,7 +170,8 @@ def test_the_protocol_skills_are_tasks_any_user_could_use(tmp_path):
 def test_a_skill_folder_replaces_the_shipped_definitions(tmp_path):
     skills = tmp_path / "skills"
     skills.mkdir()
-    text = (ev.PROTOCOL_DIR / "bowl.yaml").read_text().replace("radius: 0.015", "radius: 0.02")
+    text = (ev.PROTOCOL_DIR / "bowl.yaml").read_text()
+    text = text.replace("{support_at: center, radius: 0.15}", "{normal_at: center, radius: 0.02}")
     (skills / "bowl.yaml").write_text(text)
     proto = ev.load_protocol("bowl", skills)
     assert ev.recipe_text(proto, proto.rotations[0]) == "normal(center, r=2 cm)"
@@ -483,12 +484,12 @@ def test_recipe_floor_grounds_each_recipe_on_the_true_keypoints(tiny, tmp_path, 
         assert r["rotation_error_deg"] is not None and r["rotation_error_deg"] < 1.0, r
     assert {r["recipe"] for r in floor} == {
         "principal(mid(head,tip), r=3 cm, z>3 mm), head->tip",
-        "normal(center, r=1.5 cm)",
+        "support(center, r=15 cm)",
     }
     res = ev.run_eval(tiny, tmp_path / "o", backbones=["color-test"], progress=False, log=lambda s: None)
     assert res.floor == floor
     text = (tmp_path / "o" / "eval_summary.md").read_text()
-    assert "## Axis recipes on the targets' true keypoints" in text and "`normal(center, r=1.5 cm)`" in text
+    assert "## Axis recipes on the targets' true keypoints" in text and "`support(center, r=15 cm)`" in text
     assert json.loads((tmp_path / "o" / "recipe_floor.json").read_text()) == floor
 
 

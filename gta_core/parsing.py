@@ -612,10 +612,9 @@ def _objects(
     lab_flat = labels.reshape(-1)
     found: list[tuple[int, np.ndarray, np.ndarray, float]] = []
     pix_lab = lab_flat[flat]
-    for c in np.unique(pix_lab[pix_lab >= 0]):
+    counts = np.bincount(pix_lab[pix_lab >= 0], minlength=1)
+    for c in np.flatnonzero(counts >= cfg["min_pixels"]):
         sel = pix_lab == c
-        if sel.sum() < cfg["min_pixels"]:
-            continue
         p = pts[sel]
         q = p - p.mean(axis=0)
         _, vt = np.linalg.svd(q[:: max(1, len(q) // 4000)], full_matrices=False)[1:]
@@ -633,8 +632,10 @@ def _objects(
     for k, (_, sel, ext, top) in enumerate(found):
         idx = flat[sel]
         lab_new[idx] = k
-        mask = (lab_new == k).reshape(h, w)
-        v, u = np.nonzero(mask)
+        mask = np.zeros(h * w, dtype=bool)
+        mask[idx] = True  # the clusters are disjoint: this object's pixels are exactly these
+        mask = mask.reshape(h, w)
+        v, u = np.divmod(idx, w)
         cen = T[:3, :3] @ pts[sel].mean(axis=0) + T[:3, 3]
         objects.append(
             SceneObject(
@@ -670,8 +671,10 @@ def _join_depthless(
         num = cv2.blur(lab * objm[..., None], (k, k))
         den = cv2.blur(objm, (k, k))[..., None]
         local = num / np.maximum(den, 1e-6)
-        de = np.linalg.norm(lab - local[ny, nx], axis=-1)
-        join &= de <= float(cfg["join_delta_e"])
+        cy, cx = np.nonzero(join)  # only the candidates' colour distances are needed
+        de = np.linalg.norm(lab[cy, cx] - local[ny[cy, cx], nx[cy, cx]], axis=-1)
+        far = ~(de <= float(cfg["join_delta_e"]))
+        join[cy[far], cx[far]] = False
         # Only pixels connected (through joined pixels) to the object they continue.
         grown = (labels >= 0) | join
         n, comp = cv2.connectedComponents(grown.astype(np.uint8), connectivity=8)

@@ -265,9 +265,9 @@ def split_objects(depth: np.ndarray, cand: np.ndarray, cfg: dict[str, Any], K: n
     Only cuts between two object pixels count (the step down to the table is every object's outline, and a
     thin shaft is all outline). The inside of a mug or a bowl is concave too: a part whose outline lies
     mostly (``enclosed_fraction``) on one other part is joined back to it. Cut pixels (and, with creases,
-    parts smaller than ``min_pixels``) go to the nearest part within reach at a similar depth. Sensors that smooth depth leave
-    ramps of in-between heights between objects that stand close together without a crease; those are not
-    cut (a limitation: such objects come out as one).
+    parts smaller than ``min_pixels``) go to the nearest part within reach at a similar depth. Sensors that
+    smooth depth leave ramps of in-between heights between objects that stand close together without a
+    crease; those are not cut (a limitation: such objects come out as one).
     """
     z = depth.astype(np.float32)
     tol = float(cfg["edge_jump"]) + float(cfg["edge_jump_rel"]) * z

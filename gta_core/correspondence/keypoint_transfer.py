@@ -12,7 +12,7 @@ from gta_core.correspondence.estimators import Match
 from gta_core.correspondence.matching import SNAP_PX, KeypointSet, match
 from gta_core.correspondence.objects import ObjectChoice, choose_target, focus_reference
 from gta_core.errors import GroundingError, KeypointsError
-from gta_core.features.base import Backbone, FeatureMap
+from gta_core.features.base import Backbone, FeatureMap, extract_pair_with_keypoints
 from gta_core.features.geometry import DEFAULT_CONFIG as GEOMETRY_CONFIG
 from gta_core.features.photo import photo_focus
 from gta_core.grounding import GroundedKeypoint
@@ -134,9 +134,7 @@ def transfer(
     ref_fms: list[FeatureMap] = []
     tgt_fms: list[FeatureMap] = []
     for ref, kps in zip(refs, kpss, strict=True):
-        # A backbone that can use the reference keypoints (the geometry backbone, to segment a photo's object) says so.
-        hint = getattr(bb.extract_pair, "accepts_keypoints", False)
-        rfm, tfm = bb.extract_pair(ref, target, keypoints=kps) if hint else bb.extract_pair(ref, target)
+        rfm, tfm = extract_pair_with_keypoints(bb, ref, target, kps)
         ref_fms.append(rfm)
         tgt_fms.append(tfm)
     live = [i for i, k in enumerate(kpss) if k]

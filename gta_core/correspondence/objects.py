@@ -9,8 +9,8 @@ Real frames hold several objects on a table (:mod:`gta_core.parsing`). A transfe
   the object whose *signature* best matches the reference object's (:func:`choose_target`): its colour
   (a Hellinger kernel of Lab histograms) and its metric size (the three principal extents of its points). A
   re-ranking of the few best by how well the reference object's points align onto theirs (coloured ICP) is
-  available (``W_SHAPE``) but off: on the development pairs it picked the annotated object for 14 of 24
-  pairs, against 18 of 24 without it. The choice and the runner-up's score are reported.
+  available (``W_SHAPE``) but off: on the development pairs (parser of stop 21) it picked the annotated object
+  for 14 of 24 pairs, against 18 of 24 without it. The choice and the runner-up's score are reported.
 
 Either way the frame comes back *focused* (:attr:`gta_core.scene.Frame.focus`): the object's mask, its parsed
 support plane, and the depth of its depth-less parts estimated from the nearest valid surface of the same

@@ -28,7 +28,7 @@ from gta_core.evaluation.scoring import (
     reference_keypoints,
     truth_controllers,
 )
-from gta_core.features.base import Backbone, BaseBackbone, FeatureMap
+from gta_core.features.base import Backbone, BaseBackbone, FeatureMap, extract_pair_with_keypoints
 from gta_core.io import write_json
 from gta_core.scene import Frame, load_frame
 
@@ -71,9 +71,7 @@ class FeatureStore:
         reference's clicks (the geometry backbone segments a photo's object under them) gets ``keypoints``, as
         :func:`gta_core.correspondence.transfer` gives them.
         """
-        if keypoints and getattr(self.backbone.extract_pair, "accepts_keypoints", False):
-            return self.backbone.extract_pair(reference, target, keypoints=keypoints)
-        return self.backbone.extract_pair(reference, target)
+        return extract_pair_with_keypoints(self.backbone, reference, target, keypoints)
 
     def clear(self) -> None:
         """Forget the in-memory maps (and the backbone's per-frame cache, where it has one)."""

@@ -15,6 +15,7 @@ every integer pixel (coordinates clamped to the grid's edge cells).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -148,3 +149,16 @@ class BaseBackbone:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.config})"
+
+
+def extract_pair_with_keypoints(
+    backbone: Backbone, reference: Frame, target: Frame, keypoints: Mapping[str, Any] | None
+) -> tuple[FeatureMap, FeatureMap]:
+    """``backbone.extract_pair``, handing it the reference's ``keypoints`` when it says it uses them.
+
+    A backbone whose ``extract_pair`` has ``accepts_keypoints`` set (the geometry backbone, which segments a
+    photo's object under its clicks: :func:`gta_core.features.photo.photo_dispatch`) gets them; others do not.
+    """
+    if getattr(backbone.extract_pair, "accepts_keypoints", False):
+        return backbone.extract_pair(reference, target, keypoints=keypoints)  # type: ignore[call-arg]
+    return backbone.extract_pair(reference, target)

@@ -217,7 +217,7 @@ def segment_photo(
     sw, sh = max(8, round(w * k)), max(8, round(h * k))
     img = cv2.resize(photo.color[..., ::-1], (sw, sh), interpolation=cv2.INTER_AREA)
     cand = color_candidates(photo, geometry_cfg)
-    tried: list[np.ndarray] = []  # candidate silhouettes, best first; the first that holds every click wins
+    tried: list[np.ndarray] = []  # candidate silhouettes, best first: of those holding the most clicks, the first wins
     if _plain_border(photo, geometry_cfg, float(cfg["plain_border"])):
         picked = _component_under(cand, keypoints, cfg, geometry_cfg)
         # a part that leaves a click out is not the object under the clicks (a grey top taken for the

@@ -14,6 +14,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+#: The repository root (the app runs from there).
+REPO = Path(__file__).resolve().parents[1]
+
 #: Debian's Chromium; Playwright never downloads a browser of its own here.
 CHROMIUM = "/usr/bin/chromium"
 
@@ -68,8 +71,37 @@ def gta_executable() -> str:
     return shutil.which("gta") or str(Path(sys.executable).parent / "gta")
 
 
+def serve_app(tmp: Path, *extra: str, max_points: int = 8000) -> tuple[subprocess.Popen, str, Any]:
+    """Start ``gta app`` (test probes on, workspace and log in ``tmp``, ``extra`` arguments) and wait until it
+    listens: (process, URL, open log file). The caller stops it (:func:`stop_app`); a start that fails stops it."""
+    import os
+
+    port = free_port()
+    env = dict(os.environ, GTA_APP_TEST_HOOKS="1", PYTHONUNBUFFERED="1")
+    cmd = [
+        gta_executable(),
+        "app",
+        "--port",
+        str(port),
+        "--max-points",
+        str(max_points),
+        "--workspace",
+        str(tmp / "ws"),
+    ]
+    log = open(tmp / "app.log", "w")  # noqa: SIM115 - closed by the caller
+    proc = subprocess.Popen([*cmd, *extra], stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO)
+    try:
+        wait_port(port, proc)
+    except BaseException:
+        proc.kill()
+        proc.wait(10)
+        log.close()
+        raise
+    return proc, f"http://127.0.0.1:{port}", log
+
+
 #: Where the app logs of the browser and load tests are kept for reading after a run.
-ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
+ARTIFACTS = REPO / "test-artifacts"
 
 
 def stop_app(proc: subprocess.Popen, log: Any, keep_as: str = "") -> None:
@@ -106,18 +138,14 @@ def image_pixel_screen(p: dict, uv: Any) -> list[float]:
     """Normalised screen position of reference image pixel ``uv`` ([u, v]) from the probe's image corners.
 
     The image lies flat in the scene, so its four corners' screen positions fix a homography."""
+    import cv2
     import numpy as np
 
     w, h = p["ref_image_size"]
-    src = np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], dtype=np.float64)
-    dst = np.array(p["ref_image_corners"], dtype=np.float64)
-    A = []
-    for (x, y), (u, v) in zip(src, dst, strict=True):
-        A.append([x, y, 1, 0, 0, 0, -u * x, -u * y, -u])
-        A.append([0, 0, 0, x, y, 1, -v * x, -v * y, -v])
-    H = np.linalg.svd(np.array(A))[2][-1].reshape(3, 3)
-    q = H @ np.array([float(uv[0]), float(uv[1]), 1.0])
-    return [float(q[0] / q[2]), float(q[1] / q[2])]
+    src = np.float32([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]])
+    H = cv2.getPerspectiveTransform(src, np.float32(p["ref_image_corners"]))
+    q = cv2.perspectiveTransform(np.float32([[uv]]), H)[0, 0]
+    return [float(q[0]), float(q[1])]
 
 
 def click_screen(pg: Any, xy: list[float]) -> None:

@@ -13,7 +13,6 @@ tests check the same steps; this only takes the pictures.
 from __future__ import annotations
 
 import argparse
-import os
 import subprocess
 import sys
 import tempfile
@@ -24,13 +23,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tests.browser_util import (  # noqa: E402
     click_screen,
-    free_port,
-    gta_executable,
     image_pixel_screen,
     open_app,
     probe,
+    serve_app,
     settled_view,
-    wait_port,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,13 +57,8 @@ def _shot(pg, path: Path) -> None:
     print("wrote", path)
 
 
-def _serve(*extra: str) -> tuple[subprocess.Popen, int, object]:
-    port = free_port()
-    tmp = Path(tempfile.mkdtemp(prefix="gta-shots-"))
-    env = dict(os.environ, GTA_APP_TEST_HOOKS="1", PYTHONUNBUFFERED="1")
-    cmd = [gta_executable(), "app", "--port", str(port), "--max-points", "20000", "--workspace", str(tmp / "ws")]
-    log = open(tmp / "app.log", "w")  # noqa: SIM115 - closed by the caller
-    return subprocess.Popen([*cmd, *extra], stdout=log, stderr=subprocess.STDOUT, env=env, cwd=ROOT), port, log
+def _serve(*extra: str) -> tuple[subprocess.Popen, str, object]:
+    return serve_app(Path(tempfile.mkdtemp(prefix="gta-shots-")), *extra, max_points=20000)
 
 
 def take_photo(out: Path) -> None:
@@ -76,11 +68,10 @@ def take_photo(out: Path) -> None:
     from playwright.sync_api import sync_playwright
 
     photo = ROOT / "sample_data" / "spatula" / "reference_1" / "color.png"
-    proc, port, log = _serve("--reference", str(photo), "--target", str(photo.parents[1] / "target_v1_c0"))
+    proc, url, log = _serve("--reference", str(photo), "--target", str(photo.parents[1] / "target_v1_c0"))
     try:
-        wait_port(port, proc)
         with sync_playwright() as p:
-            browser, pg = open_app(p, f"http://127.0.0.1:{port}")
+            browser, pg = open_app(p, url)
             d = settled_view(pg)
             neck = json.loads((photo.parent / "keypoints.json").read_text())["keypoints"]["neck"]["pixel"]
             click_screen(pg, image_pixel_screen(d, neck))
@@ -98,15 +89,13 @@ def take(out: Path) -> None:
     from playwright.sync_api import sync_playwright
 
     out.mkdir(parents=True, exist_ok=True)
-    proc, port, log = _serve()
+    proc, url, log = _serve()
     try:
-        wait_port(port, proc)
         with sync_playwright() as p:
-            browser, pg = open_app(p, f"http://127.0.0.1:{port}")
+            browser, pg = open_app(p, url)
             d = probe(pg, until=lambda d: d.get("ref_screen"), timeout=120)
             time.sleep(2.0)
-            box = pg.locator("canvas").first.bounding_box()
-            pg.mouse.click(box["x"] + d["ref_screen"][0] * box["width"], box["y"] + d["ref_screen"][1] * box["height"])
+            click_screen(pg, d["ref_screen"])
             probe(pg, until=lambda d: d.get("keypoints") and d.get("heatmaps", 0) >= 1, timeout=120)
             _shot(pg, out / "step1-keypoints.png")
             pg.get_by_role("tab", name="Heatmap").click()

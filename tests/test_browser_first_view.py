@@ -8,8 +8,6 @@ the app publishes in its probe (``GTA_APP_TEST_HOOKS=1``).
 
 from __future__ import annotations
 
-import os
-import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -17,21 +15,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.browser_util import CHROMIUM, free_port, gta_executable, open_app, probe, stop_app, wait_port
-from tests.conftest import ROOT, SAMPLE_DATA
+from tests.browser_util import CHROMIUM, click_screen, open_app, probe, serve_app, stop_app
+from tests.conftest import SAMPLE_DATA
 from tests.test_browser_app import ARTIFACTS, shot
 
 pytestmark = pytest.mark.browser
-
-
-def _serve(tmp: Path, *extra: str) -> tuple[subprocess.Popen, str, object]:
-    port = free_port()
-    env = dict(os.environ, GTA_APP_TEST_HOOKS="1", PYTHONUNBUFFERED="1")
-    log = open(tmp / "app.log", "w")  # noqa: SIM115 - closed by the caller
-    cmd = [gta_executable(), "app", "--port", str(port), "--max-points", "8000", "--workspace", str(tmp / "ws")]
-    proc = subprocess.Popen([*cmd, *extra], stdout=log, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
-    wait_port(port, proc)
-    return proc, f"http://127.0.0.1:{port}", log
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +39,7 @@ def page(scene, tmp_path_factory: pytest.TempPathFactory) -> Iterator[object]:
     from playwright.sync_api import sync_playwright
 
     tmp = tmp_path_factory.mktemp("app15")
-    proc, url, log = _serve(tmp, "--target", str(scene[0]))
+    proc, url, log = serve_app(tmp, "--target", str(scene[0]))
     ARTIFACTS.mkdir(exist_ok=True)
     try:
         with sync_playwright() as p:
@@ -60,11 +48,6 @@ def page(scene, tmp_path_factory: pytest.TempPathFactory) -> Iterator[object]:
             browser.close()
     finally:
         stop_app(proc, log, "browser-first-view.log")
-
-
-def _click(pg, uv: tuple[float, float]) -> None:
-    box = pg.locator("canvas").first.bounding_box()
-    pg.mouse.click(box["x"] + uv[0] * box["width"], box["y"] + uv[1] * box["height"])
 
 
 def _screen(cam: dict, p: np.ndarray) -> tuple[float, float]:
@@ -114,7 +97,7 @@ def test_first_view_teaches(page) -> None:
 
 def test_click_places_keypoint_and_drag_moves_it(page) -> None:
     p = probe(page, "ref_screen")
-    _click(page, p["ref_screen"])
+    click_screen(page, p["ref_screen"])
     p = probe(page, until=lambda d: len(d.get("keypoints", [])) >= 1 and d.get("kp_screen"))
     before = p["keypoint_px"][p["keypoints"][0]]
     probe(page, until=lambda d: d.get("heatmaps", 0) >= 1, timeout=90)
@@ -154,7 +137,7 @@ def test_click_on_an_object_moves_the_heatmap(page, scene) -> None:
         cam = _steady_camera(page)
         p = probe(page)
         kps, n = len(p.get("keypoints", [])), p["heatmaps"]
-        _click(page, _screen(cam, _object_point(scene, k)))
+        click_screen(page, _screen(cam, _object_point(scene, k)))
         p = probe(page, until=lambda d, n=n: d.get("target_object") is not None and d["heatmaps"] > n, timeout=60)
         assert _in_mask(masks[k], p["heatmap_px"]), (k, p["heatmap_px"])
         assert len(p.get("keypoints", [])) == kps  # a click on the target is not a reference keypoint

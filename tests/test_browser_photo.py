@@ -8,8 +8,6 @@ target's spatula next to the ground-truth keypoint.
 from __future__ import annotations
 
 import json
-import os
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -18,16 +16,14 @@ import pytest
 from tests.browser_util import (
     CHROMIUM,
     click_screen,
-    free_port,
-    gta_executable,
     image_pixel_screen,
     open_app,
     probe,
+    serve_app,
     settled_view,
     stop_app,
-    wait_port,
 )
-from tests.conftest import ROOT, SAMPLE_DATA
+from tests.conftest import SAMPLE_DATA
 from tests.test_browser_app import ARTIFACTS, shot
 
 pytestmark = pytest.mark.browser
@@ -46,22 +42,11 @@ def test_a_click_on_a_photo_reference_places_one_keypoint_and_its_heatmap_finds_
 
     from gta_core.scene import load_frame
 
-    port = free_port()
-    env = dict(os.environ, GTA_APP_TEST_HOOKS="1", PYTHONUNBUFFERED="1")
-    cmd = [gta_executable(), "app", "--port", str(port), "--max-points", "8000", "--workspace", str(tmp_path / "ws")]
-    log = open(tmp_path / "app.log", "w")  # noqa: SIM115 - closed by stop_app
-    proc = subprocess.Popen(
-        [*cmd, "--reference", str(PHOTO), "--target", str(TARGET)],
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        env=env,
-        cwd=ROOT,
-    )
+    proc, url, log = serve_app(tmp_path, "--reference", str(PHOTO), "--target", str(TARGET))
     ARTIFACTS.mkdir(exist_ok=True)
     try:
-        wait_port(port, proc)
         with sync_playwright() as p:
-            browser, pg = open_app(p, f"http://127.0.0.1:{port}")
+            browser, pg = open_app(p, url)
             ready = settled_view(pg)
             assert ready.get("ref_screen") is None  # a photo has no cloud: the image is what one clicks
             neck = json.loads((PHOTO.parent / "keypoints.json").read_text())["keypoints"]["neck"]["pixel"]

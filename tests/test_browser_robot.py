@@ -6,8 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.browser_util import CHROMIUM, open_app, probe, stop_app
-from tests.test_browser_first_view import _serve
+from tests.browser_util import CHROMIUM, open_app, probe, serve_app, stop_app
 
 pytestmark = pytest.mark.browser
 
@@ -21,7 +20,7 @@ def test_app_urdf_shows_its_meshes(tmp_path: Path) -> None:
     from tests.robot_files import renamed_cell
 
     urdf, pkg_path = renamed_cell(tmp_path)
-    proc, url, log = _serve(tmp_path, "--urdf", str(urdf), "--package-path", str(pkg_path), "--tcp-link", "my_tcp")
+    proc, url, log = serve_app(tmp_path, "--urdf", str(urdf), "--package-path", str(pkg_path), "--tcp-link", "my_tcp")
     try:
         with sync_playwright() as p:
             browser, pg = open_app(p, url)

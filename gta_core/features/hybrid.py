@@ -8,6 +8,12 @@ mean of the branches' cosines (weights squared, over their sum). The geometry br
 normalised position that look different, and reads print and texture. The exact heatmap and the estimators do
 not change: they see one more block of channels.
 
+Pairs add a *registered-position* block. RGB-D pairs: the reference object's rigid alignment onto the target's
+(coloured ICP); photo references: the photo's homography onto the target image (SIFT,
+:func:`~gta_core.features.registration.register_images`), which carries each photo pixel to where it lands in
+the target. Either way the block's dot product is a Gaussian kernel of the distance between where a reference
+cell lands and a target cell, weighted by the registration's quality, and a zero block where nothing registers.
+
 It is for same-instance and look-alike real pairs (the same pan or bottle in another frame), where a
 normalised position alone is ambiguous. Between instances that look different (a white mug and a blue one)
 the appearance cosine is low everywhere and the geometry branch decides.
@@ -15,6 +21,7 @@ the appearance cosine is low everywhere and the geometry branch decides.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -24,7 +31,7 @@ from gta_core.features.appearance import DEFAULT_APPEARANCE, describe_cells
 from gta_core.features.base import FeatureMap
 from gta_core.features.geometry import GeometryBackbone, ObjectGeometry, _fourier, cell_map
 from gta_core.features.geometry_segment import pack_cells
-from gta_core.features.registration import register_objects
+from gta_core.features.registration import register_images, register_objects
 from gta_core.scene import Frame
 
 #: The fusion's own settings; the appearance branch's are ``app_<name>`` (see DEFAULT_APPEARANCE).
@@ -35,6 +42,8 @@ DEFAULT_FUSION: dict[str, Any] = {
     "sigma_registered": 0.015,  # m: its kernel width ...
     "registered_frequencies": 64,  # ... approximated by this many random Fourier frequencies
     "register": True,  # RGB-D pairs with focus objects: align the reference object onto the target's
+    "register_photo": True,  # photo references: align the photo's object onto the target's image (SIFT homography)
+    "sigma_registered_photo": 0.04,  # its kernel width, as a fraction of the target object's box diagonal
     **{f"app_{k}": v for k, v in DEFAULT_APPEARANCE.items() if k != "stride"},
 }
 
@@ -61,14 +70,15 @@ class GeometrySiftBackbone(GeometryBackbone):
         self.config.update(cfg)
 
     def extract_pair(self, reference: Frame, target: Frame) -> tuple[FeatureMap, FeatureMap]:
-        """Fused features of a pair; RGB-D pairs with focus objects add the registered-position block.
+        """Fused features of a pair; RGB-D pairs with focus objects and photo pairs add the registered-position block.
 
         The reference object is registered onto the target's (:func:`~gta_core.features.registration.
         register_objects`); a reference cell's block embeds its point, a target cell's block embeds its point
         carried back into the reference's frame, so their dot product is a Gaussian kernel (``sigma_registered``)
         of the distance between where a keypoint lands and the target's surface. The block's weight is
-        ``w_registered`` times the registration's quality, so a poor alignment says little. Frames without
-        depth or focus get a zero block (same channels, no effect on their cosines' order).
+        ``w_registered`` times the registration's quality, so a poor alignment says little. A photo reference
+        registers in the image plane instead (:meth:`_photo_block`). Other frames, and pairs that do not
+        register, get a zero block (same channels, no effect on their cosines' order).
         """
         fr, ft = super().extract_pair(reference, target)
         nf, seed = int(self.config["registered_frequencies"]), int(self.config["seed"])
@@ -78,7 +88,9 @@ class GeometrySiftBackbone(GeometryBackbone):
         reg = None
         if self.config["register"] and reference.focus is not None and target.focus is not None:
             reg = register_objects(reference, target)
-        if reg is not None and float(self.config["w_registered"]) > 0:
+        if reference.is_photo and self.config["register_photo"] and float(self.config["w_registered"]) > 0:
+            info = self._photo_block(reference, target, fr, ft, blocks)
+        elif reg is not None and float(self.config["w_registered"]) > 0:
             w = float(self.config["w_registered"]) * reg.quality
             sig = np.full(3, float(self.config["sigma_registered"]))
             s = int(self.config["stride"])
@@ -101,6 +113,36 @@ class GeometrySiftBackbone(GeometryBackbone):
                 grid[-width:] = b
             out.append(FeatureMap(grid, fm.image_size, fm.scale, fm.offset, self.name, cfg, fm.valid, fm.pixel_mask))
         return out[0], out[1]
+
+    def _photo_block(
+        self, photo: Frame, target: Frame, fr: FeatureMap, ft: FeatureMap, blocks: list[np.ndarray]
+    ) -> dict[str, Any]:
+        """Fill the registered blocks of a photo pair from the photo's homography onto the target's image.
+
+        A photo cell embeds where the homography carries its pixel in the target image, a target cell its own
+        pixel, both in units of ``sigma_registered_photo`` times the target object's box diagonal; the block's
+        weight is ``w_registered`` times the registration's quality. Returns the registration's summary.
+        """
+        masks = [_valid_pixels(fm) for fm in (fr, ft)]
+        reg = register_images(
+            replace(photo, focus=masks[0]),
+            replace(target, focus=target.focus if target.focus is not None else masks[1]),
+        )
+        if reg is None:
+            return {"registered": False}
+        vs, us = np.nonzero(masks[1])
+        diag = float(np.hypot(np.ptp(us), np.ptp(vs))) if len(us) else float(np.hypot(*target.color.shape[:2]))
+        sig = np.full(2, max(3.0, float(self.config["sigma_registered_photo"]) * diag))
+        nf, seed = int(self.config["registered_frequencies"]), int(self.config["seed"])
+        w = float(self.config["w_registered"]) * reg.quality
+        for i, fm in enumerate((fr, ft)):
+            valid = fm.valid if fm.valid is not None else np.any(fm.grid != 0, axis=0)
+            gy, gx = np.nonzero(valid)
+            uv = fm.grid_to_pixel(np.stack([gx, gy], axis=1))
+            if i == 0:
+                uv = reg.apply(uv)
+            blocks[i][:, valid] = (_fourier(uv, sig, nf, seed, 8) * w).T.astype(np.float32)
+        return {"registered": True, "inliers": reg.inliers, "matches": reg.matches, "quality": round(reg.quality, 4)}
 
     def extract(self, frame: Frame) -> FeatureMap:
         """Fused features of one frame (a zero registered block: registration needs a pair)."""
@@ -137,6 +179,16 @@ class GeometrySiftBackbone(GeometryBackbone):
 
 
 __all__ = ["DEFAULT_FUSION", "GeometrySiftBackbone"]
+
+
+def _valid_pixels(fm: FeatureMap) -> np.ndarray:
+    """(H, W) bool: the pixels whose nearest grid cell is valid (the object a map describes)."""
+    h, w = fm.image_size
+    valid = fm.valid if fm.valid is not None else np.any(fm.grid != 0, axis=0)
+    hg, wg = valid.shape
+    gx = np.clip(np.rint((np.arange(w) - fm.offset[0]) / fm.scale[0]).astype(int), 0, wg - 1)
+    gy = np.clip(np.rint((np.arange(h) - fm.offset[1]) / fm.scale[1]).astype(int), 0, hg - 1)
+    return valid[gy[:, None], gx[None, :]]
 
 
 def _cell_points(frame: Frame, valid: np.ndarray, stride: int) -> np.ndarray:

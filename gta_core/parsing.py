@@ -52,8 +52,8 @@ DEFAULT_PARSE: dict[str, Any] = {
     "outlier_std": 2.5,  # ... and the standard-deviation ratio
     "plane_distance": 0.008,  # m: RANSAC inlier distance
     "plane_min_fraction": 0.06,  # a support plane holds at least this fraction of the cloud
-    "plane_tries": 4,
-    "plane_min_extent": 0.15,  # m: a support plane spans at least this much both ways (not a ball's rim)  # planes tried, largest first
+    "plane_tries": 4,  # planes tried, largest first
+    "plane_min_extent": 0.15,  # m: a support plane spans at least this much both ways (not a ball's rim)
     "max_tilt_deg": 35.0,  # with a world pose: the support plane's normal is this close to world up
     "min_height": 0.008,  # m above the plane for a point to belong to an object, at most ...
     "min_height_floor": 0.002,  # ... and at least: between the two, 3 sigmas of the table's own depth noise

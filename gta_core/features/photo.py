@@ -115,9 +115,9 @@ PHOTO_CONFIG: dict[str, Any] = {
     "grabcut_border": 0.04,  # ... with this fraction of the shorter side along the border as background ...
     "grabcut_iterations": 4,
     "seed_radius": 0.02,  # with keypoints: object disks of this fraction of the shorter side at each ...
-    "seed_reach": 0.15,
-    "snap_frac": 0.05,
-    "plain_border": 6.0,  # Lab units: a border band this uniform is a plain background (colour model, no GrabCut)  # a keypoint this close (fraction of the shorter side) to a component is on it  # ... and probable object within this fraction of it around the keypoints' box
+    "seed_reach": 0.15,  # ... and probable object within this fraction of it around the keypoints' box
+    "snap_frac": 0.05,  # a keypoint this close (fraction of the shorter side) to a component is on it
+    "plain_border": 6.0,  # Lab units: a border band this uniform is a plain background (colour model, no GrabCut)
     "choose_object": True,  # target: pick the object on the table whose colours match the photo's
     "max_candidates": 12,
     "choose_samples": 300,  # pixels per silhouette compared when choosing the target object ...

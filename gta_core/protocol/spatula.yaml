@@ -5,8 +5,13 @@ skill: spatula
 description: Bring the gripper to the blade's tip, its z axis along the blade.
 roles: [object]
 axes:
-  # two keypoints on the blade's centre line
-  object.tip_dir: {from_keypoints: [neck, tip]}
+  # What the spatula lies on: the support plane around the tip (RANSAC within 15 cm, the table dominates).
+  object.up: {support_at: tip, radius: 0.15}
+  # The blade's direction, in that plane: a spatula lies along one line from its grip to its tip, and that
+  # baseline is about three times the neck-to-tip one, so the same keypoint error turns the axis a third as far
+  # (the neck's keypoint also sits where the flat blade meets the rising neck). The truth, unit(tip - neck),
+  # dips about 1.5 deg below the table plane, which stays as this recipe's floor.
+  object.tip_dir: {from_keypoints: [handle, tip], project_onto: up}
 steps:
   - name: align
     controllers:

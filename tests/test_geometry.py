@@ -154,6 +154,19 @@ def test_round_body_rule_needs_a_round_body_and_a_protrusion():
     assert tool.sign_source == "thin-end"
 
 
+def test_a_thin_end_the_skewness_contradicts_gives_way():
+    """A whisk whose cage's far wires have no depth: the cage's outer end looks thinner than the handle's,
+    but the footprint's mass (the cage) says the handle is the thin end, and the skewness decides."""
+    g = np.mgrid[-0.15:0.12:0.002, -0.03:0.03:0.002].reshape(2, -1).T
+    x, y = g[:, 0], np.abs(g[:, 1])
+    keep = ((x < 0) & (y < 0.007)) | ((x >= 0) & (x < 0.07) & (y < 0.03)) | ((x >= 0.07) & (y < 0.002))
+    pts = np.column_stack([g[keep], np.full(int(keep.sum()), 0.01)])
+    cf = canonical_frame(pts, np.array([0.0, 0, 1]), 0.0, DEFAULT_CONFIG)
+    assert cf.sign_source == "skew" and cf.R[0, 0] < -0.99  # toward the handle (-x)
+    ends_only = canonical_frame(pts, np.array([0.0, 0, 1]), 0.0, {**DEFAULT_CONFIG, "skew_veto": float("inf")})
+    assert ends_only.sign_source == "thin-end" and ends_only.R[0, 0] > 0.99  # the outer ends alone: the cage
+
+
 def test_alike_ends_take_the_lower_end():
     """A rod whose two ends cover the same area: with depth, e1 points to the end that stands lower."""
     g = np.mgrid[-0.04:0.04:0.001, -0.005:0.005:0.001].reshape(2, -1).T

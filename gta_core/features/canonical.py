@@ -11,8 +11,9 @@ blob. The up axis is the table normal and ``e2 = up x e1``; ``e1`` is, in this o
    isotropic footprint without a protrusion, a bowl, is centred and scaled the same way);
 2. for a nearly isotropic footprint (bowls, square plates): world x;
 3. else the footprint's major principal axis, pointing to the *thin* end (the end whose outer ``end_fraction``
-   holds clearly less area); when the ends hold alike areas, to the end that stands *lower* (depth frames: a
-   screw's tip against its head); failing that by the skewness, and failing that world +x.
+   holds clearly less area) unless the footprint's skewness points clearly the other way (``skew_veto``: an end
+   whose depth is missing looks thin); when the ends hold alike areas, to the end that stands *lower* (depth
+   frames: a screw's tip against its head); failing that by the skewness, and failing that world +x.
 
 Coordinates are normalised per axis by the footprint's extent (a round body's: by its radius) and the height by
 the object's height, so instances of different size align.
@@ -181,6 +182,10 @@ def _major_axis_sign(
     if min(a_hi, a_lo) < cfg["end_ratio"] * max(a_hi, a_lo):
         if a_hi > a_lo:
             d2, skew, s = -d2, -skew, -s
+        if skew < -float(cfg.get("skew_veto", np.inf)):
+            # The whole footprint's mass says the other end is the thin one: an end whose depth is missing
+            # (a whisk's far wires) looks thin in its outer fraction alone. The skewness decides.
+            return -d2, "skew", -skew
         # refine: e1 from the footprint centroid to the thin end's centroid
         v = xy[s > s.max() - f].mean(axis=0) - mu
         return (v / np.linalg.norm(v) if np.linalg.norm(v) > 1e-6 else d2), "thin-end", skew

@@ -117,6 +117,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "end_ratio": 0.75,  # ... e1 points to the end with less area when the smaller/larger ratio is below this
     "end_height_ratio": 0.75,  # ... else e1 points to the end standing lower, when its height is below this ratio
     "min_skew": 0.15,  # otherwise the footprint skewness decides when larger than this, else world x
+    "skew_veto": 0.3,  # a thin end that the skewness contradicts by more than this gives way to it
     "round_tolerance": 0.08,  # a round body (see canonical.round_body_protrusion): outline within this many radii
     "round_min_fit": 0.6,  # ... of at least this fraction of the outline
     "protrusion_margin": 0.1,  # ... and a protrusion beyond the circle by this many radii

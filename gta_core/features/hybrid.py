@@ -86,11 +86,13 @@ class GeometrySiftBackbone(GeometryBackbone):
         blocks = [np.zeros((width, *fr.grid_size), np.float32), np.zeros((width, *ft.grid_size), np.float32)]
         info: dict[str, Any] = {"registered": False}
         reg = None
-        if self.config["register"] and reference.focus is not None and target.focus is not None:
+        on = float(self.config["w_registered"]) > 0
+        if reference.is_photo:
+            if self.config["register_photo"] and on:
+                info = self._photo_block(reference, target, fr, ft, blocks)
+        elif on and self.config["register"] and reference.focus is not None and target.focus is not None:
             reg = register_objects(reference, target)
-        if reference.is_photo and self.config["register_photo"] and float(self.config["w_registered"]) > 0:
-            info = self._photo_block(reference, target, fr, ft, blocks)
-        elif reg is not None and float(self.config["w_registered"]) > 0:
+        if reg is not None:
             w = float(self.config["w_registered"]) * reg.quality
             sig = np.full(3, float(self.config["sigma_registered"]))
             s = int(self.config["stride"])

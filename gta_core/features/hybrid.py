@@ -31,7 +31,7 @@ from gta_core.features.appearance import DEFAULT_APPEARANCE, describe_cells
 from gta_core.features.base import FeatureMap
 from gta_core.features.geometry import GeometryBackbone, ObjectGeometry, _fourier, cell_map
 from gta_core.features.geometry_segment import pack_cells
-from gta_core.features.registration import register_images, register_objects
+from gta_core.features.registration import _centre_and_diagonal, register_images, register_objects
 from gta_core.scene import Frame
 
 #: The fusion's own settings; the appearance branch's are ``app_<name>`` (see DEFAULT_APPEARANCE).
@@ -98,7 +98,7 @@ class GeometrySiftBackbone(GeometryBackbone):
             s = int(self.config["stride"])
             Tinv = np.linalg.inv(reg.T)
             for i, (fm, frame) in enumerate(((fr, reference), (ft, target))):
-                valid = fm.valid if fm.valid is not None else np.any(fm.grid != 0, axis=0)
+                valid = _valid_cells(fm)
                 p = _cell_points(frame, valid, s)
                 if i == 1:
                     p = p @ Tinv[:3, :3].T + Tinv[:3, 3]
@@ -125,20 +125,19 @@ class GeometrySiftBackbone(GeometryBackbone):
         pixel, both in units of ``sigma_registered_photo`` times the target object's box diagonal; the block's
         weight is ``w_registered`` times the registration's quality. Returns the registration's summary.
         """
-        masks = [_valid_pixels(fm) for fm in (fr, ft)]
+        cells = [_valid_cells(fm) for fm in (fr, ft)]
+        masks = [_valid_pixels(fm, v) for fm, v in zip((fr, ft), cells, strict=True)]
         reg = register_images(
             replace(photo, focus=masks[0]),
             replace(target, focus=target.focus if target.focus is not None else masks[1]),
         )
         if reg is None:
             return {"registered": False}
-        vs, us = np.nonzero(masks[1])
-        diag = float(np.hypot(np.ptp(us), np.ptp(vs))) if len(us) else float(np.hypot(*target.color.shape[:2]))
+        _, diag = _centre_and_diagonal(replace(target, focus=masks[1]))
         sig = np.full(2, max(3.0, float(self.config["sigma_registered_photo"]) * diag))
         nf, seed = int(self.config["registered_frequencies"]), int(self.config["seed"])
         w = float(self.config["w_registered"]) * reg.quality
-        for i, fm in enumerate((fr, ft)):
-            valid = fm.valid if fm.valid is not None else np.any(fm.grid != 0, axis=0)
+        for i, (fm, valid) in enumerate(zip((fr, ft), cells, strict=True)):
             gy, gx = np.nonzero(valid)
             uv = fm.grid_to_pixel(np.stack([gx, gy], axis=1))
             if i == 0:
@@ -183,10 +182,14 @@ class GeometrySiftBackbone(GeometryBackbone):
 __all__ = ["DEFAULT_FUSION", "GeometrySiftBackbone"]
 
 
-def _valid_pixels(fm: FeatureMap) -> np.ndarray:
-    """(H, W) bool: the pixels whose nearest grid cell is valid (the object a map describes)."""
+def _valid_cells(fm: FeatureMap) -> np.ndarray:
+    """(Hg, Wg) bool: the map's cells that carry a descriptor (its ``valid``, else its non-zero cells)."""
+    return fm.valid if fm.valid is not None else np.any(fm.grid != 0, axis=0)
+
+
+def _valid_pixels(fm: FeatureMap, valid: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the pixels whose nearest grid cell is among ``valid`` (the object a map describes)."""
     h, w = fm.image_size
-    valid = fm.valid if fm.valid is not None else np.any(fm.grid != 0, axis=0)
     hg, wg = valid.shape
     gx = np.clip(np.rint((np.arange(w) - fm.offset[0]) / fm.scale[0]).astype(int), 0, wg - 1)
     gy = np.clip(np.rint((np.arange(h) - fm.offset[1]) / fm.scale[1]).astype(int), 0, hg - 1)

@@ -113,7 +113,7 @@ def transfer(
     if objects:
         focused_refs, kept = [], []
         for ref, kps in zip(refs, kpss, strict=True):
-            if ref.is_photo and ref.focus is None:  # a photo's object: segmented under its keypoints
+            if ref.depth is None and ref.focus is None:  # an RGB-only object: the one under its keypoints
                 ref = photo_focus(ref, kps, GEOMETRY_CONFIG)
             fref, choice, fails = focus_reference(ref, kps)
             focused_refs.append(fref)

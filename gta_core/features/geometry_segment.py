@@ -329,12 +329,20 @@ def thin_contrast(lab: np.ndarray, band: np.ndarray, cfg: dict[str, Any]) -> np.
 
 
 def segment_color(frame: Frame, cfg: dict[str, Any]) -> Segment:
-    """Segment the object of an RGB-only frame by colour; lift its pixels to shadow points on z = 0."""
-    cand = color_candidates(frame, cfg)
-    mask = _select_component(
-        cand, cfg["min_pixels"], cfg["open_px"], frame.name, "no pixel whose colour differs from the table's"
-    )
-    mask = fill_outline(mask, float(cfg.get("outline_fill", 0.0)))
+    """Segment the object of an RGB-only frame by colour; lift its pixels to shadow points on z = 0.
+
+    A frame with a :attr:`~gta_core.scene.Frame.focus` (a reference's object under its clicks, from
+    :func:`gta_core.features.photo.photo_focus`, where the colour model missed a click) takes the focus as
+    the object.
+    """
+    if frame.focus is not None and frame.focus.sum() >= cfg["min_pixels"]:
+        mask = frame.focus.copy()
+    else:
+        cand = color_candidates(frame, cfg)
+        mask = _select_component(
+            cand, cfg["min_pixels"], cfg["open_px"], frame.name, "no pixel whose colour differs from the table's"
+        )
+        mask = fill_outline(mask, float(cfg.get("outline_fill", 0.0)))
     n, d = WORLD_PLANE
     cam = frame.camera
     if n @ cam.position + d <= 0.01:

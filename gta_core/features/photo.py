@@ -89,6 +89,7 @@ from gta_core.features.geometry_segment import (
     color_candidates,
     fill_holes,
     points_map,
+    segment_color,
     segment_depth,
     support_plane,
 )
@@ -563,19 +564,34 @@ def photo_pair(
 
 
 def photo_focus(photo: Frame, keypoints: Mapping[str, Any], geometry_cfg: dict[str, Any]) -> Frame:
-    """A copy of ``photo`` focused (:attr:`Frame.focus`) on its object under ``keypoints`` (:func:`segment_photo`,
-    with the geometry backbone's configuration ``geometry_cfg``).
+    """A copy of an RGB-only reference ``photo`` focused (:attr:`Frame.focus`) on its object under
+    ``keypoints`` (:func:`segment_photo`, with the geometry backbone's configuration ``geometry_cfg``).
 
-    The transfer then chooses the target object that best matches it, for every backbone.
+    A photo is always focused; the transfer then chooses the target object that best matches it, for every
+    backbone. A *posed* RGB-only reference keeps the colour segmentation of the geometry backbone
+    (:func:`~gta_core.features.geometry_segment.segment_color`, no focus) while its region holds every click;
+    when it leaves one out (a grey pan on a pale table segments as its handle, a grey plate as its hole), the
+    object under the clicks is the focus, which :func:`segment_color` then takes as the object.
     """
     uv = np.array([np.asarray(v, float).reshape(2) for v in keypoints.values()]) if keypoints else None
+    if not photo.is_photo:
+        if uv is None:
+            return photo
+        try:
+            seg = segment_color(photo, geometry_cfg)
+            if _held(seg.region, uv, PHOTO_CONFIG) == _count(uv):
+                return photo
+        except BackboneError:
+            pass  # no object by colour: the clicks decide
     return dataclasses.replace(photo, focus=segment_photo(photo, geometry_cfg, PHOTO_CONFIG, uv))
 
 
 def photo_dispatch(
     method: Callable[..., tuple[FeatureMap, FeatureMap]],
 ) -> Callable[..., tuple[FeatureMap, FeatureMap]]:
-    """Decorate a geometry backbone's ``extract_pair``: a photo reference takes :func:`photo_pair` instead.
+    """Decorate a geometry backbone's ``extract_pair``: a photo reference takes :func:`photo_pair` instead, and
+    a posed RGB-only reference is focused on its object under the clicks where colour misses one
+    (:func:`photo_focus`).
 
     The decorated method also takes ``keypoints`` (the reference's ``{name: (2,) [u, v]}``, used for photos to
     segment the object under them); its attribute ``accepts_keypoints`` tells
@@ -589,6 +605,8 @@ def photo_dispatch(
         if reference.is_photo:
             uv = None if not keypoints else np.array([np.asarray(v, float).reshape(2) for v in keypoints.values()])
             return photo_pair(reference, target, self.config, uv)
+        if reference.depth is None and reference.focus is None and keypoints:
+            reference = photo_focus(reference, keypoints, self.config)  # unchanged while colour holds the clicks
         return method(self, reference, target)
 
     extract_pair.accepts_keypoints = True  # type: ignore[attr-defined]

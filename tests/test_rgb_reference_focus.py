@@ -1,0 +1,76 @@
+"""A posed RGB-only reference whose object has the table's colour: the object is the one under the clicks."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gta_core.correspondence import transfer
+from gta_core.features.geometry import DEFAULT_CONFIG, GeometryBackbone
+from gta_core.features.geometry_segment import segment_color
+from gta_core.features.photo import photo_focus
+from gta_core.scene import Camera, Frame
+
+H = 0.45
+CENTRE = np.array([300.0, 250.0])
+
+
+def _camera() -> Camera:
+    K = np.array([[430.0, 0, 319.5], [0, 430.0, 239.5], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking straight down at the table
+    T[:3, 3] = [0.4, 0.0, H]
+    return Camera(640, 480, K, 0.001, T)
+
+
+def _pan(depth: bool) -> Frame:
+    """A grey pan (the pale table's chroma, a lightness between the table's and a shadow's) with a dark front
+    rim and a green handle: by colour alone only the front rim and the handle stand out."""
+    h, w = 480, 640
+    color = np.full((h, w, 3), (208, 214, 218), np.uint8)
+    z = np.full((h, w), H, np.float32)
+    yy, xx = np.mgrid[:h, :w]
+    rr = np.hypot(xx - CENTRE[0], yy - CENTRE[1])
+    body = rr <= 70
+    color[body] = (176, 180, 183)
+    color[(rr > 67) & body & (yy > 275)] = (40, 40, 42)  # the rim's dark edge, in front only
+    z[body] = H - 0.03
+    handle = (yy >= 243) & (yy <= 257) & (xx > 300 + 69) & (xx < 300 + 200)
+    color[handle] = (70, 170, 90)
+    z[handle] = H - 0.02
+    return Frame(color, _camera(), z if depth else None, name="pan")
+
+
+def test_colour_alone_misses_the_pan_body() -> None:
+    seg = segment_color(_pan(False), DEFAULT_CONFIG)
+    v, u = np.round(CENTRE[::-1]).astype(int)
+    assert not seg.region[v, u]  # the setting of the fix: the centre is not described without the clicks
+
+
+def test_the_clicks_focus_the_reference_on_the_pan() -> None:
+    ref = _pan(False)
+    clicks = {"center": CENTRE, "handle": np.array([450.0, 250.0])}
+    focused = photo_focus(ref, clicks, DEFAULT_CONFIG)
+    assert focused.focus is not None
+    yy, xx = np.mgrid[:480, :640]
+    body = np.hypot(xx - CENTRE[0], yy - CENTRE[1]) <= 70
+    assert (focused.focus & body).sum() >= 0.9 * body.sum()
+    seg = segment_color(focused, DEFAULT_CONFIG)
+    assert seg.region[250, 300] and seg.region[250, 450]
+
+
+def test_a_reference_whose_colour_holds_every_click_is_left_alone() -> None:
+    ref = _pan(False)
+    assert photo_focus(ref, {"handle": np.array([450.0, 250.0])}, DEFAULT_CONFIG).focus is None
+
+
+def test_the_pan_centre_transfers_from_an_rgb_only_reference() -> None:
+    ref, tgt = _pan(False), _pan(True)
+    clicks = {"center": CENTRE, "handle": np.array([450.0, 250.0])}
+    bb = GeometryBackbone()
+    rfm, _ = bb.extract_pair(ref, tgt, keypoints=clicks)
+    assert np.linalg.norm(rfm.sample(CENTRE[None])) > 0.5
+    bare, _ = bb.extract_pair(ref, tgt)
+    assert np.linalg.norm(bare.sample(CENTRE[None])) < 1e-6
+    res = transfer([ref], [clicks], tgt, backbone="geometry")
+    assert not res.failures  # before the focus: "an all-zero descriptor", the pair refused
+    assert np.linalg.norm(res.matches["center"].pixel - CENTRE) < 35.0  # on the pan's inner half

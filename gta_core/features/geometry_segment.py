@@ -477,10 +477,20 @@ class Cells:
 
 
 def pack_cells(desc: np.ndarray, valid: np.ndarray, extra: int = 0) -> np.ndarray:
-    """(C + extra, Hg, Wg) float32 grid, zero off the valid cells (and in the ``extra`` last channels)."""
-    grid = np.zeros((desc.shape[1] + extra, valid.size), dtype=np.float32)
-    grid[: desc.shape[1], np.flatnonzero(valid)] = desc.T
-    return grid.reshape(-1, *valid.shape)
+    """(C + extra, Hg, Wg) float32 grid, zero off the valid cells (and in the ``extra`` last channels).
+
+    The cells are written through the valid cells' bounding box, cell-major, then turned channel-major in one
+    block copy (a scatter into the channel-major grid strides across all of it, several times slower).
+    """
+    grid = np.zeros((desc.shape[1] + extra, *valid.shape), dtype=np.float32)
+    if not valid.any():
+        return grid
+    ys, xs = np.nonzero(valid.any(axis=1))[0], np.nonzero(valid.any(axis=0))[0]
+    y0, y1, x0, x1 = int(ys[0]), int(ys[-1]) + 1, int(xs[0]), int(xs[-1]) + 1
+    box = np.zeros((y1 - y0, x1 - x0, desc.shape[1]), dtype=np.float32)
+    box[valid[y0:y1, x0:x1]] = desc
+    grid[: desc.shape[1], y0:y1, x0:x1] = box.transpose(2, 0, 1)
+    return grid
 
 
 def fill_cells(desc: np.ndarray, valid: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:

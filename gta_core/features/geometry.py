@@ -127,7 +127,11 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "extent_quantile": 0.005,  # robust footprint extent: this quantile and its complement
     "frame_without_holes": True,  # depth frames: the canonical frame ignores interior-hole pixels (see-through)
     # descriptor
-    "n_frequencies": 16,  # random Fourier frequencies per group (2 dims each)
+    # Random Fourier frequencies per group (2 dims each). The features' cross-talk between distant positions
+    # falls as 1/sqrt(n): at 16 it reached 0.3 of a perfect match, and outscored the right place when that place
+    # was off by a few sigma across a thin footprint (seed 0: 378 of 432 pairs at 16, 387 at 32, 391 at 64;
+    # 64 takes about 1.4x the evaluation time of 32, past the protocol's 15-minute budget).
+    "n_frequencies": 32,
     "seed": 0,
     "sigma_planar": 0.08,  # kernel width in normalised footprint units
     "sigma_spatial": [0.08, 0.12, 0.15],  # (u1, u2, uh)

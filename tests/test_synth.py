@@ -106,6 +106,24 @@ def test_surface_keypoints_lie_on_the_mesh(cls: str) -> None:
                 assert d > 2e-3  # the centre of an opening
 
 
+def test_the_mug_handle_keypoint_is_on_the_handle() -> None:
+    """On every mug the 'handle' keypoint lies on the handle, never on the body beside its upper attachment
+    (the closest point of the whole mesh to the handle's anchor was the rim on about half the mugs)."""
+    for seed in range(12):
+        obj = make_object("mug", seed)
+        dist = {}
+        for part in ("handle", "body"):
+            scene = o3d.t.geometry.RaycastingScene()
+            for p in obj.parts:
+                if p.name == part:
+                    scene.add_triangles(
+                        o3d.core.Tensor(p.vertices.astype(np.float32)), o3d.core.Tensor(p.triangles.astype(np.uint32))
+                    )
+            q = o3d.core.Tensor(obj.keypoints["handle"][None].astype(np.float32))
+            dist[part] = float(scene.compute_distance(q).numpy()[0])
+        assert dist["handle"] < 2e-4 and dist["body"] > 1e-3, (seed, dist)
+
+
 def test_realistic_sizes() -> None:
     expect = {  # class: (longest extent range in metres)
         "spatula": (0.25, 0.32),

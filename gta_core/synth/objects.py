@@ -10,6 +10,8 @@ Keypoints are defined by an anchor and a snapping rule, then snapped onto the me
 
 - ``down``: the first surface hit by a ray straight down through the anchor (top surfaces);
 - ``closest``: the closest surface point to the anchor;
+- ``closest:<part>``: the closest point of the named part (the mug's ``handle``: the closest point of the
+  whole mesh to its anchor above the handle's upper bend was the body's rim on about half the mugs);
 - ``air``: left where it is; for the two keypoints that are not on a surface by
   definition (the mug's ``center`` of the opening and the plate's ``hole`` centre).
 

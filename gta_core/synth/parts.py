@@ -132,6 +132,9 @@ def finish(
             q = o3d.core.Tensor(a[None].astype(np.float32))
             keypoints[name] = scene.compute_closest_points(q)["points"].numpy()[0].astype(np.float64)
             on_surface[name] = True
+        elif how.startswith("closest:"):
+            keypoints[name] = _closest_on_part(parts, how.split(":", 1)[1], a, cls, seed)
+            on_surface[name] = True
         else:
             keypoints[name] = a
             on_surface[name] = False
@@ -145,6 +148,20 @@ def finish(
         params,
         {k: pts[k] for k in order},
     )
+
+
+def _closest_on_part(parts: list[Part], part: str, a: np.ndarray, cls: str, seed: int) -> np.ndarray:
+    """The closest surface point to ``a`` on the parts named ``part`` (``closest:<part>``)."""
+    mine = [p for p in parts if p.name == part]
+    if not mine:
+        raise SynthError(f"{cls} (seed {seed}): no part named '{part}' to snap a keypoint onto")
+    scene = o3d.t.geometry.RaycastingScene()
+    for p in mine:
+        scene.add_triangles(
+            o3d.core.Tensor(p.vertices.astype(np.float32)), o3d.core.Tensor(p.triangles.astype(np.uint32))
+        )
+    q = o3d.core.Tensor(a[None].astype(np.float32))
+    return scene.compute_closest_points(q)["points"].numpy()[0].astype(np.float64)
 
 
 def make_part(v: np.ndarray, f: np.ndarray, m: Material, name: str, R: np.ndarray | None = None) -> Part:

@@ -181,7 +181,7 @@ def mug(rng: np.random.Generator, seed: int) -> SynthObject:
     )
     top_k = int(0.22 * (len(path) - 1))
     anchors = {
-        "handle": (path[top_k] + np.array([0.0, 0.0, 0.02]), "closest"),
+        "handle": (path[top_k] + np.array([0.0, 0.0, 0.02]), "closest:handle"),
         "rim": (np.array([-(float(r_at(H)) - t / 2), 0.0, 0.0]), "down"),
         "center": (np.array([0.0, 0.0, H + t * 0.4]), "air"),
         "bottom": (np.array([0.0, 0.0, 0.0]), "down"),

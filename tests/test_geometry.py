@@ -154,6 +154,21 @@ def test_round_body_rule_needs_a_round_body_and_a_protrusion():
     assert tool.sign_source == "thin-end"
 
 
+def test_a_round_body_whose_handle_is_too_small_for_the_rule_keeps_its_coordinates():
+    """A mug whose handle is mostly hidden (less of it beyond the circle than ``protrusion_min_area``) but whose
+    footprint is elongated by it: the thin end gives e1, and the coordinates stay in body radii from the body's
+    axis, as in the frames where the handle shows (an extent-centred frame put the handle 0.3 radii nearer)."""
+    g = np.mgrid[-0.07:0.07:0.0015, -0.07:0.07:0.0015].reshape(2, -1).T
+    r = np.linalg.norm(g, axis=1)
+    keep = (r > 0.030) & (r < 0.041)
+    keep |= (g[:, 0] > 0.040) & (g[:, 0] < 0.050) & (np.abs(g[:, 1]) < 0.005)  # 1 cm^2 beyond the circle
+    pts = np.column_stack([g[keep] + [0.4, 0.1], np.full(int(keep.sum()), 0.05)])
+    cf = canonical_frame(pts, np.array([0.0, 0, 1]), 0.0, DEFAULT_CONFIG)
+    assert cf.sign_source != "round-body" and cf.anisotropy >= DEFAULT_CONFIG["isotropy_ratio"]
+    assert cf.R[:, 0] @ np.array([1.0, 0.0, 0.0]) > np.cos(np.radians(10))
+    assert np.linalg.norm(cf.origin[:2] - [0.4, 0.1]) < 0.002 and abs(cf.hi[0] - 0.041) < 0.003
+
+
 def test_a_thin_end_the_skewness_contradicts_gives_way():
     """A whisk whose cage's far wires have no depth: the cage's outer end looks thinner than the handle's,
     but the footprint's mass (the cage) says the handle is the thin end, and the skewness decides."""

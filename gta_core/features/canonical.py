@@ -129,9 +129,10 @@ def canonical_frame(
     cov = np.cov((xy - mu).T)
     evals, evecs = np.linalg.eigh(cov)
     anis = float(evals[1] / max(evals[0], 1e-12))
+    # A round body whose protrusion is too small for the rule (a mug's handle mostly hidden) still gives the
+    # coordinates (body radii from its axis, below) while another rule gives e1: the same mug seen with and
+    # without its handle then puts the handle at the same radius.
     body = round_body_protrusion(img, xy, (r + 1) - ij0, cell, cfg)
-    if body is not None and body[0] is None and anis >= cfg["isotropy_ratio"]:
-        body = None  # a circle fits, but the footprint is elongated: not a round body
     if body is not None and body[0] is not None:
         d2, sign_source = body[0], "round-body"
         skew = _skew((xy - mu) @ d2)

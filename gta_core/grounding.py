@@ -38,6 +38,8 @@ MIN_AXIS_LENGTH = 1e-6
 
 #: Fewest neighbourhood points a PCA axis is computed from.
 MIN_PCA_POINTS = 10
+#: With ``min_height``: a neighbourhood point needs this many points within this radius (m) to count.
+ISOLATED_MIN_POINTS, ISOLATED_RADIUS_M = 6, 0.004
 
 #: surface_normal: refuse when the two smallest PCA variances are this close (no dominant plane).
 NORMAL_AMBIGUITY = 0.8
@@ -487,7 +489,9 @@ def principal_direction(
 
     ``min_height`` (metres), when given, ignores neighbourhood points less than that far above the
     world plane z = 0 (the table in the robot's world frame), so a thin object lying on the table
-    (a screw, a shaft) is measured without the table around it.
+    (a screw, a shaft) is measured without the table around it; of the points left, those with fewer than
+    :data:`ISOLATED_MIN_POINTS` within :data:`ISOLATED_RADIUS_M` (the table's depth noise that passes the cut,
+    scattered over the neighbourhood) are dropped too (Open3D's radius outlier removal).
 
     Raises:
         GroundingError: too few points near ``point``.
@@ -636,6 +640,16 @@ def _neighbourhood_checked(
     if min_height is not None:
         keep = pts[:, 2] >= min_height
         pts, pix = pts[keep], pix[keep]
+        if len(pts) > MIN_PCA_POINTS:
+            # Table noise that passes the height cut is scattered, the thin object's points are dense: drop
+            # the points with fewer than ISOLATED_MIN_POINTS within ISOLATED_RADIUS_M (seed 0 screwdriver
+            # shaft axes: up to 5.7 deg off with the scattered points, 1.6 without)
+            import open3d as o3d
+
+            cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+            _, dense = cloud.remove_radius_outlier(nb_points=ISOLATED_MIN_POINTS, radius=ISOLATED_RADIUS_M)
+            if len(dense) >= MIN_PCA_POINTS:
+                pts, pix = pts[dense], pix[dense]
     if len(pts) < MIN_PCA_POINTS:
         raise GroundingError(
             f"axis '{name}': only {len(pts)} target points within {radius:g} m of {label}; need {MIN_PCA_POINTS} "

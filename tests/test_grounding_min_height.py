@@ -44,3 +44,18 @@ def test_min_height_ignores_the_table_and_finds_the_rod_axis() -> None:
         expect = np.array([np.cos(np.deg2rad(deg)), np.sin(np.deg2rad(deg)), 0.0])
         angle = np.degrees(np.arccos(np.clip(ax.vector @ expect, -1, 1)))
         assert angle < 1.0, (deg, angle)
+
+
+def test_table_noise_that_passes_the_height_cut_does_not_turn_the_axis() -> None:
+    """Scattered table pixels on one side of a rod whose depth noise lifts them past ``min_height`` (one in
+    ten) are isolated: dropped, the rod's axis stands (6.3 deg off with them)."""
+    frame = _top_down_frame_with_rod(30.0)
+    rng = np.random.default_rng(3)
+    z = frame.depth.copy()
+    v, _ = np.mgrid[: z.shape[0], : z.shape[1]]
+    lifted = (z > 0.399) & (v < z.shape[0] // 2) & (rng.random(z.shape) < 0.1)
+    z[lifted] -= rng.uniform(0.006, 0.009, int(lifted.sum())).astype(np.float32)
+    noisy = Frame(frame.color, frame.camera, z)
+    expect = np.array([np.cos(np.deg2rad(30.0)), np.sin(np.deg2rad(30.0)), 0.0])
+    ax = principal_direction(noisy, np.array([0.4, 0.0, 0.010]), radius=0.05, min_height=0.005, toward=expect)
+    assert np.degrees(np.arccos(np.clip(ax.vector @ expect, -1, 1))) < 2.0

@@ -559,8 +559,13 @@ class GeometryBackbone(BaseBackbone):
         # Recompute the target's frame from its virtual shadow footprint so both frames are built alike.
         world = tf.to_world(S)
         seg = tgt_geo.segment
+        solid = seg.mask[m]  # the frame from the object's own pixels: see-through holes only take coordinates
         cf2 = canonical_frame(
-            world, seg.normal, seg.offset, {**self.config, "round_body_frame": False}, heights=np.zeros(len(world))
+            world[solid],
+            seg.normal,
+            seg.offset,
+            {**self.config, "round_body_frame": False},
+            heights=np.zeros(int(solid.sum())),
         )
         # Keep the original axes' orientation (a re-estimate may flip e1 on near-symmetric footprints).
         if cf2.R[:, 0] @ tf.R[:, 0] < 0:

@@ -1,0 +1,30 @@
+"""The virtual view of an RGB-only reference's pair: the target's frame comes from its object's own pixels."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from gta_core.features.geometry import GeometryBackbone
+from gta_core.scene import load_frame
+from tests.conftest import SAMPLE_DATA
+
+
+def test_see_through_holes_take_coordinates_but_do_not_shape_the_virtual_frame() -> None:
+    """A whisk's cage: the table seen through it, lifted to the wires' height, cast its virtual shadows past
+    the tip and pulled the tip 0.2 of the half-length inward (seed 0: 7 of 9 failed pairs of the class)."""
+    ref_dir, tgt_dir = SAMPLE_DATA / "whisk" / "reference_1", SAMPLE_DATA / "whisk" / "target_v0_c0"
+    if not ref_dir.is_dir():
+        pytest.skip("sample data not present")
+    ref, tgt = load_frame(ref_dir), load_frame(tgt_dir)
+    bb = GeometryBackbone()
+    ref_geo, tgt_geo = bb.analyze(ref), bb.analyze(tgt)
+    seg = tgt_geo.segment
+    assert not ref.has_depth and seg.holes.sum() > 100
+    with_holes = bb._virtual_shadows(ref, ref_geo, tgt_geo)
+    solid = dataclasses.replace(tgt_geo, segment=dataclasses.replace(seg, holes=np.zeros_like(seg.holes)))
+    without = bb._virtual_shadows(ref, ref_geo, solid)
+    assert np.isfinite(with_holes[seg.holes]).all()  # the holes still get coordinates
+    assert np.allclose(with_holes[seg.mask], without[seg.mask], atol=1e-9)

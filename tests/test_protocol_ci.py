@@ -29,9 +29,9 @@ MARGIN_CM, MARGIN_DEG, MARGIN_SUCCESS = 0.10, 0.50, 0.04
 #: Measured with this test's protocol (2026-12-15): (median position cm, median rotation deg, success rate).
 #: "cross": spatula controllers on the spatula targets from whisk references.
 MEASURED: dict[str, tuple[float, float, float]] = {
-    "spatula": (0.33, 1.99, 54 / 54),
-    "whisk": (0.79, 1.64, 38 / 54),
-    "cross": (0.73, 1.88, 54 / 54),
+    "spatula": (0.33, 1.98, 54 / 54),
+    "whisk": (0.64, 1.76, 54 / 54),
+    "cross": (0.71, 1.90, 54 / 54),
 }
 
 

@@ -7,14 +7,14 @@ import time
 
 import numpy as np
 import pytest
-from conftest import SAMPLE_DATA
+from conftest import SAMPLE_DATA, top_camera
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gta_core.errors import BackboneError
 from gta_core.features.base import FeatureMap
 from gta_core.features.geometry import DEFAULT_CONFIG, GeometryBackbone, canonical_frame
-from gta_core.scene import Camera, Frame, load_frame
+from gta_core.scene import Frame, load_frame
 
 
 def _sample(cls: str, name: str) -> tuple[Frame, dict]:
@@ -22,14 +22,6 @@ def _sample(cls: str, name: str) -> tuple[Frame, dict]:
     if not d.is_dir():
         pytest.skip(f"{d} not present (run gta synth)")
     return load_frame(d), json.loads((d / "gt.json").read_text())
-
-
-def _top_camera(height: float = 0.45) -> Camera:
-    K = np.array([[430.0, 0, 319.5], [0, 430.0, 239.5], [0, 0, 1]])
-    T = np.eye(4)
-    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking straight down at the table
-    T[:3, 3] = [0.4, 0.0, height]
-    return Camera(640, 480, K, 0.001, T)
 
 
 def test_shapes_valid_and_config():
@@ -70,7 +62,7 @@ def test_rgb_only_frame_works():
 
 
 def test_objectless_frame_raises_backbone_error():
-    cam = _top_camera()
+    cam = top_camera()
     color = np.full((480, 640, 3), 150, dtype=np.uint8)
     depth = np.full((480, 640), 0.45, dtype=np.float32)  # the bare table z = 0
     with pytest.raises(BackboneError, match="no object"):

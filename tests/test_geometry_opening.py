@@ -6,15 +6,8 @@ import numpy as np
 
 from gta_core.features.geometry import DEFAULT_CONFIG, GeometryBackbone
 from gta_core.features.geometry_segment import segment_color, segment_depth
-from gta_core.scene import Camera, Frame
-
-
-def _camera(height: float = 0.45) -> Camera:
-    K = np.array([[430.0, 0, 319.5], [0, 430.0, 239.5], [0, 0, 1]])
-    T = np.eye(4)
-    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking straight down at the table
-    T[:3, 3] = [0.4, 0.0, height]
-    return Camera(640, 480, K, 0.001, T)
+from gta_core.scene import Frame
+from tests.conftest import top_camera
 
 
 def _plate(depth: bool, hole: tuple[int, int] = (300, 250), r_px: int = 8) -> Frame:
@@ -30,7 +23,7 @@ def _plate(depth: bool, hole: tuple[int, int] = (300, 250), r_px: int = 8) -> Fr
     z[rr <= r_px] = H - 0.007
     color[rr <= r_px / 2] = (225, 215, 190)  # the table through the hole
     z[rr <= r_px / 2] = H
-    return Frame(color, _camera(H), z if depth else None, name="plate")
+    return Frame(color, top_camera(H), z if depth else None, name="plate")
 
 
 def _bar(depth: bool) -> Frame:
@@ -42,7 +35,7 @@ def _bar(depth: bool) -> Frame:
     z[200:280, 220:420] = H - 0.01
     color[236:244, 250:390] = (225, 215, 190)
     z[236:244, 250:390] = H
-    return Frame(color, _camera(H), z if depth else None, name="bar")
+    return Frame(color, top_camera(H), z if depth else None, name="bar")
 
 
 def test_opening_found_in_depth_and_rgb_frames() -> None:

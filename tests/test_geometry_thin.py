@@ -6,15 +6,8 @@ import numpy as np
 
 from gta_core.features.geometry import DEFAULT_CONFIG
 from gta_core.features.geometry_segment import segment_color, segment_depth
-from gta_core.scene import Camera, Frame
-
-
-def _top_camera(height: float = 0.45) -> Camera:
-    K = np.array([[430.0, 0, 319.5], [0, 430.0, 239.5], [0, 0, 1]])
-    T = np.eye(4)
-    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking straight down at the table
-    T[:3, 3] = [0.4, 0.0, height]
-    return Camera(640, 480, K, 0.001, T)
+from gta_core.scene import Frame
+from tests.conftest import top_camera
 
 
 def _tool(depth: bool) -> Frame:
@@ -26,7 +19,7 @@ def _tool(depth: bool) -> Frame:
     z[232:248, 200:260] = H - 0.02
     color[240, 260:380] = (120, 120, 125)  # grey steel, little chroma
     z[240, 260:380] = H - 0.03
-    return Frame(color, _top_camera(H), z if depth else None, name="tool")
+    return Frame(color, top_camera(H), z if depth else None, name="tool")
 
 
 def test_depth_wire_is_kept_whole():
@@ -53,7 +46,7 @@ def test_depth_holes_are_lifted_onto_the_object_for_the_frame():
     z[200:280, 250:390] = H - 0.03  # a 3 cm tall frame ...
     z[210:270, 260:380] = H  # ... with the table seen through its middle
     color[200:280, 250:390] = (40, 160, 60)
-    frame = Frame(color, _top_camera(H), z, name="cage")
+    frame = Frame(color, top_camera(H), z, name="cage")
     geo = GeometryBackbone().analyze(frame)
     seg = geo.segment
     assert seg.holes.any()
@@ -75,7 +68,7 @@ def test_a_targets_matches_stay_on_its_own_pixels_not_the_table_seen_through_it(
     z[200:280, 250:390] = H - 0.03
     z[210:270, 260:380] = H
     color[200:280, 250:390] = (40, 160, 60)
-    cage = Frame(color, _top_camera(H), z, name="cage")
+    cage = Frame(color, top_camera(H), z, name="cage")
     bb = GeometryBackbone()
     fr, ft = bb.extract_pair(cage, cage)
     assert fr.pixel_mask is None  # a reference describes its holes too (a click may land there)

@@ -8,18 +8,11 @@ from gta_core.correspondence import transfer
 from gta_core.features.geometry import DEFAULT_CONFIG, GeometryBackbone
 from gta_core.features.geometry_segment import segment_color
 from gta_core.features.photo import photo_focus
-from gta_core.scene import Camera, Frame
+from gta_core.scene import Frame
+from tests.conftest import top_camera
 
 H = 0.45
 CENTRE = np.array([300.0, 250.0])
-
-
-def _camera() -> Camera:
-    K = np.array([[430.0, 0, 319.5], [0, 430.0, 239.5], [0, 0, 1]])
-    T = np.eye(4)
-    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking straight down at the table
-    T[:3, 3] = [0.4, 0.0, H]
-    return Camera(640, 480, K, 0.001, T)
 
 
 def _pan(depth: bool) -> Frame:
@@ -37,7 +30,7 @@ def _pan(depth: bool) -> Frame:
     handle = (yy >= 243) & (yy <= 257) & (xx > 300 + 69) & (xx < 300 + 200)
     color[handle] = (70, 170, 90)
     z[handle] = H - 0.02
-    return Frame(color, _camera(), z if depth else None, name="pan")
+    return Frame(color, top_camera(), z if depth else None, name="pan")
 
 
 def test_colour_alone_misses_the_pan_body() -> None:

@@ -67,3 +67,10 @@ def test_the_pan_centre_transfers_from_an_rgb_only_reference() -> None:
     res = transfer([ref], [clicks], tgt, backbone="geometry")
     assert not res.failures  # before the focus: "an all-zero descriptor", the pair refused
     assert np.linalg.norm(res.matches["center"].pixel - CENTRE) < 35.0  # on the pan's inner half
+
+
+def test_a_frame_without_an_object_by_any_rule_is_left_whole() -> None:
+    """A blank RGB-only frame: neither colour nor the clicks find an object; the frame comes back unfocused
+    (a backbone that does not segment still gets it), not an error."""
+    blank = Frame(np.full((480, 640, 3), 200, np.uint8), top_camera(H), None, name="blank")
+    assert photo_focus(blank, {"k": np.array([320.0, 240.0])}, DEFAULT_CONFIG).focus is None

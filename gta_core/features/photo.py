@@ -574,16 +574,20 @@ def photo_focus(photo: Frame, keypoints: Mapping[str, Any], geometry_cfg: dict[s
     object under the clicks is the focus, which :func:`segment_color` then takes as the object.
     """
     uv = np.array([np.asarray(v, float).reshape(2) for v in keypoints.values()]) if keypoints else None
-    if not photo.is_photo:
-        if uv is None:
+    if photo.is_photo:
+        return dataclasses.replace(photo, focus=segment_photo(photo, geometry_cfg, PHOTO_CONFIG, uv))
+    if uv is None:
+        return photo
+    try:
+        seg = segment_color(photo, geometry_cfg)
+        if _held(seg.region, uv, PHOTO_CONFIG) == _count(uv):
             return photo
-        try:
-            seg = segment_color(photo, geometry_cfg)
-            if _held(seg.region, uv, PHOTO_CONFIG) == _count(uv):
-                return photo
-        except BackboneError:
-            pass  # no object by colour: the clicks decide
-    return dataclasses.replace(photo, focus=segment_photo(photo, geometry_cfg, PHOTO_CONFIG, uv))
+    except BackboneError:
+        pass  # no object by colour: the clicks decide
+    try:
+        return dataclasses.replace(photo, focus=segment_photo(photo, geometry_cfg, PHOTO_CONFIG, uv))
+    except BackboneError:
+        return photo  # no object under the clicks either: the backbone sees the frame whole, as before
 
 
 def photo_dispatch(

@@ -563,7 +563,9 @@ def photo_pair(
     return ref, tgt
 
 
-def photo_focus(photo: Frame, keypoints: Mapping[str, Any], geometry_cfg: dict[str, Any]) -> Frame:
+def photo_focus(
+    photo: Frame, keypoints: Mapping[str, Any], geometry_cfg: dict[str, Any], region: np.ndarray | None = None
+) -> Frame:
     """A copy of an RGB-only reference ``photo`` focused (:attr:`Frame.focus`) on its object under
     ``keypoints`` (:func:`segment_photo`, with the geometry backbone's configuration ``geometry_cfg``).
 
@@ -571,7 +573,8 @@ def photo_focus(photo: Frame, keypoints: Mapping[str, Any], geometry_cfg: dict[s
     backbone. A *posed* RGB-only reference keeps the colour segmentation of the geometry backbone
     (:func:`~gta_core.features.geometry_segment.segment_color`, no focus) while its region holds every click;
     when it leaves one out (a grey pan on a pale table segments as its handle, a grey plate as its hole), the
-    object under the clicks is the focus, which :func:`segment_color` then takes as the object.
+    object under the clicks is the focus, which :func:`segment_color` then takes as the object. ``region``: that
+    colour segmentation's (H, W) region where the caller has it already (the geometry backbone's analysis).
     """
     uv = np.array([np.asarray(v, float).reshape(2) for v in keypoints.values()]) if keypoints else None
     if photo.is_photo:
@@ -579,8 +582,9 @@ def photo_focus(photo: Frame, keypoints: Mapping[str, Any], geometry_cfg: dict[s
     if uv is None:
         return photo
     try:
-        seg = segment_color(photo, geometry_cfg)
-        if _held(seg.region, uv, PHOTO_CONFIG) == _count(uv):
+        if region is None:
+            region = segment_color(photo, geometry_cfg).region
+        if _held(region, uv, PHOTO_CONFIG) == _count(uv):
             return photo
     except BackboneError:
         pass  # no object by colour: the clicks decide
@@ -610,7 +614,15 @@ def photo_dispatch(
             uv = None if not keypoints else np.array([np.asarray(v, float).reshape(2) for v in keypoints.values()])
             return photo_pair(reference, target, self.config, uv)
         if reference.depth is None and reference.focus is None and keypoints:
-            reference = photo_focus(reference, keypoints, self.config)  # unchanged while colour holds the clicks
+            region = None
+            try:  # the colour segmentation from the backbone's memoised analysis, which the extraction reuses
+                geo = self.analyze(reference)
+                y0, y1, x0, x1 = geo.box
+                region = np.zeros((reference.height, reference.width), dtype=bool)
+                region[y0:y1, x0:x1] = geo.segment.region
+            except BackboneError:
+                pass
+            reference = photo_focus(reference, keypoints, self.config, region)  # unchanged while it holds the clicks
         return method(self, reference, target)
 
     extract_pair.accepts_keypoints = True  # type: ignore[attr-defined]

@@ -4,6 +4,7 @@ per-keypoint failures, and `gta ground --target-object / --strict`."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -102,3 +103,34 @@ def test_a_focus_keeps_out_what_stands_behind_or_in_front_of_its_object() -> Non
     seg = segment_depth(g, dict(DEFAULT_CONFIG))
     rows = np.nonzero(seg.mask.any(axis=1))[0]
     assert rows.min() >= 248, rows.min()
+
+
+def test_the_target_choice_weighs_height_the_top_down_view_hides() -> None:
+    """Seen from above, a box shows only its top: its extents are a footprint. Two red boxes of that footprint's
+    size, one 6 cm tall like the reference's, one 16 cm tall with the very same footprint: the height above the
+    table picks the 6 cm one, although its footprint is a little off (13 x 16 cm against 15 x 15)."""
+    from gta_core.correspondence.objects import choose_target, focus_reference
+
+    ref = _scene([(100, 100, 200, 200, 0.06, RED)], "ref")  # 14.8 cm square at 0.74 m
+    # 116 px at 0.64 m: the same 14.8 cm square, 10 cm taller; 90 x 110 px at 0.74 m: 13.3 x 16.3 cm, 6 cm tall.
+    tgt = _scene([(80, 120, 196, 236, 0.16, RED), (400, 150, 490, 260, 0.06, RED)], "tgt")
+    fref, choice, fails = focus_reference(ref, {"c": np.array([150.0, 150.0])})
+    assert not fails and choice is not None and choice.height == pytest.approx(0.06, abs=0.005)
+    _, t = choose_target(fref, tgt, reference_choice=choice)
+    assert t is not None and t.how == "best match"
+    assert 400 <= t.center_px[0] <= 490, t.center_px  # the 6 cm box
+    # Without the height the two boxes' extents alone favour the tall one: the height is what decides.
+    _, t_flat = choose_target(fref, tgt, reference_choice=replace(choice, height=None))
+    assert 80 <= t_flat.center_px[0] <= 196, t_flat.center_px
+
+
+def test_a_click_just_past_the_outline_is_moved_onto_the_object() -> None:
+    """A click just past a box's edge is on the table behind it, which the focus leaves out; its descriptor is
+    taken on the box's nearest parsed pixel, 3 px in, so it transfers like a click there, and a warning says so."""
+    off = transfer(REF, {"edge": np.array([220.0, 150.0])}, TGT, "geometry")  # the table: 0.80 m, not 0.74
+    on = transfer(REF, {"edge": np.array([217.0, 150.0])}, TGT, "geometry")  # the box's last parsed pixel
+    assert not off.failures
+    assert off.matches["edge"].pixel == pytest.approx(on.matches["edge"].pixel, abs=1e-6)
+    warns = off.reference_objects[0].warnings
+    assert any("past the object's outline" in w and "[217, 150]" in w for w in warns), warns
+    assert not any("outline" in w for w in on.reference_objects[0].warnings)

@@ -115,10 +115,11 @@ def transfer(
         for ref, kps in zip(refs, kpss, strict=True):
             if ref.depth is None and ref.focus is None:  # an RGB-only object: the one under its keypoints
                 ref = photo_focus(ref, kps, GEOMETRY_CONFIG)
-            fref, choice, fails = focus_reference(ref, kps)
+            moved: dict[str, np.ndarray] = {}
+            fref, choice, fails = focus_reference(ref, kps, moved)
             focused_refs.append(fref)
             choices.append(choice)
-            kept.append({n: uv for n, uv in kps.items() if n not in fails})
+            kept.append({n: moved.get(n, uv) for n, uv in kps.items() if n not in fails})
             for n, why in fails.items():
                 failures.setdefault(n, why)
         refs, kpss = focused_refs, kept

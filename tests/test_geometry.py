@@ -30,7 +30,6 @@ def test_shapes_valid_and_config():
     fm = bb.extract(frame)
     assert isinstance(fm, FeatureMap)
     s = DEFAULT_CONFIG["stride"]
-    assert fm.grid_size == (-(-frame.height // s), -(-frame.width // s))
     assert fm.image_size == (frame.height, frame.width)
     assert fm.backbone == "geometry" and fm.config["stride"] == s
     assert fm.valid is not None and fm.valid.shape == fm.grid_size
@@ -39,8 +38,19 @@ def test_shapes_valid_and_config():
     norms = np.linalg.norm(fm.grid, axis=0)
     assert np.all(norms[~fm.valid] == 0)
     assert np.all(norms[fm.valid] > 0.5)
-    # the grid maps onto the image exactly
-    assert np.allclose(fm.grid_to_pixel(np.array([[0.0, 0.0]])), [[(s - 1) / 2, (s - 1) / 2]])
+    # The grid covers the valid cells' box and a one-cell zero margin, placed on the frame's stride-px lattice.
+    hg, wg = fm.grid_size
+    assert fm.valid[1:-1, 1:-1].sum() == fm.valid.sum() and fm.valid[1].any() and fm.valid[:, -2].any()
+    assert hg < -(-frame.height // s) and wg < -(-frame.width // s)
+    x0, y0 = (np.asarray(fm.offset) - (s - 1) / 2) / s
+    assert x0 == int(x0) and y0 == int(y0) and fm.scale == (float(s), float(s))
+    # Read anywhere in the frame, it is the whole-frame grid it replaces: that grid, zero off the box.
+    full = np.zeros((fm.channels, -(-frame.height // s), -(-frame.width // s)), np.float32)
+    full[:, int(y0) : int(y0) + hg, int(x0) : int(x0) + wg] = fm.grid
+    whole = FeatureMap.covering(full, fm.image_size, fm.backbone)
+    uv = np.random.default_rng(0).uniform([0, 0], [frame.width - 1, frame.height - 1], (400, 2))
+    uv = np.concatenate([uv, fm.grid_to_pixel(np.argwhere(fm.valid)[:, ::-1].astype(float))[:50] + 0.7])
+    assert np.allclose(fm.sample(uv), whole.sample(uv), atol=1e-6)
 
 
 def test_deterministic_and_config_changes_output():

@@ -180,12 +180,37 @@ def _normals_map(points: np.ndarray, camera_pos: np.ndarray) -> np.ndarray:
     return nrm
 
 
-def cell_map(frame: Frame, grid: np.ndarray, cells: Cells, backbone: str, config: dict[str, Any]) -> FeatureMap:
-    """The feature map of a frame whose cells (``config["stride"]`` px square) are laid out in ``grid``."""
+#: A frame's map covers its valid cells' bounding box grown by this many (zero) cells, not the whole frame.
+CROP_MARGIN_CELLS = 1
+
+
+def cell_map(
+    frame: Frame, desc: np.ndarray, cells: Cells, backbone: str, config: dict[str, Any], extra: int = 0
+) -> FeatureMap:
+    """The feature map of a frame's cells (``config["stride"]`` px square): ``desc`` (N, C) are the descriptors
+    of ``cells.valid``'s N cells in row-major order, ``extra`` zero channels follow them.
+
+    The grid covers the valid cells' bounding box and a :data:`CROP_MARGIN_CELLS` zero margin, its ``offset``
+    placing it in the frame. Every pixel outside it reads the zero margin (:meth:`FeatureMap.sample` and the
+    heatmaps clamp to the grid), as it read the zero cells of a whole-frame grid, so the descriptors and the
+    heatmaps are the same, at a tenth of the memory for a typical object (168 MB for a 640x480 frame with
+    the geometry-sift backbone's 547 channels at stride 2, whatever the object's size).
+    """
     s = int(config["stride"])
-    step, off = (float(s), float(s)), ((s - 1) / 2, (s - 1) / 2)
+    valid = cells.valid
+    hg, wg = valid.shape
+    if valid.any():
+        ys, xs = np.nonzero(valid.any(axis=1))[0], np.nonzero(valid.any(axis=0))[0]
+        m = CROP_MARGIN_CELLS
+        y0, y1 = max(int(ys[0]) - m, 0), min(int(ys[-1]) + 1 + m, hg)
+        x0, x1 = max(int(xs[0]) - m, 0), min(int(xs[-1]) + 1 + m, wg)
+    else:
+        y0, y1, x0, x1 = 0, hg, 0, wg
+    valid = valid[y0:y1, x0:x1]
+    grid = pack_cells(desc, valid, extra)
+    step, off = (float(s), float(s)), ((s - 1) / 2 + x0 * s, (s - 1) / 2 + y0 * s)
     size = (frame.height, frame.width)
-    return FeatureMap(grid, size, step, off, backbone, dict(config), cells.valid, cells.pixel_mask)
+    return FeatureMap(grid, size, step, off, backbone, dict(config), valid, cells.pixel_mask)
 
 
 def _block_mean(x: np.ndarray, s: int) -> np.ndarray:
@@ -422,7 +447,7 @@ class GeometryBackbone(BaseBackbone):
         """The feature map of an analysed frame (``planar_local``: replacement planar coordinates; ``on_object``: a
         depth target, whose ``pixel_mask`` keeps its matches on the object's own pixels)."""
         cells = self._cells(frame, geo, planar_local, fill_px, on_object)
-        return cell_map(frame, pack_cells(cells.desc, cells.valid), cells, self.name, self.config)
+        return cell_map(frame, cells.desc, cells, self.name, self.config)
 
     def _cells(
         self,
@@ -513,7 +538,7 @@ class GeometryBackbone(BaseBackbone):
         return Cells(desc, vfull, pixel_mask)
 
     def extract(self, frame: Frame) -> FeatureMap:
-        """Features of one frame: (C, ceil(H/stride), ceil(W/stride)) grid, zero and invalid off the object.
+        """Features of one frame: a (C, Hg, Wg) grid of stride-px cells over the object's box (:func:`cell_map`).
 
         Raises:
             BackboneError: no object found (e.g. a frame of bare table), or no support plane.

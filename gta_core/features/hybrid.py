@@ -30,7 +30,6 @@ from gta_core.errors import BackboneError
 from gta_core.features.appearance import DEFAULT_APPEARANCE, describe_cells
 from gta_core.features.base import FeatureMap
 from gta_core.features.geometry import GeometryBackbone, ObjectGeometry, _fourier, cell_map
-from gta_core.features.geometry_segment import pack_cells
 from gta_core.features.registration import _centre_and_diagonal, register_images, register_objects
 from gta_core.scene import Frame
 
@@ -95,11 +94,10 @@ class GeometrySiftBackbone(GeometryBackbone):
         if reg is not None:
             w = float(self.config["w_registered"]) * reg.quality
             sig = np.full(3, float(self.config["sigma_registered"]))
-            s = int(self.config["stride"])
             Tinv = np.linalg.inv(reg.T)
             for i, (fm, frame) in enumerate(((fr, reference), (ft, target))):
                 valid = _valid_cells(fm)
-                p = _cell_points(frame, valid, s)
+                p = _cell_points(frame, fm, valid)
                 if i == 1:
                     p = p @ Tinv[:3, :3].T + Tinv[:3, 3]
                 emb = _fourier(p, sig, nf, seed, 7) * w
@@ -175,8 +173,9 @@ class GeometrySiftBackbone(GeometryBackbone):
         a /= np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
         fused = np.concatenate([float(self.config["w_geometry"]) * g, float(self.config["w_appearance"]) * a], axis=1)
         # the zero registered-position block is laid out here, so one frame's map needs no second copy
-        grid = pack_cells(fused, cells.valid, extra=2 * int(self.config["registered_frequencies"]))
-        return cell_map(frame, grid, cells, self.name, self.config)
+        return cell_map(
+            frame, fused, cells, self.name, self.config, extra=2 * int(self.config["registered_frequencies"])
+        )
 
 
 __all__ = ["DEFAULT_FUSION", "GeometrySiftBackbone"]
@@ -196,11 +195,12 @@ def _valid_pixels(fm: FeatureMap, valid: np.ndarray) -> np.ndarray:
     return valid[gy[:, None], gx[None, :]]
 
 
-def _cell_points(frame: Frame, valid: np.ndarray, stride: int) -> np.ndarray:
-    """(N, 3) world point at the centre pixel of each valid cell (nearest valid depth in a hole)."""
+def _cell_points(frame: Frame, fm: FeatureMap, valid: np.ndarray) -> np.ndarray:
+    """(N, 3) world point at the centre pixel of each ``valid`` cell of ``fm`` (nearest valid depth in a hole)."""
     gy, gx = np.nonzero(valid)
-    u = np.minimum(gx * stride + (stride - 1) // 2, frame.width - 1)
-    v = np.minimum(gy * stride + (stride - 1) // 2, frame.height - 1)
+    stride = int(fm.scale[0])
+    u = np.minimum(int(np.floor(fm.offset[0])) + gx * stride, frame.width - 1)
+    v = np.minimum(int(np.floor(fm.offset[1])) + gy * stride, frame.height - 1)
     uv = np.stack([u, v], axis=1).astype(np.float64)
     z = frame.require_depth()[v, u].astype(np.float64)
     pts = np.empty((len(uv), 3))

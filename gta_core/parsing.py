@@ -53,6 +53,7 @@ DEFAULT_PARSE: dict[str, Any] = {
     "plane_distance": 0.008,  # m: RANSAC inlier distance
     "plane_min_fraction": 0.06,  # a support plane holds at least this fraction of the cloud
     "plane_tries": 4,  # planes tried, largest first
+    "plane_ransac_points": 3000,  # voxels RANSAC samples (a subsample; the plane is then refit on 20000 pixels)
     "plane_min_extent": 0.15,  # m: a support plane spans at least this much both ways (not a ball's rim)
     "max_tilt_deg": 35.0,  # with a world pose: the support plane's normal is this close to world up
     "min_height": 0.008,  # m above the plane for a point to belong to an object, at most ...
@@ -334,26 +335,25 @@ def concave_creases(depth: np.ndarray, K: np.ndarray, step: int, concavity: floa
     )
     fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
     cnt = np.maximum(cv2.boxFilter(valid, -1, (5, 5), normalize=False), 1.0)
-    pts = np.stack(
-        [
-            cv2.boxFilter(c * valid, -1, (5, 5), normalize=False) / cnt
-            for c in ((u - cx) / fx * z, (v - cy) / fy * z, z)
-        ],
-        axis=-1,
-    )
+    # One (h, w) float32 array per coordinate: numpy's strided (h, w, 3) reductions cost several times more.
+    pts = [
+        cv2.boxFilter(c * valid, -1, (5, 5), normalize=False) / cnt for c in ((u - cx) / fx * z, (v - cy) / fy * z, z)
+    ]
     s = step
-    dx = np.zeros_like(pts)
-    dy = np.zeros_like(pts)
-    dx[:, s:-s] = pts[:, 2 * s :] - pts[:, : -2 * s]
-    dy[s:-s] = pts[2 * s :] - pts[: -2 * s]
-    nrm = np.cross(dx, dy)
-    nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-9)
-    nrm[(nrm * pts).sum(axis=-1) > 0] *= -1.0  # toward the camera
+    dx = [np.zeros_like(c) for c in pts]
+    dy = [np.zeros_like(c) for c in pts]
+    for c, ddx, ddy in zip(pts, dx, dy, strict=True):
+        ddx[:, s:-s] = c[:, 2 * s :] - c[:, : -2 * s]
+        ddy[s:-s] = c[2 * s :] - c[: -2 * s]
+    nrm = [dx[1] * dy[2] - dx[2] * dy[1], dx[2] * dy[0] - dx[0] * dy[2], dx[0] * dy[1] - dx[1] * dy[0]]
+    inv = 1.0 / np.maximum(np.sqrt(nrm[0] ** 2 + nrm[1] ** 2 + nrm[2] ** 2), 1e-9)
+    inv[nrm[0] * pts[0] + nrm[1] * pts[1] + nrm[2] * pts[2] > 0] *= -1.0  # toward the camera
+    nrm = [c * inv for c in nrm]
     out = crease[y0:y1, x0:x1]
     for a, b in _neighbour_slices(z.shape, s):
-        d = pts[b] - pts[a]
-        c = ((nrm[b] - nrm[a]) * d).sum(axis=-1) / (np.linalg.norm(d, axis=-1) + 1e-9)
-        j = m[a] & m[b] & (c < -concavity)
+        d = [c[b] - c[a] for c in pts]
+        dot = (nrm[0][b] - nrm[0][a]) * d[0] + (nrm[1][b] - nrm[1][a]) * d[1] + (nrm[2][b] - nrm[2][a]) * d[2]
+        j = m[a] & m[b] & (dot < -concavity * (np.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2) + 1e-9))
         out[a] |= j
         out[b] |= j
     return crease
@@ -543,7 +543,9 @@ def _parse(frame: Frame, cfg: dict[str, Any]) -> SceneParse:
     T = frame.camera.T_world_camera
     has_pose = not np.allclose(T, np.eye(4))
     up_prior = T[:3, :3].T @ np.array([0.0, 0.0, 1.0]) if has_pose else None
-    plane = _fit_plane(_subsample(down, 8000), pts[:: max(1, len(pts) // 20000)], up_prior, cfg)
+    plane = _fit_plane(
+        _subsample(down, int(cfg["plane_ransac_points"])), pts[:: max(1, len(pts) // 20000)], up_prior, cfg
+    )
     if plane is None:
         warnings.append(
             f"{frame.name}: no support plane found; the whole valid cloud is treated as one object "
@@ -613,8 +615,11 @@ def _objects(
     found: list[tuple[int, np.ndarray, np.ndarray, float]] = []
     pix_lab = lab_flat[flat]
     counts = np.bincount(pix_lab[pix_lab >= 0], minlength=1)
+    # Each cluster's points, in their order in ``pts``: one stable sort, not a full-length mask per cluster.
+    order = np.argsort(pix_lab, kind="stable")
+    starts = np.searchsorted(pix_lab[order], np.arange(len(counts)))
     for c in np.flatnonzero(counts >= cfg["min_pixels"]):
-        sel = pix_lab == c
+        sel = order[starts[c] : starts[c] + counts[c]]
         p = pts[sel]
         q = p - p.mean(axis=0)
         _, vt = np.linalg.svd(q[:: max(1, len(q) // 4000)], full_matrices=False)[1:]
@@ -624,7 +629,7 @@ def _objects(
             continue
         top = float(np.max(p @ n_cam + d_cam)) if n_cam is not None else float(ext[-1])
         found.append((int(c), sel, ext, top))
-    found.sort(key=lambda f: -int(f[1].sum()))
+    found.sort(key=lambda f: -len(f[1]))
     lab_new = np.full(h * w, -1, dtype=np.int32)
     lab = cv2.cvtColor(frame.color, cv2.COLOR_RGB2LAB).reshape(-1, 3)
     T = frame.camera.T_world_camera

@@ -142,8 +142,8 @@ def _thin(mask: np.ndarray, extent: np.ndarray | None = None) -> bool:
     if extent is not None and len(extent) >= 2:
         if extent[1] <= FRAGMENT_WIDTH_M and extent[0] >= FRAGMENT_ELONGATION * extent[1]:
             return True
-    v, u = np.nonzero(mask)
-    sub = np.pad(mask[v.min() : v.max() + 1, u.min() : u.max() + 1], 1).astype(np.uint8)
+    x, y, w, h = cv2.boundingRect(mask.view(np.uint8))
+    sub = np.pad(mask[y : y + h, x : x + w], 1).astype(np.uint8)
     return float(cv2.distanceTransform(sub, cv2.DIST_L2, 3).max()) <= FRAGMENT_HALF_WIDTH_PX
 
 
@@ -175,16 +175,25 @@ def focus_region(
                 obj |= o.mask
                 taken.add(o.index)
                 grown = True
+    # The rest happens in the object's box grown by the margin: nothing beyond it is near the object.
+    x, y, w, h = cv2.boundingRect(obj.view(np.uint8))
+    m = margin_px + 2
+    win = (slice(max(y - m, 0), y + h + m), slice(max(x - m, 0), x + w + m))
+    ob = obj[win]
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin_px + 1, 2 * margin_px + 1))
-    near = cv2.dilate(obj.astype(np.uint8), k).astype(bool)
-    enclosed = fill_holes(obj) & ~obj  # a pan's flat bottom inside its rim
-    free = (near | enclosed) & (parse.labels < 0)
-    z = parse.depth if depth is None else np.where(parse.estimated, parse.depth, depth)
+    near = cv2.dilate(ob.astype(np.uint8), k).astype(bool)
+    enclosed = fill_holes(ob) & ~ob  # a pan's flat bottom inside its rim
+    free = (near | enclosed) & (parse.labels[win] < 0)
+    z = parse.depth[win] if depth is None else np.where(parse.estimated[win], parse.depth[win], depth[win])
     if (free & (z > 0)).any():
-        free &= ~off_depth(obj, z, FOCUS_DEPTH_GAP_M)
-    region = obj | free
+        free &= ~off_depth(ob, z, FOCUS_DEPTH_GAP_M)
+    region = obj.copy()
+    region[win] |= free
     for o in parse.objects:  # small fragments inside it (bits of that bottom) are its own
-        if o.index not in taken and o.n_pixels < 0.1 * main.n_pixels and not (o.mask & ~enclosed).any():
+        if o.index in taken or o.n_pixels >= 0.1 * main.n_pixels:
+            continue
+        part = o.mask[win]
+        if not (part & ~enclosed).any() and int(part.sum()) == o.n_pixels:
             region |= o.mask
     return region
 

@@ -80,6 +80,13 @@ def dense_sift(gray: np.ndarray, u: np.ndarray, v: np.ndarray, patch_px: float) 
     cell sums around its pixel. Descriptors are L2-normalised, clipped at 0.2 and renormalised (Lowe's
     normalisation), then made RootSIFT (square root of the L1-normalised values), unit-norm.
     """
+    c = max(2, int(round(patch_px / 4.0)))
+    h, w = gray.shape
+    if len(u):  # only the window the patches read (with the filters' reach), not the whole image
+        r = 2 * c + 3
+        x0, x1 = max(int(u.min()) - r, 0), min(int(u.max()) + r + 1, w)
+        y0, y1 = max(int(v.min()) - r, 0), min(int(v.max()) + r + 1, h)
+        gray, u, v = gray[y0:y1, x0:x1], u - x0, v - y0
     g = gray.astype(np.float32)
     dx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
     dy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
@@ -87,12 +94,11 @@ def dense_sift(gray: np.ndarray, u: np.ndarray, v: np.ndarray, patch_px: float) 
     pos = ang * (8.0 / (2 * np.pi))
     b0 = np.floor(pos).astype(np.int32) % 8
     w1 = (pos - np.floor(pos)).astype(np.float32)
-    c = max(2, int(round(patch_px / 4.0)))
     maps = np.zeros((8, *g.shape), dtype=np.float32)
     for b in range(8):
         m = np.where(b0 == b, mag * (1 - w1), 0) + np.where((b0 + 1) % 8 == b, mag * w1, 0)
         maps[b] = cv2.boxFilter(m.astype(np.float32), -1, (c, c), normalize=False)
-    h, w = g.shape
+    h, w = g.shape  # the window's: a patch reaching past the window reaches past the image, clipped alike
     desc = np.empty((len(u), 16, 8), dtype=np.float64)
     k = 0
     for j in range(4):

@@ -19,6 +19,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
         "scene",
         "photos",
         "parsing",
+        "support_plane",
         "recordings",
         "bagwrite",
         "capture",

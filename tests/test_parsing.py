@@ -174,7 +174,7 @@ def test_every_real_frame_parses_into_objects_with_features(name: str) -> None:
 
 def test_the_support_plane_refit_settles_on_one_plane_from_nearby_starts() -> None:
     """Open3D's threaded RANSAC returns slightly different planes run to run; the refit makes them one."""
-    from gta_core.parsing import _refine_plane
+    from gta_core.support_plane import refine_plane
 
     rng = np.random.default_rng(0)
     xy = rng.uniform(-0.4, 0.4, (20000, 2))
@@ -182,7 +182,7 @@ def test_the_support_plane_refit_settles_on_one_plane_from_nearby_starts() -> No
     pts = np.vstack([pts, rng.uniform([-0.4, -0.4, 0.6], [0.4, 0.4, 0.78], (3000, 3))])  # clutter above
     n0 = np.array([-0.05, 0.0, 1.0]) / np.linalg.norm([-0.05, 0.0, 1.0])
     starts = [(n0, -0.8 * n0[2]), (n0 + [0.003, -0.002, 0.0], -0.8 * n0[2] + 0.002)]
-    fits = [_refine_plane(pts, n / np.linalg.norm(n), d, 0.008) for n, d in starts]
+    fits = [refine_plane(pts, n / np.linalg.norm(n), d, 0.008) for n, d in starts]
     assert np.array_equal(fits[0][0], fits[1][0]) and fits[0][1] == fits[1][1]
     assert abs(fits[0][0] @ n0) > 0.9999
 
@@ -191,7 +191,8 @@ def test_the_refit_settles_on_one_plane_in_a_real_frame_wherever_ransac_starts(r
     """tum_desk: from 12 starts around its table plane (0.2 deg, 2 mm apart, as Open3D's threaded RANSAC
     varies), a refit within the inlier band alone rests on 10 different planes; the refit in shrinking bands
     (3, 2, then 1 times the band) on one."""
-    from gta_core.parsing import DEFAULT_PARSE, _camera_cloud, _refine_plane, remove_flying_pixels
+    from gta_core.parsing import DEFAULT_PARSE, _camera_cloud, remove_flying_pixels
+    from gta_core.support_plane import refine_plane
 
     frame = load_frame(realdata / "tum_desk")
     parse = parse_scene(frame)
@@ -204,6 +205,6 @@ def test_the_refit_settles_on_one_plane_in_a_real_frame_wherever_ransac_starts(r
     planes = set()
     for _ in range(12):
         n = n0 + rng.normal(0, 0.003, 3)
-        n, d = _refine_plane(pixels, n / np.linalg.norm(n), d0 + rng.normal(0, 0.002), DEFAULT_PARSE["plane_distance"])
+        n, d = refine_plane(pixels, n / np.linalg.norm(n), d0 + rng.normal(0, 0.002), DEFAULT_PARSE["plane_distance"])
         planes.add((*np.round(n, 6), round(d, 6)))
     assert len(planes) == 1, planes

@@ -67,6 +67,7 @@ def fit_support_plane(
     import open3d as o3d
 
     n_all = len(pcd.points)
+    pixels = np.ascontiguousarray(pixels)  # a strided subsample: every refit round reads it whole
     rest = pcd
     found: list[tuple[float, float, np.ndarray]] = []
     for _ in range(int(cfg["plane_tries"])):

@@ -171,7 +171,10 @@ class GeometrySiftBackbone(GeometryBackbone):
         g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
         a = describe_cells(frame, cells.valid, self._appearance_config()).astype(np.float64)
         a /= np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
-        fused = np.concatenate([float(self.config["w_geometry"]) * g, float(self.config["w_appearance"]) * a], axis=1)
+        # Each block is weighted in float64 and rounded once into the float32 descriptor the grid holds.
+        fused = np.empty((len(g), g.shape[1] + a.shape[1]), dtype=np.float32)
+        fused[:, : g.shape[1]] = float(self.config["w_geometry"]) * g
+        fused[:, g.shape[1] :] = float(self.config["w_appearance"]) * a
         # the zero registered-position block is laid out here, so one frame's map needs no second copy
         return cell_map(
             frame, fused, cells, self.name, self.config, extra=2 * int(self.config["registered_frequencies"])

@@ -538,7 +538,7 @@ def real_frame() -> tuple[Any, str]:
 
     d = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "uoc_0"
     try:
-        return load_frame(d), "real frame uoc_0, 14 objects"
+        return load_frame(d), "real frame uoc_0"
     except FrameError:
         return bench_frame(), "synthetic frame (no real frames beside the checkout)"
 
@@ -575,6 +575,9 @@ def bench_features(quick: bool, repeats: int) -> list[Figure]:
         return hybrid.extract(focused(real, parse, 0))
 
     fns["parse"] = parse_and_features
+    from gta_core.parsing import parse_scene
+
+    real_name += f", {len(parse_scene(real).objects)} objects parsed"
     if not quick:
         try:
             from gta_core.features.dinov2 import DINOv2Backbone, random_model

@@ -333,3 +333,17 @@ def test_dev_pairs_are_annotated_on_development_frames_with_depth(realdata):
     s = rp.summarise(rows, rp.IDENTITY)
     # copying the pixel is far off on these pairs: the set measures transfer, not a static camera
     assert math.isfinite(s.median_cm) and s.median_cm > 5.0 and s.within[3.0] < 0.3
+
+
+def test_dev_pairs_that_need_the_height_and_the_outline_snap_stay_within_3_cm(realdata, tmp_path):
+    """Three development pairs whose fixes are guarded on the real frames they were found on (dev_pairs.json):
+    ycbv_1's soup can (pair 3) picks the can, not the cracker box of the same colours, by its height above the
+    table; ycbv_1's mustard cap_tip, clicked 1 px past the cap on the shelf behind it (pairs 1 and 20), is moved
+    onto the cap. Measured: 0.4, 0.2 and 0.8 cm; each was 13 to 22 cm off before its fix."""
+    data = json.loads((ROOT / "docs" / "realdata" / "dev_pairs.json").read_text())
+    pairs = [data["pairs"][i] for i in (1, 3, 20)]
+    pf = _pairs_file(tmp_path, pairs, frames=realdata)
+    rp.evaluate_pairs(pf, tmp_path / "out", backbone="geometry-sift", progress=False)
+    rows = json.loads((tmp_path / "out" / "results.json").read_text())["rows"]
+    errs = [r["error_cm"] for r in rows if r["method"] == "geometry-sift"]
+    assert len(errs) == 3 and all(e is not None and e <= 3.0 for e in errs), errs

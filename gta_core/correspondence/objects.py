@@ -249,7 +249,6 @@ def _where(parse: SceneParse, uv: np.ndarray) -> str:
 
 def _onto(region: np.ndarray, uv: np.ndarray, max_px: int) -> np.ndarray | None:
     """The pixel ``[u, v]`` of ``region`` nearest to ``uv``, within ``max_px`` pixels, or None."""
-    h, w = region.shape
     u, v = int(round(float(uv[0]))), int(round(float(uv[1])))
     v0, u0 = max(0, v - max_px), max(0, u - max_px)
     vv, uu = np.nonzero(region[v0 : v + max_px + 1, u0 : u + max_px + 1])
@@ -266,9 +265,10 @@ def focus_reference(
     """Focus a reference on the object under its keypoints.
 
     A keypoint clicked on the object's outline, whose own pixel is the background behind it (its depth is
-    past the object's, so the focus leaves it out), is moved to the nearest pixel of the object, at most
-    :data:`OUTLINE_SNAP_PX` away: a descriptor taken on the background matches the background's position. The
-    move is recorded in ``moved`` (``{name: (2,) [u, v]}``, when given) and in the choice's warnings.
+    past the object's, so the focus leaves it out), is moved to the nearest parsed pixel of the object, at most
+    :data:`OUTLINE_SNAP_PX` away: a descriptor taken on the background matches the background's position. With
+    ``moved`` given, the moves go there (``{name: (2,) [u, v]}``, for the caller to take the descriptors at)
+    and into the choice's warnings.
 
     Returns:
         (the focused frame, the choice, ``{keypoint: reason}`` for keypoints off that object). RGB-only
@@ -293,15 +293,14 @@ def focus_reference(
     notes: list[str] = []
     for n, uv in kps.items():
         v, u = int(round(uv[1])), int(round(uv[0]))
-        if on[n] is not None and region is not None and not region[v, u]:
+        if moved is not None and on[n] is not None and region is not None and not region[v, u]:
             inside = _onto(np.isin(parse.labels, (k, *also)), uv, OUTLINE_SNAP_PX)
             if inside is not None:
+                moved[n] = inside
                 notes.append(
                     f"reference keypoint '{n}' at [{uv[0]:.0f}, {uv[1]:.0f}] is on the background just past the "
                     f"object's outline; its descriptor is taken at [{inside[0]:.0f}, {inside[1]:.0f}], on the object"
                 )
-                if moved is not None:
-                    moved[n] = inside
         if on[n] is not None:
             continue
         if region is not None and region[v, u]:

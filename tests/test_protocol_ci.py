@@ -26,12 +26,14 @@ SEED = 1
 CLASSES = ("spatula", "whisk")
 MARGIN_CM, MARGIN_DEG, MARGIN_SUCCESS = 0.10, 0.50, 0.04
 
-#: Measured with this test's protocol (2026-12-15): (median position cm, median rotation deg, success rate).
-#: "cross": spatula controllers on the spatula targets from whisk references.
+#: Measured with this test's protocol (2026-12-18, the published seed-1 rows of `gta eval --publish`): (median
+#: position cm, median rotation deg, success rate). "cross": spatula controllers on the spatula targets from
+#: whisk references. The whisk's 0.64 cm and the cross's 1.90 deg of 2026-12-15 moved with a fresh install of
+#: the libraries: the whisk's code of that day gives 0.59 cm in this environment too.
 MEASURED: dict[str, tuple[float, float, float]] = {
     "spatula": (0.33, 1.98, 54 / 54),
-    "whisk": (0.64, 1.76, 54 / 54),
-    "cross": (0.71, 1.90, 54 / 54),
+    "whisk": (0.59, 1.76, 54 / 54),
+    "cross": (0.71, 1.92, 54 / 54),
 }
 
 

@@ -193,8 +193,8 @@ def cell_map(
     The grid covers the valid cells' bounding box and a :data:`CROP_MARGIN_CELLS` zero margin, its ``offset``
     placing it in the frame. Every pixel outside it reads the zero margin (:meth:`FeatureMap.sample` and the
     heatmaps clamp to the grid), as it read the zero cells of a whole-frame grid, so the descriptors and the
-    heatmaps are the same, at a tenth of the memory for a typical object (168 MB for a 640x480 frame with
-    the geometry-sift backbone's 547 channels at stride 2, whatever the object's size).
+    heatmaps are the same. A whole-frame grid of the geometry-sift backbone's 547 channels at stride 2 is 168 MB
+    for a 640x480 frame, whatever the object's size; uoc_0's largest object's box is 94 x 95 cells, 20 MB.
     """
     s = int(config["stride"])
     valid = cells.valid

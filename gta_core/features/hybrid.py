@@ -30,7 +30,7 @@ from gta_core.errors import BackboneError
 from gta_core.features.appearance import DEFAULT_APPEARANCE, describe_cells
 from gta_core.features.base import FeatureMap
 from gta_core.features.geometry import GeometryBackbone, ObjectGeometry, _fourier, cell_map
-from gta_core.features.registration import _centre_and_diagonal, register_images, register_objects
+from gta_core.features.registration import object_centre_and_diagonal, register_images, register_objects
 from gta_core.scene import Frame
 
 #: The fusion's own settings; the appearance branch's are ``app_<name>`` (see DEFAULT_APPEARANCE).
@@ -131,7 +131,7 @@ class GeometrySiftBackbone(GeometryBackbone):
         )
         if reg is None:
             return {"registered": False}
-        _, diag = _centre_and_diagonal(replace(target, focus=masks[1]))
+        _, diag = object_centre_and_diagonal(replace(target, focus=masks[1]))
         sig = np.full(2, max(3.0, float(self.config["sigma_registered_photo"]) * diag))
         nf, seed = int(self.config["registered_frequencies"]), int(self.config["seed"])
         w = float(self.config["w_registered"]) * reg.quality

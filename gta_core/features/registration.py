@@ -215,7 +215,7 @@ def image_features(frame: Frame, mask: np.ndarray | None = None, **config: Any) 
     return feats if mask is None else feats.within(mask, int(cfg["margin_px"]))
 
 
-def _centre_and_diagonal(frame: Frame) -> tuple[np.ndarray, float]:
+def object_centre_and_diagonal(frame: Frame) -> tuple[np.ndarray, float]:
     """The focus object's mean pixel and its pixel box's diagonal (the whole image without a focus)."""
     if frame.focus is not None and frame.focus.any():
         vs, us = np.nonzero(frame.focus)
@@ -263,8 +263,8 @@ def register_images(
         return None
     src = ref_f.points[[m.queryIdx for m in good]]
     dst = tgt_f.points[[m.trainIdx for m in good]]
-    c_ref, d_ref = _centre_and_diagonal(reference)
-    _, diag = _centre_and_diagonal(target)
+    c_ref, d_ref = object_centre_and_diagonal(reference)
+    _, diag = object_centre_and_diagonal(target)
     thr = max(float(cfg["min_reprojection_px"]), float(cfg["reprojection"]) * diag)
     H, keep = cv2.findHomography(src, dst, cv2.USAC_MAGSAC, thr, maxIters=2000, confidence=0.999)
     if H is None or keep is None or int(keep.sum()) < n_min:
@@ -289,6 +289,7 @@ __all__ = [
     "ImageRegistration",
     "Registration",
     "image_features",
+    "object_centre_and_diagonal",
     "register_images",
     "register_objects",
 ]

@@ -482,11 +482,12 @@ def _parse(frame: Frame, cfg: dict[str, Any]) -> SceneParse:
         labels[cand] = 0
     else:
         labels[:] = split_objects(depth, cand, cfg, frame.camera.K)
-    objects = _objects(frame, depth, labels, pts, flat, n_cam, d_cam, cfg)
+    lab = cv2.cvtColor(frame.color, cv2.COLOR_RGB2LAB)  # the objects' colours and the depth-less join's
+    objects = _objects(frame, lab, labels, pts, flat, n_cam, d_cam, cfg)
     est = np.zeros((h, w), dtype=bool)
     depth_f = depth.copy()
     if objects:
-        labels, est, depth_f = _join_depthless(frame, depth, labels, objects, cfg)
+        labels, est, depth_f = _join_depthless(lab, depth, labels, objects, cfg)
         for o in objects:
             o.mask = labels == o.index
             o.estimated = o.mask & est
@@ -502,7 +503,7 @@ def _parse(frame: Frame, cfg: dict[str, Any]) -> SceneParse:
 
 def _objects(
     frame: Frame,
-    depth: np.ndarray,
+    lab8: np.ndarray,
     labels: np.ndarray,
     pts: np.ndarray,
     flat: np.ndarray,
@@ -532,7 +533,7 @@ def _objects(
         found.append((int(c), sel, ext, top))
     found.sort(key=lambda f: -len(f[1]))
     lab_new = np.full(h * w, -1, dtype=np.int32)
-    lab = cv2.cvtColor(frame.color, cv2.COLOR_RGB2LAB).reshape(-1, 3)
+    lab = lab8.reshape(-1, 3)
     T = frame.camera.T_world_camera
     objects: list[SceneObject] = []
     for k, (_, sel, ext, top) in enumerate(found):
@@ -560,12 +561,12 @@ def _objects(
 
 
 def _join_depthless(
-    frame: Frame, depth: np.ndarray, labels: np.ndarray, objects: list[SceneObject], cfg: dict[str, Any]
+    lab8: np.ndarray, depth: np.ndarray, labels: np.ndarray, objects: list[SceneObject], cfg: dict[str, Any]
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Depth-less pixels that continue an object's colour join it; their depth comes from its nearest pixel."""
     h, w = labels.shape
     nodepth = depth <= 0
-    lab = cv2.cvtColor(frame.color, cv2.COLOR_RGB2LAB).astype(np.float32)
+    lab = lab8.astype(np.float32)
     on = (labels >= 0).astype(np.uint8)
     dist, ny, nx = nearest_pixels(on.astype(bool))
     near_label = labels[ny, nx]

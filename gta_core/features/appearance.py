@@ -148,10 +148,14 @@ def describe_cells(frame: Frame, cells: np.ndarray, config: dict[str, Any]) -> n
     desc = dense_sift(cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY), u, v, size)
     out[:, :128] = float(config["w_sift"]) * desc
     if float(config["w_color"]) > 0:
-        lab = cv2.cvtColor(frame.color, cv2.COLOR_RGB2LAB).astype(np.float32)
         k = int(np.clip(size / 2, 3, 31)) | 1
+        # Only the window the blur reads around the cells (the blur's border is the image's where they meet).
+        r = k + 1
+        y0, y1 = max(int(v.min()) - r, 0), min(int(v.max()) + r + 1, frame.height)
+        x0, x1 = max(int(u.min()) - r, 0), min(int(u.max()) + r + 1, frame.width)
+        lab = cv2.cvtColor(frame.color[y0:y1, x0:x1], cv2.COLOR_RGB2LAB).astype(np.float32)
         lab = cv2.blur(lab, (k, k))
-        c = lab[v, u].astype(np.float64) / float(config["color_sigma"])
+        c = lab[v - y0, u - x0].astype(np.float64) / float(config["color_sigma"])
         rng = np.random.default_rng(int(config["seed"]) + 101)
         W = rng.normal(size=(3, nf))
         ph = c @ W

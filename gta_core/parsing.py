@@ -155,13 +155,8 @@ class SceneParse:
             return None
         if self.labels[v, u] >= 0:
             return int(self.labels[v, u])
-        v0, v1, u0, u1 = max(0, v - radius), min(h, v + radius + 1), max(0, u - radius), min(w, u + radius + 1)
-        win = self.labels[v0:v1, u0:u1]
-        vv, uu = np.nonzero(win >= 0)
-        if len(vv) == 0:
-            return None
-        k = int(np.argmin((vv + v0 - v) ** 2 + (uu + u0 - u) ** 2))
-        return int(win[vv[k], uu[k]])
+        near = nearest_in_window(self.labels >= 0, (u, v), radius)
+        return None if near is None else int(self.labels[near[1], near[0]])
 
     def nearest_object(self, uv: np.ndarray | list[float]) -> tuple[int | None, float]:
         """The nearest object to pixel ``[u, v]`` and its distance in pixels (None, inf without objects)."""
@@ -240,6 +235,18 @@ def remove_flying_pixels(depth: np.ndarray, jump: float) -> np.ndarray:
     n_valid = cv2.blur(valid.astype(np.float32), (3, 3))
     flying = valid & ((np.abs(d - med) > jump + 0.03 * d) | (n_valid < 4.0 / 9.0))
     return np.where(flying, 0.0, d).astype(np.float32)
+
+
+def nearest_in_window(mask: np.ndarray, uv: tuple[int, int], radius: int) -> tuple[int, int] | None:
+    """The ``mask`` pixel ``(u, v)`` nearest to pixel ``uv`` in the square window of half-width ``radius`` around
+    it (the first in row-major order among equals), or None when the window holds none."""
+    u, v = uv
+    v0, u0 = max(0, v - radius), max(0, u - radius)
+    vv, uu = np.nonzero(mask[v0 : v + radius + 1, u0 : u + radius + 1])
+    if len(vv) == 0:
+        return None
+    k = int(np.argmin((vv + v0 - v) ** 2 + (uu + u0 - u) ** 2))
+    return int(uu[k]) + u0, int(vv[k]) + v0
 
 
 def nearest_pixels(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -600,6 +607,7 @@ __all__ = [
     "SceneParse",
     "clear_parse_cache",
     "concave_creases",
+    "nearest_in_window",
     "nearest_pixels",
     "parse_scene",
     "remove_flying_pixels",

@@ -29,7 +29,7 @@ import numpy as np
 
 from gta_core.errors import GroundingError
 from gta_core.features.geometry_segment import fill_holes, off_depth
-from gta_core.parsing import SceneParse, parse_scene
+from gta_core.parsing import SceneParse, nearest_in_window, parse_scene
 from gta_core.scene import Frame
 
 #: Object signature weights: colour and size.
@@ -247,18 +247,6 @@ def _where(parse: SceneParse, uv: np.ndarray) -> str:
     return f"the nearest object is #{k}, {d:.0f} px away (centre [{c[0]:.0f}, {c[1]:.0f}])"
 
 
-def _onto(region: np.ndarray, uv: np.ndarray, max_px: int) -> np.ndarray | None:
-    """The pixel ``[u, v]`` of ``region`` nearest to ``uv``, within ``max_px`` pixels, or None."""
-    u, v = int(round(float(uv[0]))), int(round(float(uv[1])))
-    v0, u0 = max(0, v - max_px), max(0, u - max_px)
-    vv, uu = np.nonzero(region[v0 : v + max_px + 1, u0 : u + max_px + 1])
-    if not len(vv):
-        return None
-    d2 = (vv + v0 - v) ** 2 + (uu + u0 - u) ** 2
-    k = int(np.argmin(d2))
-    return None if d2[k] > max_px**2 else np.array([uu[k] + u0, vv[k] + v0], dtype=np.float64)
-
-
 def focus_reference(
     frame: Frame, keypoints: Mapping[str, np.ndarray], moved: dict[str, np.ndarray] | None = None
 ) -> tuple[Frame, ObjectChoice | None, dict[str, str]]:
@@ -294,9 +282,9 @@ def focus_reference(
     for n, uv in kps.items():
         v, u = int(round(uv[1])), int(round(uv[0]))
         if moved is not None and on[n] is not None and region is not None and not region[v, u]:
-            inside = _onto(np.isin(parse.labels, (k, *also)), uv, OUTLINE_SNAP_PX)
-            if inside is not None:
-                moved[n] = inside
+            inside = nearest_in_window(np.isin(parse.labels, (k, *also)), (u, v), OUTLINE_SNAP_PX)
+            if inside is not None and (inside[0] - u) ** 2 + (inside[1] - v) ** 2 <= OUTLINE_SNAP_PX**2:
+                moved[n] = np.array(inside, dtype=np.float64)
                 notes.append(
                     f"reference keypoint '{n}' at [{uv[0]:.0f}, {uv[1]:.0f}] is on the background just past the "
                     f"object's outline; its descriptor is taken at [{inside[0]:.0f}, {inside[1]:.0f}], on the object"

@@ -427,6 +427,26 @@ def _camera_cloud(frame: Frame, depth: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return pts, v * frame.width + u
 
 
+def _unique_inverse(key: np.ndarray, bound: int) -> np.ndarray:
+    """``np.unique(key, return_inverse=True)[1]`` of non-negative int64 keys below ``bound``.
+
+    Each key carries its index in its low bits, so one (vectorised) sort of the keys gives their order:
+    numpy's argsort, which ``np.unique`` uses, is several times slower than its sort.
+    """
+    n = len(key)
+    bits = max(1, (n - 1).bit_length())
+    if n == 0 or bound >= 2 ** (63 - bits):
+        return np.unique(key, return_inverse=True)[1].reshape(-1)
+    packed = np.sort((key << bits) | np.arange(n, dtype=np.int64))
+    ordered = packed >> bits
+    new = np.empty(n, dtype=bool)
+    new[0] = True
+    np.not_equal(ordered[1:], ordered[:-1], out=new[1:])
+    inverse = np.empty(n, dtype=np.int64)
+    inverse[packed & ((1 << bits) - 1)] = np.cumsum(new) - 1
+    return inverse
+
+
 def _parse(frame: Frame, cfg: dict[str, Any]) -> SceneParse:
     import open3d as o3d
 
@@ -439,11 +459,10 @@ def _parse(frame: Frame, cfg: dict[str, Any]) -> SceneParse:
         warnings.append(f"{frame.name}: only {len(pts)} pixels have depth; no object could be found")
         return SceneParse(labels, [], None, 0.0, depth, np.zeros((h, w), bool), warnings)
     # Voxelise by hand (one voxel id per pixel, for mapping labels back), then clean with Open3D.
-    lo = pts.min(axis=0)
-    keys = np.floor((pts - lo) / float(cfg["voxel"])).astype(np.int64)
-    span = keys.max(axis=0) + 1
-    _, inverse = np.unique((keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2], return_inverse=True)
-    inverse = inverse.reshape(-1)
+    # Per coordinate column: numpy's axis-0 reductions of an (N, 3) array cost 20 times more.
+    keys = [np.floor((c - c.min()) / float(cfg["voxel"])).astype(np.int64) for c in pts.T]
+    span = [int(k.max()) + 1 for k in keys]
+    inverse = _unique_inverse((keys[0] * span[1] + keys[1]) * span[2] + keys[2], span[0] * span[1] * span[2])
     n_vox = int(inverse.max()) + 1
     cnt = np.bincount(inverse, minlength=n_vox).astype(np.float64)
     centres = np.stack([np.bincount(inverse, pts[:, i], n_vox) for i in range(3)], axis=1) / cnt[:, None]
@@ -508,6 +527,12 @@ def _parse(frame: Frame, cfg: dict[str, Any]) -> SceneParse:
     return SceneParse(labels, objects, n_w, float(d_w or 0.0), depth_f, est, warnings)
 
 
+def _column_means(x: np.ndarray) -> np.ndarray:
+    """(D,) the mean of each column of x (N, D), as ``x.mean(axis=0)``: numpy's axis-0 reduction of a narrow
+    array is many times slower."""
+    return np.array([c.mean() for c in x.T])
+
+
 def _objects(
     frame: Frame,
     lab8: np.ndarray,
@@ -525,15 +550,16 @@ def _objects(
     pix_lab = lab_flat[flat]
     counts = np.bincount(pix_lab[pix_lab >= 0], minlength=1)
     # Each cluster's points, in their order in ``pts``: one stable sort, not a full-length mask per cluster.
-    order = np.argsort(pix_lab, kind="stable")
+    # (numpy sorts 16-bit integers stably by radix, several times faster)
+    order = np.argsort(pix_lab.astype(np.int16) if len(counts) < 2**15 else pix_lab, kind="stable")
     starts = np.searchsorted(pix_lab[order], np.arange(len(counts)))
     for c in np.flatnonzero(counts >= cfg["min_pixels"]):
         sel = order[starts[c] : starts[c] + counts[c]]
         p = pts[sel]
-        q = p - p.mean(axis=0)
+        q = p - _column_means(p)
         _, vt = np.linalg.svd(q[:: max(1, len(q) // 4000)], full_matrices=False)[1:]
-        proj = q @ vt.T
-        ext = np.sort(np.quantile(proj, 0.99, axis=0) - np.quantile(proj, 0.01, axis=0))[::-1]
+        lo, hi = np.quantile(vt @ q.T, [0.01, 0.99], axis=1)  # (3, N): one contiguous row per axis
+        ext = np.sort(hi - lo)[::-1]
         if ext[0] > cfg["max_extent"]:
             continue
         top = float(np.max(p @ n_cam + d_cam)) if n_cam is not None else float(ext[-1])
@@ -550,7 +576,7 @@ def _objects(
         mask[idx] = True  # the clusters are disjoint: this object's pixels are exactly these
         mask = mask.reshape(h, w)
         v, u = np.divmod(idx, w)
-        cen = T[:3, :3] @ pts[sel].mean(axis=0) + T[:3, 3]
+        cen = T[:3, :3] @ _column_means(pts[sel]) + T[:3, 3]
         objects.append(
             SceneObject(
                 k,
@@ -560,7 +586,7 @@ def _objects(
                 ext,
                 top,
                 (int(u.min()), int(v.min()), int(u.max()) + 1, int(v.max()) + 1),
-                np.median(lab[idx], axis=0).astype(np.float64),
+                np.median(lab[idx].T, axis=1).astype(np.float64),
             )
         )
     labels[:] = lab_new.reshape(h, w)
@@ -583,10 +609,11 @@ def _join_depthless(
         objm = on.astype(np.float32)
         k = 2 * int(cfg["join_px"]) + 1
         num = cv2.blur(lab * objm[..., None], (k, k))
-        den = cv2.blur(objm, (k, k))[..., None]
-        local = num / np.maximum(den, 1e-6)
+        den = cv2.blur(objm, (k, k))
         cy, cx = np.nonzero(join)  # only the candidates' colour distances are needed
-        de = np.linalg.norm(lab[cy, cx] - local[ny[cy, cx], nx[cy, cx]], axis=-1)
+        py, px = ny[cy, cx], nx[cy, cx]
+        local = num[py, px] / np.maximum(den[py, px], 1e-6)[:, None]
+        de = np.linalg.norm(lab[cy, cx] - local, axis=-1)
         far = ~(de <= float(cfg["join_delta_e"]))
         join[cy[far], cx[far]] = False
         # Only pixels connected (through joined pixels) to the object they continue.

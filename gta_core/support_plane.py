@@ -37,20 +37,29 @@ def refine_plane(
     band's edge go in or out), depending on that start; the wide bands first pull every nearby start to one
     plane, so the parse is the same every time.
     """
+    c0 = points.mean(axis=0)
+    q = points - c0  # centred: the running second moments below keep their precision
+    d = d + float(n @ c0)
+    held = np.zeros(len(q), dtype=bool)  # the points the running sums hold
+    s1, s2 = np.zeros(3), np.zeros((3, 3))
     for band in (3.0 * dist, 2.0 * dist, dist):
         last = None
         for _ in range(rounds):
-            sel = np.abs(points @ n + d) < band
-            if sel.sum() < 3 or (last is not None and np.array_equal(sel, last)):
+            sel = np.abs(q @ n + d) < band
+            k = int(sel.sum())
+            if k < 3 or (last is not None and np.array_equal(sel, last)):
                 break
             last = sel
-            on = points[sel]
-            c = on.mean(axis=0)
-            q = on - c
-            m = np.linalg.eigh(q.T @ q)[1][:, 0]  # the least-variance direction (as an SVD of q, 5x faster)
+            # Between rounds a few points cross the band's edge: update the sums by those alone.
+            add, rem = q[sel & ~held], q[held & ~sel]
+            s1 += add.sum(axis=0) - rem.sum(axis=0)
+            s2 += add.T @ add - rem.T @ rem
+            held = sel
+            c = s1 / k
+            m = np.linalg.eigh(s2 - k * np.outer(c, c))[1][:, 0]  # the least-variance direction
             m = m if float(m @ n) > 0 else -m
             n, d = m, -float(m @ c)
-    return n, d
+    return n, d - float(n @ c0)
 
 
 def fit_support_plane(

@@ -208,3 +208,14 @@ def test_the_refit_settles_on_one_plane_in_a_real_frame_wherever_ransac_starts(r
         n, d = refine_plane(pixels, n / np.linalg.norm(n), d0 + rng.normal(0, 0.002), DEFAULT_PARSE["plane_distance"])
         planes.add((*np.round(n, 6), round(d, 6)))
     assert len(planes) == 1, planes
+
+
+def test_unique_inverse_matches_numpy() -> None:
+    """The voxel ids come from one sort of index-packed keys; they must be np.unique's inverse exactly, and
+    keys too wide to pack fall back to np.unique."""
+    from gta_core.parsing import _unique_inverse
+
+    rng = np.random.default_rng(3)
+    for n, hi in ((1, 5), (7, 3), (5000, 40), (300_000, 10**6), (1000, 2**50)):
+        key = rng.integers(0, hi, n).astype(np.int64)
+        assert np.array_equal(_unique_inverse(key, hi), np.unique(key, return_inverse=True)[1].reshape(-1))

@@ -160,6 +160,7 @@ def focus_region(
     """
     main = parse.objects[index]
     obj = main.mask.copy()
+    size = {o.index: o.n_pixels for o in parse.objects}  # each a sum over the whole frame
     kf = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * FRAGMENT_PX + 1, 2 * FRAGMENT_PX + 1))
     taken = {index}
     grown = True
@@ -168,7 +169,7 @@ def focus_region(
         for o in parse.objects:
             if (
                 o.index not in taken
-                and o.n_pixels < main.n_pixels
+                and size[o.index] < size[index]
                 and _thin(o.mask, o.extent)
                 and _touches(parse, obj, o.mask, kf)
             ):
@@ -190,10 +191,10 @@ def focus_region(
     region = obj.copy()
     region[win] |= free
     for o in parse.objects:  # small fragments inside it (bits of that bottom) are its own
-        if o.index in taken or o.n_pixels >= 0.1 * main.n_pixels:
+        if o.index in taken or size[o.index] >= 0.1 * size[index]:
             continue
         part = o.mask[win]
-        if not (part & ~enclosed).any() and int(part.sum()) == o.n_pixels:
+        if not (part & ~enclosed).any() and int(part.sum()) == size[o.index]:
             region |= o.mask
     return region
 

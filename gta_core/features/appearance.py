@@ -94,10 +94,13 @@ def dense_sift(gray: np.ndarray, u: np.ndarray, v: np.ndarray, patch_px: float) 
     pos = ang * (8.0 / (2 * np.pi))
     b0 = np.floor(pos).astype(np.int32) % 8
     w1 = (pos - np.floor(pos)).astype(np.float32)
-    maps = np.zeros((8, *g.shape), dtype=np.float32)
+    a0, a1 = mag * (1 - w1), mag * w1
+    b1 = (b0 + 1) % 8
+    # Orientation-last, so that each descriptor cell reads its 8 bins as one contiguous run.
+    maps = np.empty((*g.shape, 8), dtype=np.float32)
     for b in range(8):
-        m = np.where(b0 == b, mag * (1 - w1), 0) + np.where((b0 + 1) % 8 == b, mag * w1, 0)
-        maps[b] = cv2.boxFilter(m.astype(np.float32), -1, (c, c), normalize=False)
+        m = np.where(b0 == b, a0, 0) + np.where(b1 == b, a1, 0)
+        maps[..., b] = cv2.boxFilter(m.astype(np.float32), -1, (c, c), normalize=False)
     h, w = g.shape  # the window's: a patch reaching past the window reaches past the image, clipped alike
     desc = np.empty((len(u), 16, 8), dtype=np.float64)
     k = 0
@@ -105,14 +108,14 @@ def dense_sift(gray: np.ndarray, u: np.ndarray, v: np.ndarray, patch_px: float) 
         for i in range(4):
             uu = np.clip(u + int(round((i - 1.5) * c)), 0, w - 1)
             vv = np.clip(v + int(round((j - 1.5) * c)), 0, h - 1)
-            desc[:, k] = maps[:, vv, uu].T
+            desc[:, k] = maps[vv, uu]
             k += 1
     d = desc.reshape(len(u), 128)
     d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
     d = np.minimum(d, 0.2)
-    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
-    d = np.sqrt(d / np.maximum(d.sum(axis=1, keepdims=True), 1e-12))
-    return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    # Lowe's renormalisation after the clip and RootSIFT's L1 normalisation divide by one positive factor
+    # between them, and the square root of L1-normalised values is unit-norm: one division does for all three.
+    return np.sqrt(d / np.maximum(d.sum(axis=1, keepdims=True), 1e-12))
 
 
 def describe_cells(frame: Frame, cells: np.ndarray, config: dict[str, Any]) -> np.ndarray:
@@ -158,8 +161,8 @@ def describe_cells(frame: Frame, cells: np.ndarray, config: dict[str, Any]) -> n
         c = lab[v - y0, u - x0].astype(np.float64) / float(config["color_sigma"])
         rng = np.random.default_rng(int(config["seed"]) + 101)
         W = rng.normal(size=(3, nf))
-        ph = c @ W
-        emb = np.concatenate([np.cos(ph), np.sin(ph)], axis=1) / np.sqrt(nf)
+        ph = (c @ W).astype(np.float32)  # the descriptor is float32: so are its (several times faster) sines
+        emb = np.concatenate([np.cos(ph), np.sin(ph)], axis=1) / np.float32(np.sqrt(nf))
         out[:, 128:] = float(config["w_color"]) * emb
     return out
 

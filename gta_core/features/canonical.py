@@ -269,6 +269,20 @@ def _circle(pts: np.ndarray) -> tuple[np.ndarray, float]:
     return sol[:2], float(np.sqrt(max(sol[2] + sol[:2] @ sol[:2], 0.0)))
 
 
+def _circles(tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_circle` of each of a batch of point triples (M, 3, 2): centres (M, 2) and radii (M,)."""
+    A = np.concatenate([2 * tri, np.ones(tri.shape[:2] + (1,))], axis=2)
+    b = (tri**2).sum(axis=2)
+    sol = np.empty((len(tri), 3))
+    ok = np.abs(np.linalg.det(A)) > 1e-12
+    if ok.any():
+        sol[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
+    for i in np.nonzero(~ok)[0]:  # collinear or repeated points: the least-squares circle, as _circle
+        sol[i] = np.linalg.lstsq(A[i], b[i], rcond=None)[0]
+    rad = np.sqrt(np.maximum(sol[:, 2] + (sol[:, :2] ** 2).sum(axis=1), 0.0))
+    return sol[:, :2], rad
+
+
 def _ransac_circle(
     pts: np.ndarray, tol: float, min_tol: float, iters: int = 200
 ) -> tuple[np.ndarray, float, np.ndarray] | None:
@@ -279,14 +293,13 @@ def _ransac_circle(
     """
     rng = np.random.default_rng(0)
     extent = float(np.ptp(pts, axis=0).max())
-    best, best_n = None, 0
-    for tri in rng.integers(0, len(pts), size=(iters, 3)):
-        centre, rad = _circle(pts[tri])
-        if not (2 * min_tol < rad < extent):
-            continue
-        n_in = int(np.sum(np.abs(np.linalg.norm(pts - centre, axis=1) - rad) < max(tol * rad, min_tol)))
-        if n_in > best_n:
-            best, best_n = (centre, rad), n_in
+    tri = pts[rng.integers(0, len(pts), size=(iters, 3))]  # (iters, 3, 2)
+    centres, rads = _circles(tri)
+    dist = np.linalg.norm(pts[None, :, :] - centres[:, None, :], axis=2)  # (iters, N)
+    n_in = np.sum(np.abs(dist - rads[:, None]) < np.maximum(tol * rads, min_tol)[:, None], axis=1)
+    n_in[~((2 * min_tol < rads) & (rads < extent))] = 0
+    k = int(np.argmax(n_in))  # the first of the most inliers
+    best = (centres[k], float(rads[k])) if n_in[k] > 0 else None
     if best is None:
         return None
     centre, rad = best

@@ -157,11 +157,14 @@ DEFAULT_CONFIG: dict[str, Any] = {
 
 
 def _fourier(coords: np.ndarray, sigma: np.ndarray, n_freq: int, seed: int, tag: int) -> np.ndarray:
-    """Unit-norm random Fourier features (N, 2 n_freq) of coords (N, D): dot ~ Gaussian kernel of width sigma."""
+    """Unit-norm random Fourier features (N, 2 n_freq) of coords (N, D): dot ~ Gaussian kernel of width sigma.
+
+    In float32, as the descriptors are stored: its sine and cosine are several times faster than float64's.
+    """
     rng = np.random.default_rng([seed, tag])
-    W = rng.standard_normal((coords.shape[1], n_freq))
-    z = (coords / sigma) @ W
-    return np.concatenate([np.cos(z), np.sin(z)], axis=1) / np.sqrt(n_freq)
+    W = rng.standard_normal((coords.shape[1], n_freq)).astype(np.float32)
+    z = (coords / sigma).astype(np.float32) @ W
+    return np.concatenate([np.cos(z), np.sin(z)], axis=1) / np.float32(np.sqrt(n_freq))
 
 
 def _normals_map(points: np.ndarray, camera_pos: np.ndarray) -> np.ndarray:

@@ -87,19 +87,28 @@ class Segment:
 
 
 def _select_component(
-    cand: np.ndarray, min_pixels: int, open_px: int, where: str, why: str, attach_px: int = 3
+    cand: np.ndarray,
+    min_pixels: int,
+    open_px: int,
+    where: str,
+    why: str,
+    attach_px: int = 3,
+    frame_window: tuple[tuple[int, int], tuple[int, int]] | None = None,
 ) -> np.ndarray:
     """Best 8-connected component of a candidate mask (area discounted by distance from the image centre).
 
     The opening (radius ``open_px``) only picks the component; thin candidate structures (wires, a
-    shaft) within ``attach_px`` of it are then given back, and interior holes are filled.
+    shaft) within ``attach_px`` of it are then given back, and interior holes are filled. ``frame_window``
+    ((frame height, width), (row, column) of ``cand``'s first pixel) places a window's candidates in their
+    frame, whose centre the distance is measured from.
     """
     m = cand.astype(np.uint8)
     if open_px > 0:
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * open_px + 1, 2 * open_px + 1))
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, k)
     n, labels, stats, centroids = cv2.connectedComponentsWithStats(m, connectivity=8)
-    h, w = cand.shape
+    (h, w), (oy, ox) = frame_window if frame_window is not None else (cand.shape, (0, 0))
+    centroids = centroids + [ox, oy]
     best, best_score = -1, 0.0
     diag = float(np.hypot(h, w))
     for i in range(1, n):
@@ -179,13 +188,18 @@ def support_plane(frame: Frame, points: np.ndarray, cfg: dict[str, Any]) -> tupl
     return n, d, "ransac"
 
 
-def points_map(frame: Frame) -> np.ndarray:
-    """(H, W, 3) float32 world points of every pixel (NaN where there is no depth); a fast Frame.points_map."""
+def points_map(frame: Frame, window: tuple[slice, slice] | None = None) -> np.ndarray:
+    """(H, W, 3) float32 world points of every pixel (NaN where there is no depth); a fast Frame.points_map.
+
+    With ``window`` (row and column slices), the points of that window of the frame only.
+    """
     d = frame.require_depth()
     cam = frame.camera
+    ys, xs = window if window is not None else (slice(0, d.shape[0]), slice(0, d.shape[1]))
+    d = d[ys, xs]
     h, w = d.shape
-    u = ((np.arange(w, dtype=np.float32) - cam.cx) / cam.fx)[None, :]
-    v = ((np.arange(h, dtype=np.float32) - cam.cy) / cam.fy)[:, None]
+    u = ((np.arange(xs.start, xs.start + w, dtype=np.float32) - cam.cx) / cam.fx)[None, :]
+    v = ((np.arange(ys.start, ys.start + h, dtype=np.float32) - cam.cy) / cam.fy)[:, None]
     T = cam.T_world_camera.astype(np.float32)
     x, y = u * d, v * d
     out = np.empty((h, w, 3), dtype=np.float32)
@@ -239,7 +253,7 @@ def off_depth(region: np.ndarray, depth: np.ndarray, gap: float) -> np.ndarray:
     return (depth > 0) & (np.abs(depth - depth[ny, nx]) > gap)
 
 
-def segment_depth(frame: Frame, cfg: dict[str, Any]) -> Segment:
+def segment_depth(frame: Frame, cfg: dict[str, Any], whole_frame: bool = False) -> Segment:
     """Segment the object of an RGB-D frame by height above the support plane.
 
     A frame with a :attr:`~gta_core.scene.Frame.focus` (the object of interest of a scene of several, from
@@ -247,8 +261,23 @@ def segment_depth(frame: Frame, cfg: dict[str, Any]) -> Segment:
     pixels ``focus_depth_gap_m`` off the depth of the region's nearest pixel: the background past its
     outline, another object in front of it), and uses
     the frame's :attr:`~gta_core.scene.Frame.support` plane when it has one.
+
+    A frame with both is segmented in the focus's box, whose results equal the whole frame's;
+    ``whole_frame=True`` segments the whole frame regardless (the reference the box is checked against).
     """
-    points = points_map(frame)
+    H, W = frame.height, frame.width
+    attach_px = 3
+    win = (slice(0, H), slice(0, W))
+    if not whole_frame and frame.focus is not None and frame.support is not None and frame.focus.any():
+        # Every candidate lies within focus_px of the focus: work in its box, with room for the opening and the
+        # attachment around the candidates (all as on the whole frame; the results are pasted back).
+        pad = int(cfg["focus_px"]) + int(cfg["open_px"]) + attach_px + 2
+        rows, cols = np.nonzero(frame.focus.any(axis=1))[0], np.nonzero(frame.focus.any(axis=0))[0]
+        win = (
+            slice(max(int(rows[0]) - pad, 0), min(int(rows[-1]) + pad + 1, H)),
+            slice(max(int(cols[0]) - pad, 0), min(int(cols[-1]) + pad + 1, W)),
+        )
+    points = points_map(frame, win)
     if frame.support is not None:
         n, d, src = _snap_to_world(frame, np.asarray(frame.support[0], dtype=np.float64), frame.support[1], cfg)
     else:
@@ -258,20 +287,32 @@ def segment_depth(frame: Frame, cfg: dict[str, Any]) -> Segment:
         cand = np.isfinite(h) & (h > cfg["min_height"]) & (h < cfg["max_height"])
     why = f"no pixel between {cfg['min_height'] * 1000:.0f} mm and {cfg['max_height'] * 1000:.0f} mm above the table"
     if frame.focus is not None:
+        focus = frame.focus[win]
         r = int(cfg["focus_px"])
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-        near = cv2.dilate(frame.focus.astype(np.uint8), k).astype(bool)
+        near = cv2.dilate(focus.astype(np.uint8), k).astype(bool)
         if "focus_depth_gap_m" in cfg:
-            near &= frame.focus | ~off_depth(frame.focus, frame.require_depth(), float(cfg["focus_depth_gap_m"]))
+            near &= focus | ~off_depth(focus, frame.require_depth()[win], float(cfg["focus_depth_gap_m"]))
         cand &= near
         why += " near the chosen object"
-    mask = _select_component(cand, cfg["min_pixels"], cfg["open_px"], frame.name, why)
+    origin = (win[0].start, win[1].start)
+    mask = _select_component(cand, cfg["min_pixels"], cfg["open_px"], frame.name, why, attach_px, ((H, W), origin))
     holes = fill_holes(mask) & ~mask & np.isfinite(h)
     region = mask | holes
     pts = np.where(region[..., None], points, np.nan).astype(np.float64)
     hh = np.where(region, h, np.nan).astype(np.float64)
     opening, top_h = depth_opening(mask, hh, cfg)
+    if mask.shape != (H, W):
+        mask, holes, pts, hh = (_paste(a, win, (H, W)) for a in (mask, holes, pts, hh))
+        opening = None if opening is None else _paste(opening, win, (H, W))
     return Segment(mask, pts, hh, n, d, src, True, holes, opening, top_h)
+
+
+def _paste(a: np.ndarray, win: tuple[slice, slice], shape: tuple[int, int]) -> np.ndarray:
+    """A window's array in a frame-sized one: False (bool) or NaN elsewhere."""
+    out = np.zeros(shape + a.shape[2:], dtype=bool) if a.dtype == bool else np.full(shape + a.shape[2:], np.nan)
+    out[win] = a
+    return out
 
 
 def _lab(color: np.ndarray) -> np.ndarray:

@@ -3,12 +3,15 @@
 - :func:`parse_targets`: ``--target OBJECT=DIR`` / bare ``DIR`` lists of ``gta preview`` and ``gta ground --task``.
 - :func:`warn_auto_fallback`: the loud ``--backbone auto`` fallback warning of ``gta ground`` and ``gta app``.
 - :func:`parse_pixel`, :func:`parse_target_objects`: ``--target-object U,V`` (``OBJECT=U,V`` for tasks).
+- :func:`parse_backbone_options`: ``--backbone-option KEY=VALUE`` of ``gta eval``.
 """
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from gta_core.errors import GTAError, SchemaError
 
@@ -79,4 +82,24 @@ def parse_target_objects(values: list[str], object_names: list[str], where: str)
                 "use OBJECT=U,V"
             )
         out[name] = parse_pixel(px)
+    return out
+
+
+def parse_backbone_options(values: list[str] | None) -> dict[str, Any]:
+    """``{key: value}`` from ``KEY=VALUE`` items; a value reads as JSON (``4``, ``0.5``, ``true``), else as text.
+
+    The backbone itself checks the keys and values (an unknown key names the valid ones).
+    """
+    out: dict[str, Any] = {}
+    for item in values or []:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep or not key or not raw.strip():
+            raise GTAError(f"--backbone-option {item!r}: expected KEY=VALUE, e.g. stride=4 or w_appearance=0.5")
+        if key in out:
+            raise GTAError(f"--backbone-option: '{key}' given twice")
+        try:
+            out[key] = json.loads(raw)
+        except ValueError:
+            out[key] = raw.strip()
     return out

@@ -6,6 +6,7 @@ Example::
     gta synth --out /tmp/gta-eval --seed 1
     gta eval --data /tmp/gta-eval --backbones geometry --out /tmp/gta-eval-out
     gta eval --data /tmp/gta-eval --click-noise 0 --out /tmp/exact-clicks   # the exact annotated pixels
+    gta eval --data /tmp/gta-eval --backbone-option n_frequencies=64 --out /tmp/gta-eval-64   # an ablation
     gta eval --pairs docs/realdata/dev_pairs.json --backbone geometry --out /tmp/gta-realpairs
     gta eval --pairs docs/realdata/dev_pairs.json --backbone geometry --photo-references --out /tmp/gta-photos
     gta eval --readme       # re-render the README's results sections from docs/results
@@ -29,7 +30,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from gta_core.errors import GTAError
 
@@ -59,6 +60,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--backbones",
         default="geometry",
         help="comma-separated backbones: geometry, dinov2, sd, sd-dino (missing weights: skipped with a note)",
+    )
+    p.add_argument(
+        "--backbone-option",
+        action="append",
+        default=None,
+        metavar="KEY=VALUE",
+        help="a backbone setting for this run (repeatable; the value reads as JSON, else as text), e.g. "
+        "stride=4 or w_appearance=0.5; an unknown key lists the valid ones. Not with --publish",
     )
     p.add_argument("--classes", default=None, help="comma-separated classes (default: every class in the index)")
     p.add_argument("--estimator", default="soft-argmax", help="match estimator (default: soft-argmax, the paper's)")
@@ -146,6 +155,7 @@ def run(args: argparse.Namespace) -> int:
     if args.photo_references:
         raise GTAError("--photo-references applies to --pairs FILE (annotated real pairs)")
     _check_common(args)
+    options = _options(args)
     if args.publish:
         return run_publish(args)
     if args.data is None:
@@ -176,10 +186,13 @@ def run(args: argparse.Namespace) -> int:
         ),
         workers=args.workers,
         cache_dir=args.cache_dir,
+        backbone_options=options,
         cross_object=not args.no_cross,
         fresh=args.fresh,
         progress=not args.no_progress,
     )
+    if options:
+        print("backbone options: " + ", ".join(f"{k}={v}" for k, v in options.items()))
     for b in res.backbones_run:
         goals = class_goals(res.rows, b)
         met = sum(1 for *_, ok in goals.values() if ok)
@@ -191,6 +204,18 @@ def run(args: argparse.Namespace) -> int:
     for k, v in res.paths.items():
         print(f"wrote {k}: {v}")
     return 0
+
+
+def _options(args: argparse.Namespace) -> dict[str, Any]:
+    """The ``--backbone-option`` settings; ``--publish`` runs the shipped defaults only."""
+    from app.cli_args import parse_backbone_options
+
+    options = parse_backbone_options(args.backbone_option)
+    if options and args.publish:
+        raise GTAError(
+            "--publish runs the shipped backbone settings: drop --backbone-option, or drop --publish and give --out DIR"
+        )
+    return options
 
 
 def _config(args: argparse.Namespace) -> EvalConfig:
@@ -249,6 +274,7 @@ def run_pairs(args: argparse.Namespace) -> int:
 
     if args.data is not None:
         raise GTAError("give either --data or --pairs, not both")
+    options = _options(args)
     out = args.out if args.out is not None else (RESULTS / "realpairs" if args.publish else None)
     if out is None:
         raise GTAError("give --out DIR (the output folder), or --publish to write docs/results/realpairs")
@@ -258,6 +284,7 @@ def run_pairs(args: argparse.Namespace) -> int:
         args.pairs,
         out,
         backbone=args.backbone,
+        backbone_options=options,
         frames=args.frames,
         progress=not args.no_progress,
         photo_references=args.photo_references,

@@ -38,7 +38,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from gta_core.correspondence import transfer
-from gta_core.errors import FrameError, GTAError, KeypointsError, SchemaError
+from gta_core.errors import BackboneError, FrameError, GTAError, KeypointsError, SchemaError
 from gta_core.io import atomic_write_bytes, atomic_write_text, write_json
 from gta_core.photos import PHOTO_MARGIN, PHOTO_QUALITY, PHOTO_SIDE, photo_crop
 from gta_core.scene import Frame, load_frame
@@ -419,6 +419,7 @@ def evaluate_pairs(
     images: bool = True,
     photo_references: bool = False,
     point_targets: bool = False,
+    backbone_options: Mapping[str, Any] | None = None,
 ) -> RealPairsResult:
     """Score the transfer and the identity baseline on every pair of a pairs file; write the outputs.
 
@@ -431,6 +432,8 @@ def evaluate_pairs(
         images: write the per-pair images.
         photo_references: also score each reference turned into a photo (:func:`photo_reference`), as method
             ``"<backbone> photo"``.
+        point_targets: point at each target object (its first annotated pixel) instead of choosing it.
+        backbone_options: settings for a backbone given by name (``get_backbone(name, **options)``).
 
     Raises:
         SchemaError, FrameError, KeypointsError: bad input, before any pair is run; BackboneError: unknown backbone.
@@ -444,8 +447,12 @@ def evaluate_pairs(
     frame_of = _Frames(pf.frames_root)
     gt = check_pairs(pf, frame_of)
     if isinstance(backbone, str):
-        bb, reason = get_backbone_with_reason(backbone)
+        bb, reason = get_backbone_with_reason(backbone, **dict(backbone_options or {}))
         method = str(getattr(bb, "registry_name", backbone))
+        if backbone_options:
+            method += " (" + ", ".join(f"{k}={v}" for k, v in backbone_options.items()) + ")"
+    elif backbone_options:
+        raise BackboneError("backbone_options apply to a backbone given by name, not to an instance")
     else:
         bb, reason = backbone, "given"
         method = str(getattr(backbone, "registry_name", getattr(backbone, "name", type(backbone).__name__)))

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -141,11 +141,16 @@ _W: dict[str, Any] = {}
 
 
 def _init_worker(
-    root: str, backbone_name: str, cache_dir: str, config: dict[str, Any], backbone: Backbone | None = None
+    root: str,
+    backbone_name: str,
+    cache_dir: str,
+    config: dict[str, Any],
+    options: dict[str, Any] | None = None,
+    backbone: Backbone | None = None,
 ) -> None:
     from gta_core.features import get_backbone
 
-    bb = backbone if backbone is not None else get_backbone(backbone_name)
+    bb = backbone if backbone is not None else get_backbone(backbone_name, **(options or {}))
     if not per_frame_features(bb):
         memoize_frame_work(bb)
     _W.update(
@@ -244,6 +249,7 @@ def run_eval(
     fresh: bool = False,
     progress: bool = True,
     log: Callable[[str], None] = print,
+    backbone_options: Mapping[str, Any] | None = None,
 ) -> EvalResult:
     """Run the protocol and write ``results.json``, ``eval_summary.md`` and ``eval.png`` into ``out``.
 
@@ -260,6 +266,8 @@ def run_eval(
         fresh: ignore earlier partial results.
         progress: show tqdm progress bars.
         log: where notes are printed.
+        backbone_options: settings given to every backbone (``get_backbone(name, **options)``); finished
+            pairs resume only under the same settings, and the feature cache keys on them.
 
     Raises:
         GTAError: bad dataset or backbone names; nothing is skipped silently.
@@ -277,7 +285,10 @@ def run_eval(
     scored = sorted({p.cls for p in pairs})
     for c in scored:  # every class's skill file loads before any work starts
         load_protocol(c, cfg.skills)
+    options = dict(backbone_options or {})
     cfg_json = {**asdict(cfg), "data": str(root.resolve()), "skills_digest": skills_digest(scored, cfg.skills)}
+    if options:  # absent without options: earlier runs' state still resumes
+        cfg_json["backbone_options"] = options
     for name in backbones:
         if name not in BACKBONES:
             raise BackboneError(f"unknown backbone '{name}': choose from {', '.join(BACKBONES)}")
@@ -294,10 +305,10 @@ def run_eval(
             log(f"note: {name}: {len(pairs) - len(todo)} of {len(pairs)} pairs already done; resuming")
         t0 = time.perf_counter()
         try:
-            bb = get_backbone(name)
+            bb = get_backbone(name, **options)
             _check_backbone(bb)
             if todo:
-                _run_backbone(bb, name, todo, root, cache, cfg, cfg_json, state_path, done, workers, tqdm)
+                _run_backbone(bb, name, todo, root, cache, cfg, cfg_json, state_path, done, workers, tqdm, options)
         except WeightsNotFoundError as e:
             note = f"skipped backbone '{name}': its weights are missing ({' '.join(str(e).split())})"
             log(f"note: {note}")
@@ -335,12 +346,13 @@ def _run_backbone(
     done: dict[str, list[dict[str, Any]]],
     workers: int,
     tqdm: Callable[..., Any],
+    options: dict[str, Any] | None = None,
 ) -> None:
     """Extract every frame's features once, then score the pairs grouped by target; save progress per target."""
     groups: dict[str, list[Pair]] = {}
     for p in todo:
         groups.setdefault(f"{p.experiment}|{p.target.path}", []).append(p)
-    init_args = (str(root), name, str(cache), asdict(cfg))
+    init_args = (str(root), name, str(cache), asdict(cfg), options)
     frames = sorted({p.reference.path for p in todo} | {p.target.path for p in todo}) if per_frame_features(bb) else []
     bar = tqdm(total=len(todo), desc=f"eval {name}", unit="pair")
     try:

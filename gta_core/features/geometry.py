@@ -319,6 +319,8 @@ class GeometryBackbone(BaseBackbone):
     """
 
     name = "geometry"
+    #: A subclass's own option names, which it takes out of ``config`` before this check (listed in its error).
+    extra_options: tuple[str, ...] = ()
 
     def __init__(self, **config: Any) -> None:
         config.pop("device", None)  # the registry may pass generic options; geometry runs on the CPU
@@ -326,8 +328,8 @@ class GeometryBackbone(BaseBackbone):
         unknown = sorted(set(config) - set(DEFAULT_CONFIG))
         if unknown:
             raise BackboneError(
-                f"geometry backbone: unknown option(s) {', '.join(unknown)}; valid options are "
-                f"{', '.join(DEFAULT_CONFIG)}"
+                f"{self.name} backbone: unknown option(s) {', '.join(unknown)}; valid options are "
+                f"{', '.join([*DEFAULT_CONFIG, *self.extra_options])}"
             )
         cfg = {**DEFAULT_CONFIG, **config}
         if not (isinstance(cfg["stride"], int) and 1 <= cfg["stride"] <= 16):

@@ -56,6 +56,7 @@ class GeometrySiftBackbone(GeometryBackbone):
     """
 
     name = "geometry-sift"
+    extra_options = tuple(DEFAULT_FUSION)
 
     def __init__(self, **config: Any) -> None:
         fusion = {k: config.pop(k) for k in list(config) if k in DEFAULT_FUSION}

@@ -289,6 +289,8 @@ def run_pairs(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         photo_references=args.photo_references,
         point_targets=args.point_targets,
+        estimator=args.estimator,
+        temperature=args.temperature,
         images=not args.publish,  # the pair images show the real frames, which the repository must not hold
     )
     warn_auto_fallback(args.backbone, res.method, res.backbone_reason)

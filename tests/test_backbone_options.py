@@ -123,3 +123,26 @@ def test_real_pairs_take_options_by_name_and_say_so(tmp_path, capsys):
     assert main([*args, "--backbone-option", "w_apperance=0.5"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "unknown option(s) w_apperance" in err[0] and "w_appearance" in err[0], err
+
+
+def test_real_pairs_use_the_estimator_asked_for(tmp_path, capsys):
+    """``--estimator`` and ``--temperature`` reach the real-pair transfer (they were the synthetic protocol's only)."""
+    from gta_core.evaluation import real_pairs as rp
+
+    pf = _pairs_file(tmp_path, [_spatula_pair()])
+
+    def predicted(res):
+        return [r.pixel for r in res.rows if r.method == res.method and r.pixel is not None]
+
+    soft = rp.evaluate_pairs(pf, tmp_path / "s", backbone="geometry", progress=False, images=False)
+    hard = rp.evaluate_pairs(pf, tmp_path / "h", backbone="geometry", estimator="argmax", progress=False, images=False)
+    assert soft.method == "geometry" and hard.method == "geometry (argmax, T=0.01)"
+    # argmax picks a pixel of the target; the paper's soft-argmax projects a weighted mean of 3-D points
+    assert predicted(hard) and all(float(x).is_integer() for px in predicted(hard) for x in px)
+    assert predicted(soft) and not all(float(x).is_integer() for px in predicted(soft) for x in px)
+    warm = rp.evaluate_pairs(pf, tmp_path / "w", backbone="geometry", temperature=0.5, progress=False, images=False)
+    assert warm.method == "geometry (soft-argmax, T=0.5)" and predicted(warm) != predicted(soft)
+    args = ["eval", "--pairs", str(pf), "--backbone", "geometry", "--out", str(tmp_path / "q"), "--no-progress"]
+    assert main([*args, "--estimator", "median"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "unknown estimator 'median'" in err[0], err

@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from gta_core.correspondence import transfer
+from gta_core.correspondence.estimators import ESTIMATORS, TEMPERATURE
 from gta_core.errors import BackboneError, FrameError, GTAError, KeypointsError, SchemaError
 from gta_core.io import atomic_write_bytes, atomic_write_text, write_json
 from gta_core.photos import PHOTO_MARGIN, PHOTO_QUALITY, PHOTO_SIDE, photo_crop
@@ -331,6 +332,7 @@ def _run_pair(
     backbone: Any,
     method: str,
     point_target: bool = False,
+    match_options: Mapping[str, Any] | None = None,
 ) -> tuple[list[Row], PairOutcome]:
     out = PairOutcome(p, gt)
     rows: list[Row] = []
@@ -345,7 +347,13 @@ def _run_pair(
     try:
         pick = next(iter(p.target_keypoints.values())) if point_target else None  # one click on the target object
         res = transfer(
-            ref, dict(p.reference_keypoints), tgt, backbone=backbone, return_heatmaps=True, target_object=pick
+            ref,
+            dict(p.reference_keypoints),
+            tgt,
+            backbone=backbone,
+            return_heatmaps=True,
+            target_object=pick,
+            **dict(match_options or {}),
         )
         matches = dict(res.matches)
         failures = {str(k): str(v) for k, v in (getattr(res, "failures", None) or {}).items()}
@@ -420,6 +428,8 @@ def evaluate_pairs(
     photo_references: bool = False,
     point_targets: bool = False,
     backbone_options: Mapping[str, Any] | None = None,
+    estimator: str = "soft-argmax",
+    temperature: float = TEMPERATURE,
 ) -> RealPairsResult:
     """Score the transfer and the identity baseline on every pair of a pairs file; write the outputs.
 
@@ -434,6 +444,8 @@ def evaluate_pairs(
             ``"<backbone> photo"``.
         point_targets: point at each target object (its first annotated pixel) instead of choosing it.
         backbone_options: settings for a backbone given by name (``get_backbone(name, **options)``).
+        estimator, temperature: the match estimator (:data:`~gta_core.correspondence.estimators.ESTIMATORS`) and
+            the soft-argmax temperature; other than the defaults, they are named in the method.
 
     Raises:
         SchemaError, FrameError, KeypointsError: bad input, before any pair is run; BackboneError: unknown backbone.
@@ -456,6 +468,13 @@ def evaluate_pairs(
     else:
         bb, reason = backbone, "given"
         method = str(getattr(backbone, "registry_name", getattr(backbone, "name", type(backbone).__name__)))
+    if estimator not in ESTIMATORS:
+        raise GTAError(f"unknown estimator '{estimator}': choose from {', '.join(ESTIMATORS)}")
+    if not (temperature > 0):
+        raise GTAError(f"the temperature must be positive, got {temperature}")
+    if (estimator, temperature) != ("soft-argmax", TEMPERATURE):
+        method += f" ({estimator}, T={temperature:g})"
+    match_options = {"estimator": estimator, "temperature": temperature}
     if point_targets:
         method += " (target pointed)"
     out = Path(out_dir)
@@ -466,7 +485,8 @@ def evaluate_pairs(
     outcomes: list[PairOutcome] = []
     for p in tqdm(pf.pairs, desc=f"pairs {method}", unit="pair", disable=not progress, dynamic_ncols=True):
         ref, tgt = frame_of(p.reference), frame_of(p.target)
-        r, o = _run_pair(p, ref, tgt, {n: gt[(p.index, n)] for n in p.target_keypoints}, bb, method, point_targets)
+        truth = {n: gt[(p.index, n)] for n in p.target_keypoints}
+        r, o = _run_pair(p, ref, tgt, truth, bb, method, point_targets, match_options)
         rows += r
         refused += bool(o.refused)
         outcomes.append(o)
@@ -475,9 +495,7 @@ def evaluate_pairs(
         if photo_references:
             photo, kps = photo_reference(ref, p.reference_keypoints)
             pp = dataclasses.replace(p, reference_keypoints=kps)
-            r, o = _run_pair(
-                pp, photo, tgt, {n: gt[(p.index, n)] for n in p.target_keypoints}, bb, photo_method, point_targets
-            )
+            r, o = _run_pair(pp, photo, tgt, truth, bb, photo_method, point_targets, match_options)
             rows += [x for x in r if x.method == photo_method]
             refused_photo += bool(o.refused)
             if images:

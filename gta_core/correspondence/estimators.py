@@ -32,6 +32,17 @@ ESTIMATORS = ("argmax", "soft-argmax", "soft-argmax-2d", "windowed", "windowed-2
 #: Default paper temperature of the soft-argmax (cosine units).
 TEMPERATURE = 0.01
 
+
+def check_estimator(estimator: str, temperature: float | None = None) -> None:
+    """Raise :class:`GroundingError` for an estimator not in :data:`ESTIMATORS`, or a ``temperature`` (when given)
+    that is not a positive number: the one check of :func:`~gta_core.correspondence.matching.match`'s settings,
+    which the evaluations also make before any pair runs."""
+    if estimator not in ESTIMATORS:
+        raise GroundingError(f"unknown estimator '{estimator}': choose one of {', '.join(ESTIMATORS)}")
+    if temperature is not None and not (np.isfinite(temperature) and temperature > 0):
+        raise GroundingError(f"temperature must be a positive number, got {temperature}")
+
+
 #: A match whose peak cosine is below this is flagged low-confidence.
 LOW_CONFIDENCE_SCORE = 0.5
 

@@ -7,11 +7,11 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from gta_core.correspondence.estimators import (
-    ESTIMATORS,
     LOW_CONFIDENCE_SCORE,
     LOW_CONFIDENCE_SPREAD,
     TEMPERATURE,
     Match,
+    check_estimator,
     estimate,
     prepare_search,
 )
@@ -189,10 +189,7 @@ def match(
     Returns:
         ``{name: Match}`` in the order of first appearance.
     """
-    if estimator not in ESTIMATORS:
-        raise GroundingError(f"unknown estimator '{estimator}': choose one of {', '.join(ESTIMATORS)}")
-    if not (np.isfinite(temperature) and temperature > 0):
-        raise GroundingError(f"temperature must be a positive number, got {temperature}")
+    check_estimator(estimator, temperature)
     if window < 0:
         raise GroundingError(f"window must be a non-negative number of grid cells, got {window}")
     if combine not in ("mean", "max"):

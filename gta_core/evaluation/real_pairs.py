@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from gta_core.correspondence import transfer
-from gta_core.correspondence.estimators import ESTIMATORS, TEMPERATURE
+from gta_core.correspondence.estimators import TEMPERATURE, check_estimator
 from gta_core.errors import BackboneError, FrameError, GTAError, KeypointsError, SchemaError
 from gta_core.io import atomic_write_bytes, atomic_write_text, write_json
 from gta_core.photos import PHOTO_MARGIN, PHOTO_QUALITY, PHOTO_SIDE, photo_crop
@@ -448,7 +448,8 @@ def evaluate_pairs(
             the soft-argmax temperature; other than the defaults, they are named in the method.
 
     Raises:
-        SchemaError, FrameError, KeypointsError: bad input, before any pair is run; BackboneError: unknown backbone.
+        SchemaError, FrameError, KeypointsError: bad input, before any pair is run; BackboneError: unknown backbone;
+        GroundingError: an unknown estimator or a temperature that is not positive, before any pair is run.
     """
     from tqdm.auto import tqdm
 
@@ -468,10 +469,7 @@ def evaluate_pairs(
     else:
         bb, reason = backbone, "given"
         method = str(getattr(backbone, "registry_name", getattr(backbone, "name", type(backbone).__name__)))
-    if estimator not in ESTIMATORS:
-        raise GTAError(f"unknown estimator '{estimator}': choose from {', '.join(ESTIMATORS)}")
-    if not (temperature > 0):
-        raise GTAError(f"the temperature must be positive, got {temperature}")
+    check_estimator(estimator, temperature)  # before any pair runs: a pair's GroundingError is its own miss
     if (estimator, temperature) != ("soft-argmax", TEMPERATURE):
         method += f" ({estimator}, T={temperature:g})"
     match_options = {"estimator": estimator, "temperature": temperature}

@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from gta_core.errors import BackboneError, GroundingError, GTAError, WeightsNotFoundError
+from gta_core.errors import BackboneError, GTAError, WeightsNotFoundError
 from gta_core.evaluation.protocol import EvalConfig, Pair, load_index, load_protocol, make_pairs, skills_digest
 from gta_core.evaluation.report import write_plot, write_summary
 from gta_core.evaluation.scoring import (
@@ -292,8 +292,9 @@ def run_eval(
     for name in backbones:
         if name not in BACKBONES:
             raise BackboneError(f"unknown backbone '{name}': choose from {', '.join(BACKBONES)}")
-    if cfg.estimator not in _estimators():
-        raise GroundingError(f"unknown estimator '{cfg.estimator}': choose one of {', '.join(_estimators())}")
+    from gta_core.correspondence.estimators import check_estimator
+
+    check_estimator(cfg.estimator)
     done = {} if fresh else _load_state(state_path, cfg_json)
     result = EvalResult([], [], pairs=len(pairs))
     tqdm = _tqdm(progress)
@@ -376,12 +377,6 @@ def _run_backbone(
                 _save_state(state_path, cfg_json, done)
     finally:
         bar.close()
-
-
-def _estimators() -> tuple[str, ...]:
-    from gta_core.correspondence import ESTIMATORS
-
-    return ESTIMATORS
 
 
 def _check_backbone(bb: Backbone) -> None:

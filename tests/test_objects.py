@@ -134,3 +134,33 @@ def test_a_click_just_past_the_outline_is_moved_onto_the_object() -> None:
     warns = off.reference_objects[0].warnings
     assert any("past the object's outline" in w and "[217, 150]" in w for w in warns), warns
     assert not any("outline" in w for w in on.reference_objects[0].warnings)
+
+
+def test_the_reference_signature_leaves_out_the_table_around_its_object() -> None:
+    """The focus of a reference object holds the table around its foot (the margin for low, thin parts). Its
+    colour must not count in the signature: the table around the red box is green here, and the target holds a
+    red box and a box of the same size, half red, half green. The red box is the match, as it is with a plain
+    table; counting the green ring would favour the mixed box."""
+    from gta_core.correspondence import objects as O
+
+    ref = _scene([(100, 100, 200, 200, 0.04, RED)], "ref")  # 4 cm: the table beside it is in its focus
+    ring = np.zeros((480, 640), dtype=bool)
+    ring[85:215, 85:215] = True
+    ring[100:200, 100:200] = False
+    ref.color[ring] = (40, 170, 60)
+    tgt = _scene([(80, 120, 180, 220, 0.04, RED), (400, 150, 500, 250, 0.04, RED)], "tgt")
+    tgt.color[150:250, 450:500] = (40, 170, 60)
+    fref, choice, fails = O.focus_reference(ref, {"c": np.array([150.0, 150.0])})
+    assert not fails and choice is not None
+    assert fref.focus[ring].mean() > 0.5  # the focus holds most of the ring ...
+    standing = O._standing(fref)
+    assert not standing[ring].any() and standing[105:195, 105:195].all()  # ... the signature none of it
+    _, t = O.choose_target(fref, tgt, reference_choice=choice)
+    assert t is not None and t.how == "best match" and 80 <= t.center_px[0] <= 180, t.center_px
+    # The whole focus, ring and all, would have chosen the half-green box.
+    whole = O._signature(fref, fref.focus, None)
+    mixed = np.zeros((480, 640), dtype=bool)
+    mixed[150:250, 400:500] = True
+    red = np.zeros((480, 640), dtype=bool)
+    red[120:220, 80:180] = True
+    assert O._similarity(whole, O._signature(tgt, mixed, None)) > O._similarity(whole, O._signature(tgt, red, None))

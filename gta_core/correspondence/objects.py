@@ -7,7 +7,8 @@ Real frames hold several objects on a table (:mod:`gta_core.parsing`). A transfe
   per-keypoint failure that names the pixel and the nearest object; the other keypoints still transfer.
 - **the target object** is pointed at (a pixel on it, ``--target-object U,V`` or a click in the app), or else
   the object whose *signature* best matches the reference object's (:func:`choose_target`): its colour
-  (a Hellinger kernel of Lab histograms) and its metric size (the three principal extents of its points, and
+  (a Hellinger kernel of Lab histograms; the reference's over its focus pixels that stand above the table,
+  :func:`_standing`, as a target object's parse mask holds them) and its metric size (the three principal extents of its points, and
   its height above the support plane, which a turn on the table leaves alone). A
   re-ranking of the few best by how well the reference object's points align onto theirs (coloured ICP) is
   available (``W_SHAPE``) but off: on the development pairs (parser of stop 21) it picked the annotated object
@@ -326,6 +327,27 @@ def _signature(frame: Frame, mask: np.ndarray, size: np.ndarray | None) -> tuple
     return hist, size
 
 
+#: The reference object's signature counts its focus pixels at least this high (m) above the support plane.
+SIGNATURE_MIN_HEIGHT = 0.005
+
+
+def _standing(frame: Frame) -> np.ndarray:
+    """(H, W) bool a focused frame's focus pixels that stand at least :data:`SIGNATURE_MIN_HEIGHT` above its
+    support plane: the object's own pixels, as a target object's parse mask holds them, without the table
+    around its foot that the focus margin adds (that table would count in its colour; on the development
+    pairs it made a moved mustard bottle's colour closer to a soup can's). The whole focus when it has no
+    support plane or depth, or when too few of its pixels stand."""
+    focus = frame.focus
+    if frame.support is None or frame.depth is None:
+        return focus
+    n, d = frame.support
+    pts = frame.points_map()
+    with np.errstate(invalid="ignore"):
+        up = np.nan_to_num(pts @ np.asarray(n, dtype=np.float64) + float(d), nan=0.0) >= SIGNATURE_MIN_HEIGHT
+    mask = focus & up & frame.valid
+    return mask if int(mask.sum()) >= 0.2 * int(focus.sum()) else focus
+
+
 def _similarity(a: tuple[np.ndarray, np.ndarray | None], b: tuple[np.ndarray, np.ndarray | None]) -> float:
     col = float(a[0] @ b[0])
     if a[1] is None or b[1] is None:
@@ -376,7 +398,7 @@ def choose_target(
     ref_sig = None
     if reference.focus is not None:
         size = None if reference_choice is None else _size(reference_choice.extent, reference_choice.height)
-        ref_sig = _signature(reference, reference.focus, size)
+        ref_sig = _signature(reference, _standing(reference), size)
     if ref_sig is None:
         # An RGB-only reference without an object mask: the largest object.
         return focused(target, parse, 0), _choice(parse, 0, "largest object", warnings=list(parse.warnings))

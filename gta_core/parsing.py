@@ -86,6 +86,9 @@ class SceneObject:
         height: metres, the highest point above the support plane.
         bbox: (u0, v0, u1, v1) pixel box, inclusive-exclusive.
         lab: (3,) median Lab colour (OpenCV 8-bit scale).
+        base: metres, how high its lowest points stand above the support plane (the 5th percentile of its
+            measured points' heights): about 0 for an object on the table, more for a part that the parser cut
+            from what holds it up (a handle in the air), 0 without a plane.
     """
 
     index: int
@@ -96,6 +99,7 @@ class SceneObject:
     height: float
     bbox: tuple[int, int, int, int]
     lab: np.ndarray
+    base: float = 0.0
 
     @property
     def n_pixels(self) -> int:
@@ -115,6 +119,7 @@ class SceneObject:
             "centroid": [round(float(x), 4) for x in self.centroid],
             "extent": [round(float(x), 4) for x in self.extent],
             "height": round(self.height, 4),
+            "base": round(self.base, 4),
             "bbox": list(self.bbox),
         }
 
@@ -562,14 +567,18 @@ def _objects(
         ext = np.sort(hi - lo)[::-1]
         if ext[0] > cfg["max_extent"]:
             continue
-        top = float(np.max(p @ n_cam + d_cam)) if n_cam is not None else float(ext[-1])
-        found.append((int(c), sel, ext, top))
+        if n_cam is not None:
+            hp = p @ n_cam + d_cam
+            top, base = float(np.max(hp)), float(np.quantile(hp, 0.05))
+        else:
+            top, base = float(ext[-1]), 0.0
+        found.append((int(c), sel, ext, top, base))
     found.sort(key=lambda f: -len(f[1]))
     lab_new = np.full(h * w, -1, dtype=np.int32)
     lab = lab8.reshape(-1, 3)
     T = frame.camera.T_world_camera
     objects: list[SceneObject] = []
-    for k, (_, sel, ext, top) in enumerate(found):
+    for k, (_, sel, ext, top, base) in enumerate(found):
         idx = flat[sel]
         lab_new[idx] = k
         mask = np.zeros(h * w, dtype=bool)
@@ -587,6 +596,7 @@ def _objects(
                 top,
                 (int(u.min()), int(v.min()), int(u.max()) + 1, int(v.max()) + 1),
                 np.median(lab[idx].T, axis=1).astype(np.float64),
+                base,
             )
         )
     labels[:] = lab_new.reshape(h, w)

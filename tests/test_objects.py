@@ -164,3 +164,29 @@ def test_the_reference_signature_leaves_out_the_table_around_its_object() -> Non
     red = np.zeros((480, 640), dtype=bool)
     red[120:220, 80:180] = True
     assert O._similarity(whole, O._signature(tgt, mixed, None)) > O._similarity(whole, O._signature(tgt, red, None))
+
+
+def test_a_part_standing_in_the_air_beside_its_object_is_a_fragment_of_it() -> None:
+    """A handle the parser cut from its body (a depth step between them) stands in the air (its lowest point 3.5
+    cm above the table) and meets the body within 3 cm of depth: it belongs to the body's focus, and a click on it
+    alone makes the body the reference object, the handle included. A box of its own beside the body, as tall but
+    more than a quarter of the body's size, is not a fragment."""
+    from gta_core.correspondence import objects as O
+    from gta_core.parsing import parse_scene
+
+    f = _scene(
+        [(100, 100, 200, 200, 0.06, RED), (200, 130, 220, 170, 0.035, BLUE), (300, 100, 400, 200, 0.06, RED)], "h"
+    )
+    f.depth[100:200, 400:460] = 0.8 - 0.035  # a box of 60 x 100 px against the second body
+    f.color[100:200, 400:460] = BLUE
+    p = parse_scene(f)
+    body, handle, other = p.object_at([150, 150]), p.object_at([210, 150]), p.object_at([430, 150])
+    second = p.object_at([350, 150])
+    assert len({body, handle, other, second}) == 4, "the parser keeps the four parts apart"
+    assert p.objects[handle].base == pytest.approx(0.035, abs=0.004)
+    region = O.focus_region(p, body)
+    assert region[p.objects[handle].mask].all()
+    assert not O.focus_region(p, second)[p.objects[other].mask].any()  # 60 % of the body's size: its own object
+    fref, choice, fails = O.focus_reference(f, {"grip": np.array([210.0, 150.0])})
+    assert not fails and choice is not None and choice.index == body and choice.how == "keypoints"
+    assert fref.focus[150, 150] and fref.focus[150, 210]

@@ -30,7 +30,7 @@ import numpy as np
 
 from gta_core.errors import GroundingError
 from gta_core.features.geometry_segment import fill_holes, off_depth
-from gta_core.parsing import SceneParse, nearest_in_window, parse_scene
+from gta_core.parsing import SceneParse, nearest_in_window, nearest_pixels, parse_scene
 from gta_core.scene import Frame
 
 #: Object signature weights: colour and size.
@@ -123,6 +123,16 @@ FRAGMENT_GAP_M = 0.01
 FRAGMENT_HALF_WIDTH_PX = 5.0
 FRAGMENT_WIDTH_M = 0.03
 FRAGMENT_ELONGATION = 3.0
+#: A smaller part that stands in the air is a fragment too, thin or not: its lowest points
+#: (:attr:`~gta_core.parsing.SceneObject.base`) at least FLOAT_BASE_M above the table, at most FLOAT_FRACTION of
+#: the object's pixels, and *attached* to it: at least FLOAT_CONTACT_PX of its pixels within FRAGMENT_PX of the
+#: object's and within FLOAT_GAP_M of that pixel's depth. A mug's handle, cut at the crease where it meets the
+#: body, stands in the air and meets the body where it joins (its root lies 1.7 to 3 cm off the depth of the
+#: body's outline beside it, seen from the side); a can beside a can stands on the table.
+FLOAT_BASE_M = 0.015
+FLOAT_FRACTION = 0.25
+FLOAT_CONTACT_PX = 5
+FLOAT_GAP_M = 0.03
 
 
 def _touches(parse: SceneParse, region: np.ndarray, other: np.ndarray, kernel: np.ndarray) -> bool:
@@ -136,6 +146,39 @@ def _touches(parse: SceneParse, region: np.ndarray, other: np.ndarray, kernel: n
     zring = parse.depth[ring]
     zring = zring[zring > 0]
     return bool(len(zring)) and abs(float(np.median(zo)) - float(np.median(zring))) <= FRAGMENT_GAP_M
+
+
+def _attached(parse: SceneParse, region: np.ndarray, other: np.ndarray, kernel: np.ndarray) -> bool:
+    """Whether ``other`` holds :data:`FLOAT_CONTACT_PX` pixels within the kernel of ``region`` in the image whose
+    depth is within :data:`FLOAT_GAP_M` of the nearest ``region`` pixel's: the two meet in 3-D somewhere,
+    not only where one is seen in front of the other (which :func:`_touches`'s medians cannot tell apart)."""
+    near = cv2.dilate(region.astype(np.uint8), kernel).astype(bool) & other & (parse.depth > 0)
+    if int(near.sum()) < FLOAT_CONTACT_PX:
+        return False
+    x, y, w, h = cv2.boundingRect(near.view(np.uint8))
+    r = kernel.shape[0] // 2 + 1
+    win = (slice(max(y - r, 0), y + h + r), slice(max(x - r, 0), x + w + r))
+    held = region[win] & (parse.depth[win] > 0)
+    if not held.any():
+        return False
+    _, ny, nx = nearest_pixels(held)
+    sub = near[win]
+    z = parse.depth[win]
+    dz = np.abs(z[sub] - z[ny[sub], nx[sub]])
+    return int(np.sum(dz <= FLOAT_GAP_M)) >= FLOAT_CONTACT_PX
+
+
+def _fragment(parse: SceneParse, region: np.ndarray, o: Any, main_pixels: int, kernel: np.ndarray) -> bool:
+    """Whether parsed object ``o`` (smaller than the object of ``main_pixels``) is a fragment of ``region``: thin
+    and touching it (a whisk's wires, a pan's handle), or standing in the air and attached to it (a mug's
+    handle)."""
+    if _thin(o.mask, o.extent) and _touches(parse, region, o.mask, kernel):
+        return True
+    return (
+        float(getattr(o, "base", 0.0)) >= FLOAT_BASE_M
+        and o.n_pixels <= FLOAT_FRACTION * main_pixels
+        and _attached(parse, region, o.mask, kernel)
+    )
 
 
 def _thin(mask: np.ndarray, extent: np.ndarray | None = None) -> bool:
@@ -154,7 +197,8 @@ def focus_region(
     """(H, W) bool: object ``index`` with its fragments, and the unclaimed pixels near it or enclosed by it.
 
     Fragments are the smaller, thin (:func:`_thin`) objects that touch it within
-    :data:`FRAGMENT_PX` in the image and :data:`FRAGMENT_GAP_M` in depth, transitively; the unclaimed pixels
+    :data:`FRAGMENT_PX` in the image and :data:`FRAGMENT_GAP_M` in depth, and the smaller objects that stand in
+    the air attached to it (:func:`_fragment`), transitively; the unclaimed pixels
     are those no object holds within ``margin_px`` of it, less those whose ``depth`` (default: the parse's;
     give the frame's own to catch the mixed pixels the parser dropped at depth edges) lies
     :data:`FOCUS_DEPTH_GAP_M` from its nearest pixel's: the background past its outline, or what stands in front.
@@ -168,12 +212,7 @@ def focus_region(
     while grown:
         grown = False
         for o in parse.objects:
-            if (
-                o.index not in taken
-                and size[o.index] < size[index]
-                and _thin(o.mask, o.extent)
-                and _touches(parse, obj, o.mask, kf)
-            ):
+            if o.index not in taken and size[o.index] < size[index] and _fragment(parse, obj, o, size[index], kf):
                 obj |= o.mask
                 taken.add(o.index)
                 grown = True
@@ -198,6 +237,27 @@ def focus_region(
         if not (part & ~enclosed).any() and int(part.sum()) == size[o.index]:
             region |= o.mask
     return region
+
+
+def _holder(parse: SceneParse, index: int) -> int:
+    """The object that holds object ``index`` as one of its fragments (:func:`_fragment`), through fragments of
+    fragments; ``index`` itself when none does."""
+    kf = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * FRAGMENT_PX + 1, 2 * FRAGMENT_PX + 1))
+    seen = {index}
+    while True:
+        part = parse.objects[index]
+        up = next(
+            (
+                o.index
+                for o in parse.objects  # largest first
+                if o.index not in seen and o.n_pixels > part.n_pixels and _fragment(parse, o.mask, part, o.n_pixels, kf)
+            ),
+            None,
+        )
+        if up is None:
+            return index
+        seen.add(up)
+        index = up
 
 
 def object_region(frame: Frame, parse: SceneParse, index: int, also: tuple[int, ...] = ()) -> np.ndarray:
@@ -278,7 +338,13 @@ def focus_reference(
     failures: dict[str, str] = {}
     on = {n: parse.object_at(uv) for n, uv in kps.items()}
     # Keypoints on other parts: the parser cut the clicked object in parts (a whisk's cage from its handle).
-    also = sorted({o for o in on.values() if o is not None and o != k})
+    parts = {o for o in on.values() if o is not None}
+    if k is not None:
+        # Clicks on a fragment (a handle the parser cut from its mug): the object is what holds it.
+        held = k
+        k = _holder(parse, k)
+        parts.add(held)
+    also = sorted(parts - {k})
     region = None if k is None else object_region(frame, parse, k, tuple(also))
     notes: list[str] = []
     for n, uv in kps.items():

@@ -190,3 +190,23 @@ def test_a_part_standing_in_the_air_beside_its_object_is_a_fragment_of_it() -> N
     fref, choice, fails = O.focus_reference(f, {"grip": np.array([210.0, 150.0])})
     assert not fails and choice is not None and choice.index == body and choice.how == "keypoints"
     assert fref.focus[150, 150] and fref.focus[150, 210]
+
+
+def test_a_target_part_that_matches_best_brings_the_object_that_holds_it() -> None:
+    """The reference is a blue box; in the target the bluest part is a handle standing in the air on a red body
+    (a whisk's cage the parser cut from its handle matches a whisk best, alone). The choice is the body with its
+    handle, and the runner-up is another object, not the handle."""
+    from gta_core.correspondence import objects as O
+
+    ref = _scene([(100, 100, 140, 140, 0.035, BLUE)], "ref")
+    tgt = _scene(
+        [(100, 100, 200, 200, 0.06, RED), (200, 130, 220, 170, 0.035, BLUE), (400, 300, 470, 370, 0.05, RED)], "t"
+    )
+    fref, choice, fails = O.focus_reference(ref, {"c": np.array([120.0, 120.0])})
+    assert not fails and choice is not None
+    ftgt, t = O.choose_target(fref, tgt, reference_choice=choice)
+    assert t is not None and t.how == "best match"
+    assert 100 <= t.center_px[0] <= 200 and 100 <= t.center_px[1] <= 200, t.center_px  # the red body ...
+    assert ftgt.focus[150, 210] and ftgt.focus[150, 150]  # ... with its blue handle
+    assert t.runner_up is not None and t.runner_up[0] != t.index
+    assert 400 <= O.parse_scene(tgt).objects[t.runner_up[0]].center_px[0] <= 470  # the other red box

@@ -12,7 +12,11 @@ Real frames hold several objects on a table (:mod:`gta_core.parsing`). A transfe
   its height above the support plane, which a turn on the table leaves alone). A
   re-ranking of the few best by how well the reference object's points align onto theirs (coloured ICP) is
   available (``W_SHAPE``) but off: on the development pairs (parser of stop 21) it picked the annotated object
-  for 14 of 24 pairs, against 18 of 24 without it. The choice and the runner-up's score are reported.
+  for 14 of 24 pairs, against 18 of 24 without it. A best match that is a fragment of another object (below)
+  brings the object that holds it. The choice and the runner-up's score are reported.
+- **fragments** are the parts the parser cut from an object (:func:`focus_region`): thin parts that touch it
+  (a pan's handle), and parts that stand in the air attached to it (a mug's handle, a whisk's wires). They are
+  in its focus; a click on one makes the object that holds it the reference object.
 
 Either way the frame comes back *focused* (:attr:`gta_core.scene.Frame.focus`): the object's mask, its parsed
 support plane, and the depth of its depth-less parts estimated from the nearest valid surface of the same
@@ -170,13 +174,15 @@ def _attached(parse: SceneParse, region: np.ndarray, other: np.ndarray, kernel: 
 
 def _fragment(parse: SceneParse, region: np.ndarray, o: Any, main_pixels: int, kernel: np.ndarray) -> bool:
     """Whether parsed object ``o`` (smaller than the object of ``main_pixels``) is a fragment of ``region``: thin
-    and touching it (a whisk's wires, a pan's handle), or standing in the air and attached to it (a mug's
-    handle)."""
-    if _thin(o.mask, o.extent) and _touches(parse, region, o.mask, kernel):
+    and touching it (a pan's handle), or standing in the air, attached to it, and thin or small (a mug's handle,
+    a whisk's wires where they cross the handle at another depth). A part on the table beside it is not, thin or
+    not: the ghost of table that a sensor's smoothed depth leaves along an object's outline is thin too."""
+    thin = _thin(o.mask, o.extent)
+    if thin and _touches(parse, region, o.mask, kernel):
         return True
     return (
         float(getattr(o, "base", 0.0)) >= FLOAT_BASE_M
-        and o.n_pixels <= FLOAT_FRACTION * main_pixels
+        and (thin or o.n_pixels <= FLOAT_FRACTION * main_pixels)
         and _attached(parse, region, o.mask, kernel)
     )
 
@@ -424,6 +430,20 @@ def _similarity(a: tuple[np.ndarray, np.ndarray | None], b: tuple[np.ndarray, np
     return W_COLOR * col + W_SIZE * size
 
 
+def _holders_first(order: list[int], parse: SceneParse, scores: list[float]) -> list[int]:
+    """Objects best first, each fragment (:func:`_fragment`) replaced by the object that holds it
+    (:func:`_holder`), which takes the fragment's score when that is higher: the best match may be a whisk's cage
+    that the parser cut from its handle, and the transfer needs the whole whisk. Only the first two places are
+    resolved (the choice and its runner-up)."""
+    out: list[int] = []
+    for i in order:
+        j = _holder(parse, i) if len(out) < 2 else i
+        scores[j] = max(scores[j], scores[i])
+        if j not in out:
+            out.append(j)
+    return out
+
+
 def choose_target(
     reference: Frame,
     target: Frame,
@@ -469,7 +489,7 @@ def choose_target(
         # An RGB-only reference without an object mask: the largest object.
         return focused(target, parse, 0), _choice(parse, 0, "largest object", warnings=list(parse.warnings))
     scores = [_similarity(ref_sig, _signature(target, o.mask, _size(o.extent, o.height))) for o in parse.objects]
-    order = [int(i) for i in np.argsort(scores)[::-1]]
+    order = _holders_first([int(i) for i in np.argsort(scores)[::-1]], parse, scores)
     frames = {order[0]: focused(target, parse, order[0])}
     if reference.depth is not None and REFINE_TOP > 1 and W_SHAPE > 0:
         # Shape decides among the few best-looking objects: how well the reference object aligns onto each.
@@ -480,7 +500,10 @@ def choose_target(
             reg = register_objects(reference, frames[i], yaw_steps=6, iterations=15)
             scores[i] += W_SHAPE * (0.0 if reg is None else reg.quality)
         order = sorted(order[:REFINE_TOP], key=lambda i: -scores[i]) + order[REFINE_TOP:]
-    best, second = order[0], order[1]
+    best = order[0]
+    if len(order) < 2:  # the other objects are all its fragments
+        return frames[best], _choice(parse, best, "only object", warnings=list(parse.warnings))
+    second = order[1]
     return frames[best], _choice(
         parse,
         best,

@@ -52,6 +52,59 @@ class Transfer:
         }
 
 
+@dataclass
+class FocusedPair:
+    """The frames of a transfer focused on their objects (:func:`focus_objects`).
+
+    Attributes:
+        references, keypoints: each reference focused on the object under its keypoints, and its keypoints
+            (moved onto the object where a click lies just past its outline; those off it left out).
+        target: the target focused on the target object.
+        reference_objects, target_object: which objects, and why.
+        failures: ``{name: reason}`` of the keypoints that no reference holds on its object.
+    """
+
+    references: list[Frame]
+    keypoints: list[KeypointSet]
+    target: Frame
+    reference_objects: list[ObjectChoice | None]
+    target_object: ObjectChoice | None
+    failures: dict[str, str]
+
+
+def focus_objects(
+    references: Sequence[Frame],
+    keypoints: Sequence[KeypointSet],
+    target: Frame,
+    target_object: Sequence[float] | np.ndarray | None = None,
+) -> FocusedPair:
+    """The object step of :func:`transfer` (and of ``gta eval --objects``): each reference focused on the
+    object under its keypoints (an RGB-only one on the object under them in its image), then the target on the
+    object at ``target_object`` or the one that best matches the first reference object
+    (:mod:`gta_core.correspondence.objects`).
+
+    Raises:
+        GroundingError: ``target_object`` is not on an object of the target.
+    """
+    failures: dict[str, str] = {}
+    refs, kept, choices = [], [], []
+    for ref, kps in zip(references, keypoints, strict=True):
+        if ref.depth is None and ref.focus is None:  # an RGB-only object: the one under its keypoints
+            ref = photo_focus(ref, kps, GEOMETRY_CONFIG)
+        moved: dict[str, np.ndarray] = {}
+        fref, choice, fails = focus_reference(ref, kps, moved)
+        refs.append(fref)
+        choices.append(choice)
+        kept.append({n: moved.get(n, uv) for n, uv in kps.items() if n not in fails})
+        for n, why in fails.items():
+            failures.setdefault(n, why)
+    first = next((i for i, c in enumerate(choices) if c is not None), 0)
+    ftarget, tchoice = choose_target(refs[first], target, target_object, choices[first])
+    for n in [n for n in failures if any(n in k for k in kept)]:
+        failures.pop(n)  # another reference has it
+    return FocusedPair(refs, kept, ftarget, choices, tchoice, failures)
+
+
 def resolve_backbone(backbone: str | Backbone, **options: Any) -> tuple[Backbone, str, str]:
     """A backbone instance, its registry name, and why it was chosen (``auto`` explains itself)."""
     from gta_core.features.registry import get_backbone_with_reason
@@ -111,22 +164,9 @@ def transfer(
     choices: list[ObjectChoice | None] = []
     tchoice: ObjectChoice | None = None
     if objects:
-        focused_refs, kept = [], []
-        for ref, kps in zip(refs, kpss, strict=True):
-            if ref.depth is None and ref.focus is None:  # an RGB-only object: the one under its keypoints
-                ref = photo_focus(ref, kps, GEOMETRY_CONFIG)
-            moved: dict[str, np.ndarray] = {}
-            fref, choice, fails = focus_reference(ref, kps, moved)
-            focused_refs.append(fref)
-            choices.append(choice)
-            kept.append({n: moved.get(n, uv) for n, uv in kps.items() if n not in fails})
-            for n, why in fails.items():
-                failures.setdefault(n, why)
-        refs, kpss = focused_refs, kept
-        first = next((i for i, c in enumerate(choices) if c is not None), 0)
-        target, tchoice = choose_target(refs[first], target, target_object, choices[first])
-        for n in [n for n in failures if any(n in k for k in kpss)]:
-            failures.pop(n)  # another reference has it
+        focus = focus_objects(refs, kpss, target, target_object)
+        refs, kpss, target = focus.references, focus.keypoints, focus.target
+        choices, tchoice, failures = focus.reference_objects, focus.target_object, focus.failures
         kw.setdefault("snap_px", OBJECT_SNAP_PX if any(c is not None for c in choices) else SNAP_PX)
     elif target_object is not None:
         raise GroundingError("target_object needs object parsing (objects=True)")

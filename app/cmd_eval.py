@@ -29,6 +29,7 @@ With ``--pairs`` it scores annotated real pairs instead (see :mod:`gta_core.eval
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -85,6 +86,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "(default 2; 0: the exact annotated pixels)",
     )
     p.add_argument("--click-seed", type=int, default=0, help="seed of the click noise (default 0)")
+    p.add_argument(
+        "--objects",
+        action="store_true",
+        help="with --data: score through gta ground's object step (scene parsing; the reference focused on the "
+        "object under its clicks, the target on the object chosen to match it). Not with --publish",
+    )
     p.add_argument("--out", default=None, help="output folder (with --publish: default docs/results)")
     p.add_argument(
         "--publish",
@@ -151,18 +158,22 @@ def run(args: argparse.Namespace) -> int:
         update_readme_sections()
         return 0
     if args.pairs is not None:
+        if args.objects:
+            raise GTAError("--objects applies to --data: real pairs always go through the object step")
         return run_pairs(args)
     if args.photo_references:
         raise GTAError("--photo-references applies to --pairs FILE (annotated real pairs)")
     _check_common(args)
     options = _options(args)
     if args.publish:
+        if args.objects:
+            raise GTAError("--publish runs the shipped protocol: drop --objects, or drop --publish and give --out DIR")
         return run_publish(args)
     if args.data is None:
         raise GTAError("give --data DIR (a synthetic dataset) or --pairs FILE (annotated real pairs)")
     if args.out is None:
         raise GTAError("give --out DIR (the output folder)")
-    from gta_core.evaluation import EvalConfig, class_goals, run_eval
+    from gta_core.evaluation import class_goals, run_eval
 
     skills = None
     if args.skills is not None:
@@ -177,13 +188,7 @@ def run(args: argparse.Namespace) -> int:
         args.out,
         backbones=backbones,
         classes=_csv(args.classes),
-        config=EvalConfig(
-            estimator=args.estimator,
-            temperature=args.temperature,
-            skills=skills,
-            click_noise_px=args.click_noise,
-            click_seed=args.click_seed,
-        ),
+        config=replace(_config(args), skills=skills, objects=bool(args.objects)),
         workers=args.workers,
         cache_dir=args.cache_dir,
         backbone_options=options,

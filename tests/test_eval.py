@@ -543,3 +543,37 @@ def test_pair_features_get_the_clicks_where_the_backbone_uses_them(tmp_path: Pat
     FeatureStore(Clicks(), tmp_path).get_pair(frame, frame, kps)
     FeatureStore(NoClicks(), tmp_path).get_pair(frame, frame, kps)
     assert seen[0] is kps and seen[1] == "none"
+
+
+def test_the_object_step_of_gta_ground_can_be_scored(tiny, tmp_path, fake_backbones, monkeypatch, capsys):
+    """`--objects`: each pair goes through gta ground's object step; the screw's target is matched on its parsed
+    shank (the flat bowl has no object above the table: the whole frame); the setting is its own configuration."""
+    from app.cli import main
+    from gta_core.correspondence import keypoint_transfer as kt
+
+    out = tmp_path / "out"
+    ev.run_eval(tiny, out, backbones=["color-test"], progress=False, log=lambda s: None)
+    steps, focus = [], {}
+    real_step, real_eval = kt.focus_objects, ev.evaluate_pair
+    monkeypatch.setattr(kt, "focus_objects", lambda *a, **k: steps.append(1) or real_step(*a, **k))
+
+    def spy(p, ref_fm, kps, t_fm, tgt, *a, **k):  # noqa: ANN001, ANN202
+        focus[(p.cls, p.reference.path, p.target.path)] = tgt.focus
+        return real_eval(p, ref_fm, kps, t_fm, tgt, *a, **k)
+
+    monkeypatch.setattr(ev.run, "evaluate_pair", spy)
+    res = ev.run_eval(
+        tiny, out, backbones=["color-test"], config=ev.EvalConfig(objects=True), progress=False, log=lambda s: None
+    )
+    assert res.resumed == 0 and len(steps) == res.pairs == 8
+    screw = [f for (c, *_), f in focus.items() if c == "screw"]
+    assert len(screw) == 4 and all(f is not None and f[59, 83] and not f[5, 5] and f.mean() < 0.4 for f in screw)
+    assert all(f is None for (c, *_), f in focus.items() if c == "bowl")
+    assert "object step" in (out / "eval_summary.md").read_text()
+    pos = [r["position_error_cm"] for r in res.rows if r["class"] == "screw" and r["controller_type"] == "position"]
+    assert pos and max(pos) < 1.0  # the blobs on the shank's ends are still found
+    capsys.readouterr()
+    assert main(["eval", "--pairs", str(tmp_path / "p.json"), "--objects"]) == 2
+    assert "--objects applies to --data" in capsys.readouterr().err
+    assert main(["eval", "--publish", "--objects"]) == 2
+    assert "drop --objects" in capsys.readouterr().err

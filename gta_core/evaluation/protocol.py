@@ -305,3 +305,7 @@ class EvalConfig:
     #: pixels off (0: the exact annotated pixels); seeded per reference and keypoint by ``click_seed``.
     click_noise_px: float = 2.0
     click_seed: int = 0
+    #: score through ``gta ground``'s object step (:func:`~gta_core.correspondence.keypoint_transfer.focus_objects`):
+    #: the reference focused on the parsed object under its clicks, the target on the object chosen to match it,
+    #: and the match limited to that object; off, the backbone segments each frame's one object itself.
+    objects: bool = False

@@ -53,6 +53,10 @@ def summary_markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any] | None
                 if sigma > 0
                 else "- reference clicks: the exact annotated pixels (no click noise)"
             )
+        if meta.get("objects"):
+            lines.append(
+                "- objects: scored through `gta ground`'s object step (scene parsing; each frame focused on its object)"
+            )
         lines.append(f"- backbones run: {', '.join(backbones) or 'none'}")
         for n in meta.get("notes", []):
             lines.append(f"- {n}")

@@ -203,11 +203,18 @@ def _run_target(pairs: list[Pair]) -> list[tuple[str, list[dict[str, Any]]]]:
             clicks = noisy_clicks(
                 reference_keypoints(ref_dir), p.reference.path, config.click_noise_px, config.click_seed
             )
+            ref_frame, matched, snap = frame(p.reference.path), tgt_frame, None
+            if config.objects:  # as gta ground: each frame focused on its object
+                from gta_core.correspondence.keypoint_transfer import OBJECT_SNAP_PX, focus_objects
+
+                fp = focus_objects([ref_frame], [clicks], tgt_frame)
+                ref_frame, clicks, matched = fp.references[0], dict(fp.keypoints[0]), fp.target
+                snap = OBJECT_SNAP_PX if fp.reference_objects[0] is not None else None
             if per_frame:
                 ref_fm, t_fm = store.get(ref_dir), store.get(tgt_dir, tgt_frame)
             else:
-                ref_fm, t_fm = store.get_pair(frame(p.reference.path), tgt_frame, clicks)
-            rows = evaluate_pair(p, ref_fm, clicks, t_fm, tgt_frame, truth, name, config, proto)
+                ref_fm, t_fm = store.get_pair(ref_frame, matched, clicks)
+            rows = evaluate_pair(p, ref_fm, clicks, t_fm, matched, truth, name, config, proto, snap_px=snap)
         except WeightsNotFoundError:
             raise
         except GTAError as e:  # this pair failed (features or matching): every controller is a failed row
@@ -404,6 +411,7 @@ def _meta(root: Path, cfg: EvalConfig, result: EvalResult) -> dict[str, Any]:
         "temperature": cfg.temperature,
         "click_noise_px": cfg.click_noise_px,
         "click_seed": cfg.click_seed,
+        **({"objects": True} if cfg.objects else {}),
         **({"skills": cfg.skills} if cfg.skills is not None else {}),
         "backbones": result.backbones_run,
         "notes": result.notes,

@@ -223,12 +223,14 @@ def evaluate_pair(
     backbone: str,
     config: EvalConfig,
     protocol: ClassProtocol | None = None,
+    snap_px: float | None = None,
 ) -> list[dict[str, Any]]:
     """Rows (one per controller) for one pair: transfer, ground, compare with the truth.
 
     ``protocol`` is the target class's (default: the shipped skill). A controller that cannot be grounded
     (a keypoint missing in the reference, degenerate local geometry) gets a row with its error ``None``
-    and a ``failure`` message, never a NaN.
+    and a ``failure`` message, never a NaN. ``snap_px``: how far a reference keypoint may move to a described
+    cell (default :func:`~gta_core.correspondence.match`'s; the object step's is larger).
     """
     from gta_core.correspondence import match
 
@@ -242,6 +244,7 @@ def evaluate_pair(
         tgt_frame,
         estimator=config.estimator,
         temperature=config.temperature,
+        **({} if snap_px is None else {"snap_px": snap_px}),
     )
     points = {n: m.point for n, m in matches.items() if m.point is not None}
     rows: list[dict[str, Any]] = []

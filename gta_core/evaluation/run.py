@@ -208,7 +208,12 @@ def _run_target(pairs: list[Pair]) -> list[tuple[str, list[dict[str, Any]]]]:
                 from gta_core.correspondence.keypoint_transfer import OBJECT_SNAP_PX, focus_objects
 
                 fp = focus_objects([ref_frame], [clicks], tgt_frame)
-                ref_frame, clicks, matched = fp.references[0], dict(fp.keypoints[0]), fp.target
+                clicks = dict(fp.keypoints[0])
+                # One focused frame object per reference and per target object, kept for the class: the
+                # backbone's per-frame memo is keyed by frame identity (a dropped frame's id is reused).
+                ref_frame = frames.setdefault(f"{p.reference.path}#focus", fp.references[0])
+                t_index = None if fp.target_object is None else fp.target_object.index
+                matched = frames.setdefault(f"{p.target.path}#focus{t_index}", fp.target)
                 snap = OBJECT_SNAP_PX if fp.reference_objects[0] is not None else None
             if per_frame:
                 ref_fm, t_fm = store.get(ref_dir), store.get(tgt_dir, tgt_frame)

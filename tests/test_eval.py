@@ -557,8 +557,11 @@ def test_the_object_step_of_gta_ground_can_be_scored(tiny, tmp_path, fake_backbo
     real_step, real_eval = kt.focus_objects, ev.evaluate_pair
     monkeypatch.setattr(kt, "focus_objects", lambda *a, **k: steps.append(1) or real_step(*a, **k))
 
+    matched: dict[str, set[int]] = {}
+
     def spy(p, ref_fm, kps, t_fm, tgt, *a, **k):  # noqa: ANN001, ANN202
         focus[(p.cls, p.reference.path, p.target.path)] = tgt.focus
+        matched.setdefault(p.target.path, set()).add(id(tgt))
         return real_eval(p, ref_fm, kps, t_fm, tgt, *a, **k)
 
     monkeypatch.setattr(ev.run, "evaluate_pair", spy)
@@ -569,6 +572,8 @@ def test_the_object_step_of_gta_ground_can_be_scored(tiny, tmp_path, fake_backbo
     screw = [f for (c, *_), f in focus.items() if c == "screw"]
     assert len(screw) == 4 and all(f is not None and f[59, 83] and not f[5, 5] and f.mean() < 0.4 for f in screw)
     assert all(f is None for (c, *_), f in focus.items() if c == "bowl")
+    # one focused target frame for all its references: the geometry backbone's memo keys on frame identity
+    assert all(len(ids) == 1 for t, ids in matched.items() if t.startswith("screw")), matched
     assert "object step" in (out / "eval_summary.md").read_text()
     pos = [r["position_error_cm"] for r in res.rows if r["class"] == "screw" and r["controller_type"] == "position"]
     assert pos and max(pos) < 1.0  # the blobs on the shank's ends are still found

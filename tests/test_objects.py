@@ -190,6 +190,8 @@ def test_a_part_standing_in_the_air_beside_its_object_is_a_fragment_of_it() -> N
     fref, choice, fails = O.focus_reference(f, {"grip": np.array([210.0, 150.0])})
     assert not fails and choice is not None and choice.index == body and choice.how == "keypoints"
     assert fref.focus[150, 150] and fref.focus[150, 210]
+    _, pointed = O.choose_target(fref, f, target_object=[210, 150])  # pointing at the handle points at the body
+    assert pointed is not None and pointed.how == "pointed" and pointed.index == body
 
 
 def test_a_target_part_that_matches_best_brings_the_object_that_holds_it() -> None:

@@ -8,8 +8,8 @@ Real frames hold several objects on a table (:mod:`gta_core.parsing`). A transfe
 - **the target object** is pointed at (a pixel on it, ``--target-object U,V`` or a click in the app), or else
   the object whose *signature* best matches the reference object's (:func:`choose_target`): its colour
   (a Hellinger kernel of Lab histograms; the reference's over its focus pixels that stand above the table,
-  :func:`_standing`, as a target object's parse mask holds them) and its metric size (the three principal extents of its points, and
-  its height above the support plane, which a turn on the table leaves alone). A
+  :func:`_standing`, as a target object's parse mask holds them) and its metric size (the three principal
+  extents of its points, and its height above the support plane, which a turn on the table leaves alone). A
   re-ranking of the few best by how well the reference object's points align onto theirs (coloured ICP) is
   available (``W_SHAPE``) but off: on the development pairs (parser of stop 21) it picked the annotated object
   for 14 of 24 pairs, against 18 of 24 without it. A best match that is a fragment of another object (below)
@@ -34,7 +34,7 @@ import numpy as np
 
 from gta_core.errors import GroundingError
 from gta_core.features.geometry_segment import fill_holes, off_depth
-from gta_core.parsing import SceneParse, nearest_in_window, nearest_pixels, parse_scene
+from gta_core.parsing import SceneObject, SceneParse, nearest_in_window, nearest_pixels, parse_scene
 from gta_core.scene import Frame
 
 #: Object signature weights: colour and size.
@@ -172,7 +172,7 @@ def _attached(parse: SceneParse, region: np.ndarray, other: np.ndarray, kernel: 
     return int(np.sum(dz <= FLOAT_GAP_M)) >= FLOAT_CONTACT_PX
 
 
-def _fragment(parse: SceneParse, region: np.ndarray, o: Any, main_pixels: int, kernel: np.ndarray) -> bool:
+def _fragment(parse: SceneParse, region: np.ndarray, o: SceneObject, main_pixels: int, kernel: np.ndarray) -> bool:
     """Whether parsed object ``o`` (smaller than the object of ``main_pixels``) is a fragment of ``region``: thin
     and touching it (a pan's handle), or standing in the air, attached to it, and thin or small (a mug's handle,
     a whisk's wires where they cross the handle at another depth). A part on the table beside it is not, thin or
@@ -181,7 +181,7 @@ def _fragment(parse: SceneParse, region: np.ndarray, o: Any, main_pixels: int, k
     if thin and _touches(parse, region, o.mask, kernel):
         return True
     return (
-        float(getattr(o, "base", 0.0)) >= FLOAT_BASE_M
+        o.base >= FLOAT_BASE_M
         and (thin or o.n_pixels <= FLOAT_FRACTION * main_pixels)
         and _attached(parse, region, o.mask, kernel)
     )
@@ -476,6 +476,7 @@ def choose_target(
                 f"target object pixel [{uv[0]:.0f}, {uv[1]:.0f}] of {target.name} is not on an object; "
                 f"{_where(parse, uv)}"
             )
+        k = _holder(parse, k)  # a pixel on a mug's handle points at the mug
         return focused(target, parse, k), _choice(parse, k, "pointed", warnings=list(parse.warnings))
     if not parse.objects:
         return target, ObjectChoice(None, "whole frame", warnings=list(parse.warnings) or ["no object found"])

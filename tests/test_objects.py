@@ -212,3 +212,28 @@ def test_a_target_part_that_matches_best_brings_the_object_that_holds_it() -> No
     assert ftgt.focus[150, 210] and ftgt.focus[150, 150]  # ... with its blue handle
     assert t.runner_up is not None and t.runner_up[0] != t.index
     assert 400 <= O.parse_scene(tgt).objects[t.runner_up[0]].center_px[0] <= 470  # the other red box
+
+
+def test_thin_wires_reaching_out_from_an_object_join_its_focus() -> None:
+    """A whisk's wires lose their depth to the parser's flying-pixel filter: they are left to no object. Thin
+    unclaimed structures above the table that reach out from the object join its focus; a short stub of the same
+    height, within reach of the focus margin (as the ghost of table that smoothed depth leaves), is not added."""
+    from gta_core.correspondence import objects as O
+    from gta_core.parsing import parse_scene
+
+    f = _scene([(100, 200, 200, 260, 0.04, RED)], "whisk")
+    p = parse_scene(f)
+    body = p.object_at([150, 230])
+    wire = np.zeros((480, 640), dtype=bool)
+    wire[228:230, 200:300] = True  # two pixels wide, 100 px out from the handle's end, 3 cm up
+    band = np.zeros((480, 640), dtype=bool)
+    band[244:246, 200:230] = True  # a 30 px stub: it ends 5 px past the focus margin
+    parse = replace(p, labels=p.labels.copy())
+    for m in (wire, band):
+        f.depth[m] = 0.8 - 0.03
+        parse.labels[m] = -1  # what the flying-pixel filter leaves to no object
+    region = O.focus_region(parse, body, depth=f.depth)
+    assert not region[wire].all()
+    added = O._wires(f, parse, region)
+    assert added[wire].all() and not added[band].any()
+    assert O.object_region(f, parse, body)[wire].all()

@@ -34,7 +34,14 @@ import numpy as np
 
 from gta_core.errors import GroundingError
 from gta_core.features.geometry_segment import fill_holes, off_depth
-from gta_core.parsing import SceneObject, SceneParse, nearest_in_window, nearest_pixels, parse_scene
+from gta_core.parsing import (
+    DEFAULT_PARSE,
+    SceneObject,
+    SceneParse,
+    nearest_in_window,
+    nearest_pixels,
+    parse_scene,
+)
 from gta_core.scene import Frame
 
 #: Object signature weights: colour and size.
@@ -266,13 +273,51 @@ def _holder(parse: SceneParse, index: int) -> int:
         index = up
 
 
+#: Thin structures above the table that no object holds and that reach out from an object belong to it: a whisk's
+#: wires, whose depth the parser's flying-pixel filter drops (each wire is a pixel or two wide, against the table
+#: behind it). A structure is a connected set of unclaimed pixels at least WIRE_MIN_HEIGHT_M above the table, no
+#: pixel of it farther than WIRE_HALF_WIDTH_PX from its outline, touching the object's region and reaching at least
+#: WIRE_REACH_PX beyond it. The ghost of table along an outline, which smoothed depth lifts, is thin too but hugs it.
+WIRE_MIN_HEIGHT_M = 0.01
+WIRE_HALF_WIDTH_PX = 2.5
+WIRE_REACH_PX = 20.0
+
+
+def _wires(frame: Frame, parse: SceneParse, region: np.ndarray) -> np.ndarray:
+    """(H, W) bool the thin unclaimed structures that reach out from ``region`` (:data:`WIRE_REACH_PX`)."""
+    out = np.zeros_like(region)
+    if parse.normal is None or frame.depth is None:
+        return out
+    v, u = np.nonzero((parse.labels < 0) & (frame.depth > 0))
+    if not len(v):
+        return out
+    pts = frame.camera.pixel_to_world(np.stack([u, v], axis=1).astype(np.float64), frame.depth[v, u].astype(np.float64))
+    h = pts @ np.asarray(parse.normal, dtype=np.float64) + float(parse.offset)
+    up = (h > WIRE_MIN_HEIGHT_M) & (h < float(DEFAULT_PARSE["max_height"]))
+    cand = np.zeros_like(region)
+    cand[v[up], u[up]] = True
+    n, comp, stats, _ = cv2.connectedComponentsWithStats(cand.view(np.uint8), connectivity=8)
+    touching = np.unique(comp[cv2.dilate(region.view(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & cand])
+    far = None
+    for c in touching[touching > 0]:
+        x, y, w, hh = stats[c, :4]
+        part = comp[y : y + hh, x : x + w] == c
+        if cv2.distanceTransform(np.pad(part, 1).view(np.uint8), cv2.DIST_L2, 3).max() > WIRE_HALF_WIDTH_PX:
+            continue
+        if far is None:
+            far = cv2.distanceTransform((~region).view(np.uint8), cv2.DIST_L2, 3)
+        if float(far[y : y + hh, x : x + w][part].max()) >= WIRE_REACH_PX:
+            out[y : y + hh, x : x + w] |= part
+    return out
+
+
 def object_region(frame: Frame, parse: SceneParse, index: int, also: tuple[int, ...] = ()) -> np.ndarray:
     """(H, W) bool the focus regions (:func:`focus_region`, on the frame's own depth) of object ``index`` and
-    the parts ``also``, together."""
+    the parts ``also``, together, with the thin structures that reach out from them (:func:`_wires`)."""
     region = focus_region(parse, index, depth=frame.depth)
     for j in also:
         region |= focus_region(parse, j, depth=frame.depth)
-    return region
+    return region | _wires(frame, parse, region)
 
 
 def focused(

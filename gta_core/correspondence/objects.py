@@ -288,14 +288,18 @@ def _wires(frame: Frame, parse: SceneParse, region: np.ndarray) -> np.ndarray:
     out = np.zeros_like(region)
     if parse.normal is None or frame.depth is None:
         return out
-    v, u = np.nonzero((parse.labels < 0) & (frame.depth > 0))
-    if not len(v):
-        return out
-    pts = frame.camera.pixel_to_world(np.stack([u, v], axis=1).astype(np.float64), frame.depth[v, u].astype(np.float64))
-    h = pts @ np.asarray(parse.normal, dtype=np.float64) + float(parse.offset)
-    up = (h > WIRE_MIN_HEIGHT_M) & (h < float(DEFAULT_PARSE["max_height"]))
-    cand = np.zeros_like(region)
-    cand[v[up], u[up]] = True
+    # Heights without a point cloud: with the plane in camera coordinates (n_c, d_c), a pixel's height is
+    # z * (n_c . ((u - cx) / fx, (v - cy) / fy, 1)) + d_c.
+    cam = frame.camera
+    R, t = cam.T_world_camera[:3, :3], cam.T_world_camera[:3, 3]
+    n_w = np.asarray(parse.normal, dtype=np.float64)
+    n_c, d_c = R.T @ n_w, float(parse.offset) + float(n_w @ t)
+    K = cam.K
+    au = (n_c[0] * (np.arange(frame.width) - K[0, 2]) / K[0, 0]).astype(np.float32)
+    av = (n_c[1] * (np.arange(frame.height) - K[1, 2]) / K[1, 1] + n_c[2]).astype(np.float32)
+    z = frame.depth.astype(np.float32, copy=False)
+    h = z * (av[:, None] + au[None, :]) + np.float32(d_c)
+    cand = (parse.labels < 0) & (z > 0) & (h > WIRE_MIN_HEIGHT_M) & (h < float(DEFAULT_PARSE["max_height"]))
     n, comp, stats, _ = cv2.connectedComponentsWithStats(cand.view(np.uint8), connectivity=8)
     touching = np.unique(comp[cv2.dilate(region.view(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & cand])
     far = None

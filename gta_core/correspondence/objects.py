@@ -283,23 +283,31 @@ WIRE_HALF_WIDTH_PX = 2.5
 WIRE_REACH_PX = 20.0
 
 
+def _heights(frame: Frame, normal: np.ndarray, offset: float) -> np.ndarray:
+    """(H, W) metres each pixel stands above the plane ``normal . p + offset = 0`` (world), NaN without depth.
+
+    No point cloud: with the plane in camera coordinates (n_c, d_c), a pixel's height is its depth times its ray's
+    factor ``n_c . ((u - cx) / fx, (v - cy) / fy, 1)``, plus d_c.
+    """
+    cam, depth = frame.camera, frame.require_depth()
+    R, t = cam.T_world_camera[:3, :3], cam.T_world_camera[:3, 3]
+    n_w = np.asarray(normal, dtype=np.float64)
+    n_c, d_c = R.T @ n_w, float(offset) + float(n_w @ t)
+    au = n_c[0] * (np.arange(frame.width) - cam.K[0, 2]) / cam.K[0, 0]
+    av = n_c[1] * (np.arange(frame.height) - cam.K[1, 2]) / cam.K[1, 1] + n_c[2]
+    h = depth.astype(np.float64) * (av[:, None] + au[None, :]) + d_c
+    h[depth <= 0] = np.nan
+    return h
+
+
 def _wires(frame: Frame, parse: SceneParse, region: np.ndarray) -> np.ndarray:
     """(H, W) bool the thin unclaimed structures that reach out from ``region`` (:data:`WIRE_REACH_PX`)."""
     out = np.zeros_like(region)
     if parse.normal is None or frame.depth is None:
         return out
-    # Heights without a point cloud: with the plane in camera coordinates (n_c, d_c), a pixel's height is
-    # z * (n_c . ((u - cx) / fx, (v - cy) / fy, 1)) + d_c.
-    cam = frame.camera
-    R, t = cam.T_world_camera[:3, :3], cam.T_world_camera[:3, 3]
-    n_w = np.asarray(parse.normal, dtype=np.float64)
-    n_c, d_c = R.T @ n_w, float(parse.offset) + float(n_w @ t)
-    K = cam.K
-    au = (n_c[0] * (np.arange(frame.width) - K[0, 2]) / K[0, 0]).astype(np.float32)
-    av = (n_c[1] * (np.arange(frame.height) - K[1, 2]) / K[1, 1] + n_c[2]).astype(np.float32)
-    z = frame.depth.astype(np.float32, copy=False)
-    h = z * (av[:, None] + au[None, :]) + np.float32(d_c)
-    cand = (parse.labels < 0) & (z > 0) & (h > WIRE_MIN_HEIGHT_M) & (h < float(DEFAULT_PARSE["max_height"]))
+    h = _heights(frame, parse.normal, parse.offset)
+    with np.errstate(invalid="ignore"):
+        cand = (parse.labels < 0) & (h > WIRE_MIN_HEIGHT_M) & (h < float(DEFAULT_PARSE["max_height"]))
     n, comp, stats, _ = cv2.connectedComponentsWithStats(cand.view(np.uint8), connectivity=8)
     touching = np.unique(comp[cv2.dilate(region.view(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & cand])
     far = None
@@ -461,10 +469,8 @@ def _standing(frame: Frame) -> np.ndarray:
     focus = frame.focus
     if frame.support is None or frame.depth is None:
         return focus
-    n, d = frame.support
-    pts = frame.points_map()
     with np.errstate(invalid="ignore"):
-        up = np.nan_to_num(pts @ np.asarray(n, dtype=np.float64) + float(d), nan=0.0) >= SIGNATURE_MIN_HEIGHT
+        up = _heights(frame, *frame.support) >= SIGNATURE_MIN_HEIGHT
     mask = focus & up & frame.valid
     return mask if int(mask.sum()) >= 0.2 * int(focus.sum()) else focus
 

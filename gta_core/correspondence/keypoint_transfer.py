@@ -71,6 +71,12 @@ class FocusedPair:
     target_object: ObjectChoice | None
     failures: dict[str, str]
 
+    @property
+    def snap_px(self) -> float:
+        """How far a reference keypoint may move to a described cell: :data:`OBJECT_SNAP_PX` when a reference
+        was focused on an object, else :func:`match`'s default."""
+        return OBJECT_SNAP_PX if any(c is not None for c in self.reference_objects) else SNAP_PX
+
 
 def focus_objects(
     references: Sequence[Frame],
@@ -167,7 +173,7 @@ def transfer(
         focus = focus_objects(refs, kpss, target, target_object)
         refs, kpss, target = focus.references, focus.keypoints, focus.target
         choices, tchoice, failures = focus.reference_objects, focus.target_object, focus.failures
-        kw.setdefault("snap_px", OBJECT_SNAP_PX if any(c is not None for c in choices) else SNAP_PX)
+        kw.setdefault("snap_px", focus.snap_px)
     elif target_object is not None:
         raise GroundingError("target_object needs object parsing (objects=True)")
     if not any(kpss):

@@ -205,7 +205,7 @@ def _run_target(pairs: list[Pair]) -> list[tuple[str, list[dict[str, Any]]]]:
             )
             ref_frame, matched, snap = frame(p.reference.path), tgt_frame, None
             if config.objects:  # as gta ground: each frame focused on its object
-                from gta_core.correspondence.keypoint_transfer import OBJECT_SNAP_PX, focus_objects
+                from gta_core.correspondence.keypoint_transfer import focus_objects
 
                 fp = focus_objects([ref_frame], [clicks], tgt_frame)
                 clicks = dict(fp.keypoints[0])
@@ -214,7 +214,7 @@ def _run_target(pairs: list[Pair]) -> list[tuple[str, list[dict[str, Any]]]]:
                 ref_frame = frames.setdefault(f"{p.reference.path}#focus", fp.references[0])
                 t_index = None if fp.target_object is None else fp.target_object.index
                 matched = frames.setdefault(f"{p.target.path}#focus{t_index}", fp.target)
-                snap = OBJECT_SNAP_PX if fp.reference_objects[0] is not None else None
+                snap = fp.snap_px
             if per_frame:
                 ref_fm, t_fm = store.get(ref_dir), store.get(tgt_dir, tgt_frame)
             else:

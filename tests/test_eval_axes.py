@@ -235,3 +235,32 @@ def test_geometry_frame_cache_analyses_each_frame_once_and_changes_nothing():
     bb.forget_frames()  # the reference's descriptor is computed again (its analysis stays in the backbone's own cache)
     bb.extract_pair(ref, tgt)
     assert calls == {"analyze": 2, "describe": 1 + 3 + 2}
+
+
+def test_geometry_frame_cache_never_serves_a_frame_another_frame_left_behind():
+    """The memo is keyed by id(frame); CPython gives a new object the id of a dropped one. An entry serves only
+    the frame object it was made for: planted under another frame's id (as an id reuse leaves it), it is
+    recomputed, for the analysis and for the descriptor."""
+    from pathlib import Path
+
+    from gta_core.features import get_backbone
+    from gta_core.scene import load_frame
+
+    bb = get_backbone("geometry")
+    bb.memoize_frames()
+    sample = Path(__file__).resolve().parent.parent / "sample_data" / "bowl"
+    a, b = load_frame(sample / "target_v0_c0"), load_frame(sample / "target_v1_c0")
+    ga = bb.analyze(a)
+    fa = bb.describe(a, ga)
+    analyses, maps = (m._entries for m in bb._frame_memo)
+    analyses[(id(b),)] = analyses[(id(a),)]  # what a dropped frame leaves under the id that b now holds
+    gb = bb.analyze(b)
+    assert gb is not ga
+    assert not np.array_equal(gb.segment.mask, ga.segment.mask)
+    assert bb.analyze(b) is gb  # and b's own entry serves b from now on
+    (key_a,) = list(maps)
+    maps[(id(b), id(gb), *key_a[2:])] = (maps[key_a][0], gb, maps[key_a][2])  # even under b's own analysis
+    fb = bb.describe(b, gb)
+    assert fb is not fa
+    np.testing.assert_array_equal(fb.grid, bb.extract(b).grid)
+    assert bb.describe(b, gb) is fb

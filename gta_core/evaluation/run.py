@@ -210,7 +210,8 @@ def _run_target(pairs: list[Pair]) -> list[tuple[str, list[dict[str, Any]]]]:
                 fp = focus_objects([ref_frame], [clicks], tgt_frame)
                 clicks = dict(fp.keypoints[0])
                 # One focused frame object per reference and per target object, kept for the class: the
-                # backbone's per-frame memo is keyed by frame identity (a dropped frame's id is reused).
+                # backbone's per-frame memo serves a frame object only while it lives, so keeping them is
+                # what lets each be analysed once.
                 ref_frame = frames.setdefault(f"{p.reference.path}#focus", fp.references[0])
                 t_index = None if fp.target_object is None else fp.target_object.index
                 matched = frames.setdefault(f"{p.target.path}#focus{t_index}", fp.target)

@@ -64,7 +64,9 @@ by part), and RGB-only frames whose table is not one colour. Photos (no camera):
 from __future__ import annotations
 
 import hashlib
+import weakref
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -311,6 +313,31 @@ class ObjectGeometry:
     box: tuple[int, int, int, int]
 
 
+class FrameMemo:
+    """Results per frame object, for :meth:`GeometryBackbone.memoize_frames`.
+
+    Keyed by ``id(frame)`` (frames are not hashable), and an entry serves only the frame object it was made for,
+    while it lives: a weak reference to the frame checks it, so a frame that CPython builds where a dropped one
+    lived (and that inherits its id) never gets that frame's results. ``owner``: an object the result was made
+    from (a frame's analysis, for its descriptor), checked the same way.
+    """
+
+    def __init__(self) -> None:
+        self._entries: dict[tuple[Any, ...], tuple[weakref.ref[Frame], Any, Any]] = {}
+
+    def get(self, frame: Frame, key: tuple[Any, ...], make: Callable[[], Any], owner: Any = None) -> Any:
+        """The result for ``frame`` and ``key``, made by ``make()`` when it has none."""
+        k = (id(frame), *key)
+        hit = self._entries.get(k)
+        if hit is None or hit[0]() is not frame or hit[1] is not owner:
+            hit = (weakref.ref(frame), owner, make())
+            self._entries[k] = hit
+        return hit[2]
+
+    def clear(self) -> None:
+        self._entries.clear()
+
+
 class GeometryBackbone(BaseBackbone):
     """Weights-free canonical-coordinate descriptor; see the module docstring for the method and its limits.
 
@@ -344,17 +371,19 @@ class GeometryBackbone(BaseBackbone):
         cfg["sigma_spatial"] = [float(s) for s in cfg["sigma_spatial"]]
         super().__init__(**cfg)
         self._cache: OrderedDict[str, ObjectGeometry] = OrderedDict()
-        self._frame_memo: tuple[dict[int, ObjectGeometry], dict[tuple[int, int, int], FeatureMap]] | None = None
+        self._frame_memo: tuple[FrameMemo, FrameMemo] | None = None  # analyses, descriptors
 
     def memoize_frames(self) -> None:
         """Public per-frame cache hook: keep each frame's analysis and pair-independent descriptor.
 
         For runs that pair few frames many times (the evaluation): :meth:`analyze` runs once per frame object
         and :meth:`describe` once per frame and fill, so :meth:`extract_pair` repeats only the pair's own work.
-        Keyed by frame identity: keep the frames alive, and call :meth:`forget_frames` before dropping them.
+        Keyed by frame identity: an entry serves only the frame object it was made for, while it is alive (a
+        weak reference checks it), so a frame that is dropped and another built in its memory never share one;
+        :meth:`forget_frames` frees what the memo holds.
         """
         if self._frame_memo is None:
-            self._frame_memo = ({}, {})
+            self._frame_memo = (FrameMemo(), FrameMemo())
 
     def forget_frames(self) -> None:
         """Forget what :meth:`memoize_frames` kept (the memo stays on)."""
@@ -364,10 +393,7 @@ class GeometryBackbone(BaseBackbone):
     def analyze(self, frame: Frame) -> ObjectGeometry:
         """Segment the frame's object and compute its canonical frame and coordinates (memoised, 8 frames)."""
         if self._frame_memo is not None:
-            memo = self._frame_memo[0]
-            if id(frame) not in memo:
-                memo[id(frame)] = self._analyze_cached(frame)
-            return memo[id(frame)]
+            return self._frame_memo[0].get(frame, (), lambda: self._analyze_cached(frame))
         return self._analyze_cached(frame)
 
     def _analyze_cached(self, frame: Frame) -> ObjectGeometry:
@@ -435,11 +461,12 @@ class GeometryBackbone(BaseBackbone):
         """
         if self._frame_memo is None or planar_local is not None:
             return self._describe(frame, geo, planar_local, fill_px, on_object)
-        memo = self._frame_memo[1]
-        key = (id(frame), id(geo), int(fill_px), bool(on_object))
-        if key not in memo:
-            memo[key] = self._describe(frame, geo, fill_px=fill_px, on_object=on_object)
-        return memo[key]
+        return self._frame_memo[1].get(
+            frame,
+            (id(geo), int(fill_px), bool(on_object)),
+            lambda: self._describe(frame, geo, fill_px=fill_px, on_object=on_object),
+            owner=geo,
+        )
 
     def _describe(
         self,

@@ -448,9 +448,16 @@ def _size(extent: np.ndarray | None, height: float | None) -> np.ndarray | None:
     return np.append(extent, height) if height is not None else np.asarray(extent)
 
 
-def _signature(frame: Frame, mask: np.ndarray, size: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
-    """(colour histogram (unit, square-rooted), size (:func:`_size`) or None) of an object's pixels."""
-    lab = cv2.cvtColor(frame.color, cv2.COLOR_RGB2LAB)[mask].astype(np.float64)
+def _signature(
+    frame: Frame, mask: np.ndarray, size: np.ndarray | None, lab: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """(colour histogram (unit, square-rooted), size (:func:`_size`) or None) of an object's pixels.
+
+    ``lab``: the frame's colour in Lab, when it is already converted (one conversion for a scene's objects).
+    """
+    if lab is None:
+        lab = cv2.cvtColor(frame.color, cv2.COLOR_RGB2LAB)
+    lab = lab[mask].astype(np.float64)
     hist = np.histogramdd(lab, bins=(4, 8, 8), range=((0, 256), (64, 192), (64, 192)))[0].ravel()
     hist = np.sqrt(hist / max(hist.sum(), 1.0))
     return hist, size
@@ -544,7 +551,8 @@ def choose_target(
     if ref_sig is None:
         # An RGB-only reference without an object mask: the largest object.
         return focused(target, parse, 0), _choice(parse, 0, "largest object", warnings=list(parse.warnings))
-    scores = [_similarity(ref_sig, _signature(target, o.mask, _size(o.extent, o.height))) for o in parse.objects]
+    lab = cv2.cvtColor(target.color, cv2.COLOR_RGB2LAB)
+    scores = [_similarity(ref_sig, _signature(target, o.mask, _size(o.extent, o.height), lab)) for o in parse.objects]
     order = _holders_first([int(i) for i in np.argsort(scores)[::-1]], parse, scores)
     frames = {order[0]: focused(target, parse, order[0])}
     if reference.depth is not None and REFINE_TOP > 1 and W_SHAPE > 0:

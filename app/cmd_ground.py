@@ -111,6 +111,9 @@ def run(args: argparse.Namespace) -> int:
     }
     _print_table(doc["keypoints"], result.backbone, args.estimator)
     _print_objects(result)
+    t = result.target_object
+    for w in [] if t is None else t.warnings:
+        sys.stderr.write(f"warning: {w}\n")
     for name, why in result.failures.items():
         sys.stderr.write(f"warning: keypoint '{name}' did not ground: {why}\n")
     if args.out:

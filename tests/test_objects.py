@@ -237,3 +237,30 @@ def test_thin_wires_reaching_out_from_an_object_join_its_focus() -> None:
     added = O._wires(f, parse, region)
     assert added[wire].all() and not added[band].any()
     assert O.object_region(f, parse, body)[wire].all()
+
+
+def test_a_close_call_between_two_target_objects_is_said(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Two red boxes alike in the target: the choice is a close call, said in its warnings, by `gta ground` on
+    stderr (the result still returned) and not when pointed at; a clear best match says nothing."""
+    from app.cli import main
+    from gta_core.correspondence.objects import CLOSE_CALL
+
+    twins = _scene([(100, 100, 220, 200, 0.06, RED), (380, 260, 500, 360, 0.06, RED)], "twins")
+    res = transfer(REF, {"corner": np.array([110.0, 110.0])}, twins, "geometry")
+    t = res.target_object
+    assert t is not None and t.how == "best match" and t.runner_up is not None
+    assert t.score - t.runner_up[1] < CLOSE_CALL
+    assert any("close call" in w and "--target-object" in w for w in t.warnings), t.warnings
+    assert "warnings" in t.to_json()
+    clear = transfer(REF, {"corner": np.array([110.0, 110.0])}, TGT, "geometry").target_object
+    assert clear.score - clear.runner_up[1] >= CLOSE_CALL and not any("close call" in w for w in clear.warnings)
+    pointed = transfer(REF, {"corner": np.array([110.0, 110.0])}, twins, "geometry", target_object=[440, 310])
+    assert not any("close call" in w for w in pointed.target_object.warnings)
+
+    ref, tgt = save_frame(REF, tmp_path / "ref"), save_frame(twins, tmp_path / "twins")
+    kp = tmp_path / "kp.json"
+    kp.write_text(json.dumps({"keypoints": {"corner": {"pixel": [110, 110]}}}))
+    argv = ["ground", "--reference", str(ref), "--keypoints", str(kp), "--target", str(tgt), "--backbone", "geometry"]
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert "warning: " in err and "close call" in err

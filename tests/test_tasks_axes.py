@@ -89,3 +89,21 @@ def test_a_skill_brings_its_axes_into_the_task(scene):  # noqa: F811
     write_task(scene, bad, "scrape_skill.yaml")
     with pytest.raises(SchemaError, match="a skill's axes are '<role>.<axis>'"):
         load_task(write_task(scene, text, "uses_skill.yaml"))
+
+
+def test_a_target_choice_warning_reaches_the_task_warnings(scene, monkeypatch):  # noqa: F811
+    """What the target choice says (a close call between two objects) is in the grounded task's warnings, named
+    by its object, for `gta preview` and the app's grounding panel to show."""
+    import gta_core.correspondence as C
+    from gta_core.correspondence.objects import ObjectChoice
+
+    real = C.transfer
+
+    def transfer(*a, **k):
+        tr = real(*a, **k)
+        tr.target_object = ObjectChoice(0, "best match", score=0.5, runner_up=(1, 0.49), warnings=["a close call"])
+        return tr
+
+    monkeypatch.setattr(C, "transfer", transfer)
+    g = ground_task(load_task(write_task(scene, _task())), backbone=ColourBackbone(), progress=False)
+    assert "pan: a close call" in g.warnings

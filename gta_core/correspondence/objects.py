@@ -13,7 +13,8 @@ Real frames hold several objects on a table (:mod:`gta_core.parsing`). A transfe
   re-ranking of the few best by how well the reference object's points align onto theirs (coloured ICP) is
   available (``W_SHAPE``) but off: on the development pairs (parser of stop 21) it picked the annotated object
   for 14 of 24 pairs, against 18 of 24 without it. A best match that is a fragment of another object (below)
-  brings the object that holds it. The choice and the runner-up's score are reported.
+  brings the object that holds it. The choice and the runner-up's score are reported, and a choice whose
+  runner-up scores within :data:`CLOSE_CALL` of it is flagged in its warnings (point at the object instead).
 - **fragments** are the parts the parser cut from an object (:func:`focus_region`): thin parts that touch it
   (a pan's handle), and parts that stand in the air attached to it (a mug's handle, a whisk's wires). They are
   in its focus; a click on one makes the object that holds it the reference object.
@@ -53,6 +54,11 @@ SIZE_SIGMA = 0.35
 #: of the reference object's rigid alignment onto each (:mod:`gta_core.features.registration`); 0 turns it off.
 REFINE_TOP = 3
 W_SHAPE = 0.0
+#: A best match whose runner-up scores within this of it is a close call, said in the choice's warnings. On the
+#: development real pairs (stop 28) the choice was wrong for 5 of 24 RGB-D references and 12 of 24 photos; this
+#: margin holds 3 of those 5 and 5 of those 12, against 2 of the 19 right RGB-D choices and 2 of the 12 right
+#: photo choices.
+CLOSE_CALL = 0.02
 
 
 @dataclass
@@ -568,13 +574,20 @@ def choose_target(
     if len(order) < 2:  # the other objects are all its fragments
         return frames[best], _choice(parse, best, "only object", warnings=list(parse.warnings))
     second = order[1]
+    warnings = list(parse.warnings)
+    if scores[best] - scores[second] < CLOSE_CALL:
+        warnings.append(
+            f"{target.name}: the target object is a close call (object #{best} scored {scores[best]:.3f}, "
+            f"#{second} {scores[second]:.3f}); if #{best} is not the one, point at it (--target-object U,V, or a "
+            "click on it in the app)"
+        )
     return frames[best], _choice(
         parse,
         best,
         "best match",
         score=float(scores[best]),
         runner_up=(second, float(scores[second])),
-        warnings=list(parse.warnings),
+        warnings=warnings,
     )
 
 

@@ -118,6 +118,8 @@ def ground_task(
         if tr.failures:  # the controllers need every keypoint of the object
             kn, why = next(iter(tr.failures.items()))
             raise GroundingError(f"{where}: object {name}: keypoint '{kn}' did not ground: {why}")
+        if tr.target_object is not None:  # a close call between two target objects, for one
+            warn_list.extend(f"{name}: {w}" for w in tr.target_object.warnings)
         for kn, kp in tr.keypoints.items():
             if kp.low_confidence:
                 warn_list.append(f"{name}.{kn}: low-confidence match (score {kp.score:.2f}) in {frame.name}")

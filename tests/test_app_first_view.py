@@ -98,7 +98,10 @@ def test_a_click_selects_the_object_under_it_and_limits_the_heatmap(two: tuple[P
 
 
 def test_a_selected_object_is_what_the_weights_free_features_describe(two: tuple[Path, np.ndarray]) -> None:
-    """The heatmap of a picked object comes from features of the target focused on it (geometry describes one)."""
+    """The heatmap's frames come from gta ground's object step: the reference focused on the object under the
+    keypoint, the target on the clicked object (or the best match); the features then describe those objects."""
+    from app.web.heatmap_view import heatmap_frames
+    from gta_core.errors import GroundingError
     from gta_core.features.geometry import GeometryBackbone
 
     frame = load_frame(two[0])
@@ -107,15 +110,42 @@ def test_a_selected_object_is_what_the_weights_free_features_describe(two: tuple
     described = []
     for k in (0, 1):
         vv, uu = np.nonzero(masks[k] & frame.valid)
-        obj = target_object.object_at(frame, np.array([np.median(uu), np.median(vv)]))
-        focused = target_object.focused_frame(frame, obj)
-        assert focused is target_object.focused_frame(frame, obj)  # one Frame per object: the caches hold
-        assert focused.focus is not None and np.array_equal(focused.focus, obj.mask)
-        tfm = bb.extract_pair(frame, focused)[1]
+        uv = np.array([np.median(uu), np.median(vv)])
+        hf = heatmap_frames(frame, "kp", uv, frame, picked=uv)
+        assert hf.choice is not None and hf.choice.how == "pointed" and hf.tgt_key == hf.ref_key != ""
+        again = heatmap_frames(frame, "kp", uv, frame, picked=uv)
+        assert again.target is hf.target and again.reference is hf.reference  # one Frame per object: caches hold
+        assert (hf.reference.focus & masks[k]).sum() > 0.9 * (hf.reference.focus & (masks[0] | masks[1])).sum()
+        tfm = bb.extract_pair(hf.reference, hf.target)[1]
         on = tfm.pixel_mask if tfm.pixel_mask is not None else np.ones_like(masks[k])
         described.append((on & masks[k]).sum() / max(1, (on & (masks[0] | masks[1])).sum()))
+        auto = heatmap_frames(frame, "kp", uv, frame)  # nothing clicked: the best match, the same mug
+        assert auto.choice.how == "best match" and auto.tgt_key == hf.tgt_key
     assert min(described) > 0.9, described  # each object's features are that object's
-    assert target_object.focused_frame(frame, None) is frame
+    far = np.array([5.0, 5.0])
+    assert not (masks[0] | masks[1])[5, 5]
+    with pytest.raises(GroundingError, match="nearest object"):
+        heatmap_frames(frame, "kp", far, frame)
+
+
+def test_the_heatmap_of_a_real_cluttered_pair_describes_the_clicked_objects(realdata: Path) -> None:
+    """uoc_0's white mug to uoc_1's (13 and 11 parsed objects), nothing clicked on the target: the app's heatmap
+    takes gta ground's object step, so the handle matches on the mug (the whole frames left every mug click with
+    an all-zero descriptor: the backbone described another object)."""
+    import json
+
+    from app.web.heatmap_view import _extract, compute_heatmap, heatmap_frames
+    from gta_core.evaluation.real_pairs import lift_pixel
+    from tests.conftest import ROOT
+
+    pairs = json.loads((ROOT / "docs" / "realdata" / "dev_pairs.json").read_text())["pairs"]
+    p = next(q for q in pairs if q["reference"] == "uoc_0" and q["target"] == "uoc_1" and q["object"] == "white mug")
+    ref, tgt = load_frame(realdata / "uoc_0"), load_frame(realdata / "uoc_1")
+    hf = heatmap_frames(ref, "handle", np.array(p["reference_keypoints"]["handle"], float), tgt)
+    assert hf.choice is not None and hf.choice.how == "best match"
+    res = compute_heatmap(_extract("geometry-sift", hf.reference, hf.target), "handle", hf.keypoint, hf.target)
+    truth = lift_pixel(tgt, p["target_keypoints"]["handle"])
+    assert res.point is not None and np.linalg.norm(res.point - truth) < 0.03
 
 
 # --------------------------------------------------------------------------- plots and the bridge

@@ -284,7 +284,9 @@ def test_target_change_recomputes_the_selected_keypoints_heatmap(ctx: PanelConte
     scenes.set_target("tgt_b")
     assert heatmap.count == 2 and ctx.state.target == "tgt_b"
     assert heatmap.heat_md.content != before
-    assert ctx.app.features.cached("geometry", "ref_a", "tgt_b") is not None
+    # cached under the objects the heatmap's object step focused (gta ground's): ref_a's and tgt_b's own
+    keys = [k for k in ctx.app.features.budget._items if k[:2] == ("features", "geometry")]
+    assert any(k[2].startswith("ref_a") and k[3].startswith("tgt_b") for k in keys), keys
 
 
 def test_heatmap_settings_update_the_state_and_the_backbone_line(ctx: PanelContext) -> None:

@@ -257,3 +257,61 @@ def heat_range(heat: np.ndarray, valid: np.ndarray | None) -> tuple[float, float
     if hi - lo < 1e-3:
         lo = hi - 1e-3
     return lo, hi
+
+
+@dataclass
+class HeatmapFrames:
+    """The reference and target of one keypoint's heatmap, focused on their objects as `gta ground` focuses them.
+
+    Attributes:
+        reference, target: the frames as matched (each focused on its object where it was parsed into objects).
+        ref_key, tgt_key: suffixes of the feature cache's keys that name those objects ("" for a whole frame).
+        keypoint: the keypoint's pixel on the reference object (a click just past its outline moved onto it).
+        choice: how the target object was found (pointed at, best match with its runner-up, ...), or None.
+    """
+
+    reference: Frame
+    target: Frame
+    ref_key: str
+    tgt_key: str
+    keypoint: np.ndarray
+    choice: Any
+
+
+_HEATMAP_FRAMES: dict[tuple[Any, ...], tuple[Frame, Frame, HeatmapFrames]] = {}
+
+
+def heatmap_frames(
+    reference: Frame, name: str, uv: np.ndarray, target: Frame, picked: np.ndarray | None = None
+) -> HeatmapFrames:
+    """The object step of :func:`gta_core.correspondence.transfer` for the heatmap of keypoint ``name`` at ``uv``.
+
+    The reference is focused on the object under the keypoint, the target on the object ``picked`` (a clicked
+    target pixel) or else on the object that best matches the reference object, so that a weights-free backbone
+    describes those two objects of a cluttered scene, as `gta ground` does. The same objects of the same frames
+    give the same frame objects (the matcher's per-target caches hold).
+
+    Raises:
+        GroundingError: the keypoint is off every object of the reference (the reason names the nearest one),
+            or ``picked`` is not on an object of the target.
+    """
+    from gta_core.correspondence.keypoint_transfer import focus_objects
+
+    uv = np.asarray(uv, dtype=np.float64).reshape(2)
+    pick = None if picked is None else tuple(float(x) for x in np.asarray(picked).reshape(2))
+    fp = focus_objects([reference], [{name: uv}], target, target_object=pick)
+    if name in fp.failures or name not in fp.keypoints[0]:
+        raise GroundingError(fp.failures.get(name, f"keypoint '{name}' is not on an object of {reference.name}"))
+    rc, tc = fp.reference_objects[0], fp.target_object
+    ref_key = "" if rc is None or rc.index is None else f"#object{rc.index}"
+    tgt_key = "" if tc is None or tc.index is None else f"#object{tc.index}"
+    key = (id(reference), ref_key, id(target), tgt_key)
+    hit = _HEATMAP_FRAMES.get(key)
+    kp = np.asarray(fp.keypoints[0][name], dtype=np.float64)
+    if hit is not None and hit[0] is reference and hit[1] is target:
+        return HeatmapFrames(hit[2].reference, hit[2].target, ref_key, tgt_key, kp, tc)
+    out = HeatmapFrames(fp.references[0], fp.target, ref_key, tgt_key, kp, tc)
+    while len(_HEATMAP_FRAMES) >= 8:
+        _HEATMAP_FRAMES.pop(next(iter(_HEATMAP_FRAMES)))
+    _HEATMAP_FRAMES[key] = (reference, target, out)
+    return out

@@ -3,7 +3,8 @@
 A click on the target (its cloud or its image) gives a target pixel; :func:`object_at` finds the object
 under it in the frame's scene parse (:func:`gta_core.parsing.parse_scene`, memoised on the frame). The
 selected object's mask limits the heatmap (:func:`restrict_heatmap`) and grounding
-(:func:`object_frame`), and its outline is drawn in the scene (:func:`outline_segments`).
+(:func:`object_frame`), and its outline is drawn in the scene (:func:`outline_segments`). The heatmap's
+features describe the objects that gta ground's object step focuses (:func:`app.web.heatmap_view.heatmap_frames`).
 
 The parse falls back to the connected parts of the above-table pixels (world z > 4 mm) when the
 library's parser is not available, so the app keeps working on synthetic frames.
@@ -11,7 +12,6 @@ library's parser is not available, so the app keeps working on synthetic frames.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import cv2
@@ -117,27 +117,6 @@ def object_frame(frame: Frame, obj: TargetObject | None, grow_px: int = 6) -> Fr
     keep = cv2.dilate(obj.mask.astype(np.uint8), np.ones((2 * grow_px + 1,) * 2, np.uint8)).astype(bool)
     depth = np.where(keep, frame.depth, 0.0).astype(np.float32)
     return Frame(frame.color, frame.camera, depth, frame.name, frame.path)
-
-
-_FOCUSED: dict[tuple[int, int], tuple[Frame, np.ndarray, Frame]] = {}
-
-
-def focused_frame(frame: Frame, obj: TargetObject | None) -> Frame:
-    """``frame`` with the selected object as its focus (features describe that object), or ``frame`` itself.
-
-    The same object of the same frame gives the same Frame object, so the matcher's per-target caches hold.
-    """
-    if obj is None:
-        return frame
-    key = (id(frame), int(obj.index))
-    hit = _FOCUSED.get(key)
-    if hit is not None and hit[0] is frame and np.array_equal(hit[1], obj.mask):
-        return hit[2]
-    out = dataclasses.replace(frame, focus=np.asarray(obj.mask, dtype=bool))
-    while len(_FOCUSED) >= 8:
-        _FOCUSED.pop(next(iter(_FOCUSED)))
-    _FOCUSED[key] = (frame, obj.mask, out)
-    return out
 
 
 def outline_segments(frame: Frame, obj: TargetObject, lift_m: float = 0.004, max_segments: int = 400) -> np.ndarray:

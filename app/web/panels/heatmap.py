@@ -19,12 +19,21 @@ import numpy as np
 import viser
 
 from app.web.grounding_view import LOW_CONF_RGB
-from app.web.heatmap_view import HeatmapResult, colorize, compute_heatmap, heat_range, legend_html, warm_target
+from app.web.heatmap_view import (
+    HeatmapFrames,
+    HeatmapResult,
+    colorize,
+    compute_heatmap,
+    heat_range,
+    heatmap_frames,
+    legend_html,
+    warm_target,
+)
 from app.web.panels.context import Panel, PanelContext
 from app.web.panels.events import KeypointsChanged, TargetChanged, TargetObjectChanged
 from app.web.panels.widgets import draw_image, image_step
 from app.web.state import BACKBONES, ESTIMATORS
-from app.web.target_object import TargetObject, focused_frame, peak_pixel, restrict_heatmap
+from app.web.target_object import TargetObject, peak_pixel, restrict_heatmap
 from gta_core.errors import GTAError
 
 log = logging.getLogger("gta.app")
@@ -53,6 +62,7 @@ class HeatmapPanel(Panel):
         ctx.events.subscribe(TargetChanged, lambda _e: self.refresh())
         ctx.events.subscribe(TargetObjectChanged, lambda _e: self.refresh())
         self.last_pixel: list[float] | None = None
+        self.last_choice: tuple[str, str] | None = None
 
     def show_backbone(self) -> None:
         """Show the backbone the settings resolve to in the status line."""
@@ -81,15 +91,20 @@ class HeatmapPanel(Panel):
             return
         hs = state.heatmap
         obj = ctx.frames.tgt_object
-        # A selected object is the target's focus: the features describe that object (a weights-free backbone
-        # describes one object of a scene), cached under the object's own key.
-        tframe = focused_frame(tgt.frame, obj)
-        rk, tk = state.reference, state.target if obj is None else f"{state.target}#object{obj.index}"
+        # As `gta ground`: the reference focused on the object under the keypoint, the target on the clicked
+        # object or else on the best match (a weights-free backbone describes one object of a scene); the
+        # features are cached under the objects' own keys.
+        hf = heatmap_frames(
+            ref.frame, sel, state.annotation.keypoints[sel], tgt.frame, None if obj is None else obj.pixel
+        )
+        rframe, tframe = hf.reference, hf.target
+        rk, tk = state.reference + hf.ref_key, state.target + hf.tgt_key
+        self._say_choice(hf)
         pair = ctx.app.features.cached(hs.backbone, rk, tk)
         if pair is None and extracted is not None and extracted[0] == (hs.backbone, rk, tk):
             pair = extracted[1]
         if pair is not None:
-            self._draw(pair, sel, tframe)
+            self._draw(pair, sel, tframe, hf.keypoint)
             return
 
         def extract() -> None:
@@ -98,7 +113,7 @@ class HeatmapPanel(Panel):
                 "Extracting features", f"{hs.backbone} on {ref.entry.label} and {tgt.entry.label}", loading=True
             )
             try:
-                pair = ctx.app.features.get(hs.backbone, rk, ref.frame, tk, tframe)
+                pair = ctx.app.features.get(hs.backbone, rk, rframe, tk, tframe)
                 warm_target(pair, tframe)  # per-target prep now, so the first click is fast too
             finally:
                 note.remove()
@@ -107,11 +122,22 @@ class HeatmapPanel(Panel):
 
         ctx.background("Extracting features", extract)
 
-    def _draw(self, pair: Any, sel: str, tframe: Any) -> None:
+    def _say_choice(self, hf: HeatmapFrames) -> None:
+        """Notify once per (reference object, target object) how the target object was found, and a close call."""
+        c = hf.choice
+        if c is None or c.how != "best match" or (hf.ref_key, hf.tgt_key) == self.last_choice:
+            return
+        self.last_choice = (hf.ref_key, hf.tgt_key)
+        body = f"object #{c.index} of {c.n_objects}, the best match (score {c.score:.3f}"
+        body += f"; runner-up #{c.runner_up[0]} at {c.runner_up[1]:.3f})" if c.runner_up else ")"
+        self.ctx.notify("Target object", body + "; click another object on the target to use it", "blue", 6)
+        for w in c.warnings:
+            self.ctx.notify("Target object", w, "yellow", 10)
+
+    def _draw(self, pair: Any, sel: str, tframe: Any, uv: np.ndarray) -> None:
         ctx = self.ctx
         ref, tgt, hs = ctx.frames.ref, ctx.frames.tgt, ctx.state.heatmap
         assert ref is not None and tgt is not None
-        uv = ctx.state.annotation.keypoints[sel]
         t0 = time.perf_counter()
         res = on_object(
             compute_heatmap(pair, sel, uv, tframe, hs.estimator, hs.temperature), tgt.frame, ctx.frames.tgt_object

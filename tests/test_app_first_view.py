@@ -100,7 +100,7 @@ def test_a_click_selects_the_object_under_it_and_limits_the_heatmap(two: tuple[P
 def test_a_selected_object_is_what_the_weights_free_features_describe(two: tuple[Path, np.ndarray]) -> None:
     """The heatmap's frames come from gta ground's object step: the reference focused on the object under the
     keypoint, the target on the clicked object (or the best match); the features then describe those objects."""
-    from app.web.heatmap_view import heatmap_frames
+    from app.web.heatmap_view import cached_heatmap_frames, heatmap_frames
     from gta_core.errors import GroundingError
     from gta_core.features.geometry import GeometryBackbone
 
@@ -121,9 +121,19 @@ def test_a_selected_object_is_what_the_weights_free_features_describe(two: tuple
         described.append((on & masks[k]).sum() / max(1, (on & (masks[0] | masks[1])).sum()))
         auto = heatmap_frames(frame, "kp", uv, frame)  # nothing clicked: the best match, the same mug
         assert auto.choice.how == "best match" and auto.tgt_key == hf.tgt_key
+        # a drag along the same parsed object: the frames found again without the object step
+        from gta_core.parsing import parse_scene
+
+        labels = parse_scene(frame).labels
+        lv, lu = np.nonzero((labels == np.bincount(labels[masks[k]][labels[masks[k]] >= 0]).argmax()) & masks[k])
+        a, b = np.array([lu[0], lv[0]], float), np.array([lu[-1], lv[-1]], float)
+        first = heatmap_frames(frame, "kp", a, frame)
+        near = cached_heatmap_frames(frame, b, frame)
+        assert near is not None and near.target is first.target and np.allclose(near.keypoint, b)
     assert min(described) > 0.9, described  # each object's features are that object's
     far = np.array([5.0, 5.0])
     assert not (masks[0] | masks[1])[5, 5]
+    assert cached_heatmap_frames(frame, far, frame) is None  # off every object: not known, the step says why
     with pytest.raises(GroundingError, match="nearest object"):
         heatmap_frames(frame, "kp", far, frame)
 

@@ -9,6 +9,7 @@ target with :func:`gta_core.correspondence.match` (exact fast heatmap) and times
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from dataclasses import dataclass
@@ -268,6 +269,7 @@ class HeatmapFrames:
         ref_key, tgt_key: suffixes of the feature cache's keys that name those objects ("" for a whole frame).
         keypoint: the keypoint's pixel on the reference object (a click just past its outline moved onto it).
         choice: how the target object was found (pointed at, best match with its runner-up, ...), or None.
+        request: what a queued job found them for (the app's panel checks that it is still on show).
     """
 
     reference: Frame
@@ -276,9 +278,32 @@ class HeatmapFrames:
     tgt_key: str
     keypoint: np.ndarray
     choice: Any
+    request: tuple[Any, ...] | None = None
 
 
-_HEATMAP_FRAMES: dict[tuple[Any, ...], tuple[Frame, Frame, HeatmapFrames]] = {}
+#: (id(reference), id(target), picked) -> (reference, target, the reference's object labels, the frames found, by
+#: the parsed object under the keypoint and by the pair of objects they focus).
+_HEATMAP_FRAMES: dict[tuple[Any, ...], tuple[Frame, Frame, np.ndarray | None, dict[Any, HeatmapFrames]]] = {}
+
+
+def cached_heatmap_frames(
+    reference: Frame, uv: np.ndarray, target: Frame, picked: np.ndarray | None = None
+) -> HeatmapFrames | None:
+    """:func:`heatmap_frames` for a keypoint on an object whose frames are known already (a click or a drag on
+    it, after the first): no parse, no object step. None when they are not known yet."""
+    hit = _HEATMAP_FRAMES.get((id(reference), id(target), _pick(picked)))
+    if hit is None or hit[0] is not reference or hit[1] is not target or hit[2] is None:
+        return None
+    u, v = (int(round(float(x))) for x in np.asarray(uv, dtype=np.float64).reshape(2))
+    labels = hit[2]
+    if not (0 <= v < labels.shape[0] and 0 <= u < labels.shape[1]) or labels[v, u] < 0:
+        return None
+    known = hit[3].get(int(labels[v, u]))
+    return None if known is None else dataclasses.replace(known, keypoint=np.asarray(uv, dtype=np.float64))
+
+
+def _pick(picked: np.ndarray | None) -> tuple[float, float] | None:
+    return None if picked is None else tuple(float(x) for x in np.asarray(picked).reshape(2))  # type: ignore[return-value]
 
 
 def heatmap_frames(
@@ -289,29 +314,47 @@ def heatmap_frames(
     The reference is focused on the object under the keypoint, the target on the object ``picked`` (a clicked
     target pixel) or else on the object that best matches the reference object, so that a weights-free backbone
     describes those two objects of a cluttered scene, as `gta ground` does. The same objects of the same frames
-    give the same frame objects (the matcher's per-target caches hold).
+    give the same frame objects (the matcher's per-target caches hold), and :func:`cached_heatmap_frames` finds
+    them again without the work.
 
     Raises:
         GroundingError: the keypoint is off every object of the reference (the reason names the nearest one),
             or ``picked`` is not on an object of the target.
     """
     from gta_core.correspondence.keypoint_transfer import focus_objects
+    from gta_core.parsing import parse_scene
 
     uv = np.asarray(uv, dtype=np.float64).reshape(2)
-    pick = None if picked is None else tuple(float(x) for x in np.asarray(picked).reshape(2))
-    fp = focus_objects([reference], [{name: uv}], target, target_object=pick)
+    known = cached_heatmap_frames(reference, uv, target, picked)
+    if known is not None:
+        return known
+    fp = focus_objects([reference], [{name: uv}], target, target_object=_pick(picked))
     if name in fp.failures or name not in fp.keypoints[0]:
         raise GroundingError(fp.failures.get(name, f"keypoint '{name}' is not on an object of {reference.name}"))
     rc, tc = fp.reference_objects[0], fp.target_object
     ref_key = "" if rc is None or rc.index is None else f"#object{rc.index}"
     tgt_key = "" if tc is None or tc.index is None else f"#object{tc.index}"
-    key = (id(reference), ref_key, id(target), tgt_key)
-    hit = _HEATMAP_FRAMES.get(key)
     kp = np.asarray(fp.keypoints[0][name], dtype=np.float64)
-    if hit is not None and hit[0] is reference and hit[1] is target:
-        return HeatmapFrames(hit[2].reference, hit[2].target, ref_key, tgt_key, kp, tc)
-    out = HeatmapFrames(fp.references[0], fp.target, ref_key, tgt_key, kp, tc)
-    while len(_HEATMAP_FRAMES) >= 8:
-        _HEATMAP_FRAMES.pop(next(iter(_HEATMAP_FRAMES)))
-    _HEATMAP_FRAMES[key] = (reference, target, out)
+    key = (id(reference), id(target), _pick(picked))
+    hit = _HEATMAP_FRAMES.get(key)
+    if hit is None or hit[0] is not reference or hit[1] is not target:
+        labels = parse_scene(reference).labels if reference.depth is not None else None
+        hit = (reference, target, labels, {})
+        while len(_HEATMAP_FRAMES) >= 8:
+            _HEATMAP_FRAMES.pop(next(iter(_HEATMAP_FRAMES)))
+        _HEATMAP_FRAMES[key] = hit
+    same = hit[3].get((ref_key, tgt_key))
+    out = HeatmapFrames(
+        fp.references[0] if same is None else same.reference,
+        fp.target if same is None else same.target,
+        ref_key,
+        tgt_key,
+        kp,
+        tc,
+    )
+    u, v = (int(round(float(x))) for x in uv)
+    labels = hit[2]
+    hit[3].setdefault((ref_key, tgt_key), out)
+    if labels is not None and 0 <= v < labels.shape[0] and 0 <= u < labels.shape[1] and labels[v, u] >= 0:
+        hit[3][int(labels[v, u])] = out
     return out

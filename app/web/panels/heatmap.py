@@ -22,6 +22,7 @@ from app.web.grounding_view import LOW_CONF_RGB
 from app.web.heatmap_view import (
     HeatmapFrames,
     HeatmapResult,
+    cached_heatmap_frames,
     colorize,
     compute_heatmap,
     heat_range,
@@ -78,11 +79,12 @@ class HeatmapPanel(Panel):
             self.show_backbone()
         self.refresh()
 
-    def refresh(self, extracted: Any = None) -> None:
-        """Recompute the selected keypoint's heatmap (features as a queued job if not cached).
+    def refresh(self, extracted: Any = None, found: HeatmapFrames | None = None) -> None:
+        """Recompute the selected keypoint's heatmap (the objects and the features as queued jobs if not known).
 
         ``extracted`` is the pair a job just extracted, used as it is while it still fits the frames on
         show: with a memory budget smaller than one pair it is never cached, and asking again would loop.
+        ``found``: the frames a job just focused on their objects, for the keypoint and frames still on show.
         """
         ctx = self.ctx
         ref, tgt, state = ctx.frames.ref, ctx.frames.tgt, ctx.state
@@ -94,31 +96,40 @@ class HeatmapPanel(Panel):
         # As `gta ground`: the reference focused on the object under the keypoint, the target on the clicked
         # object or else on the best match (a weights-free backbone describes one object of a scene); the
         # features are cached under the objects' own keys.
-        hf = heatmap_frames(
-            ref.frame, sel, state.annotation.keypoints[sel], tgt.frame, None if obj is None else obj.pixel
-        )
-        rframe, tframe = hf.reference, hf.target
-        rk, tk = state.reference + hf.ref_key, state.target + hf.tgt_key
-        self._say_choice(hf)
-        pair = ctx.app.features.cached(hs.backbone, rk, tk)
-        if pair is None and extracted is not None and extracted[0] == (hs.backbone, rk, tk):
-            pair = extracted[1]
-        if pair is not None:
-            self._draw(pair, sel, tframe, hf.keypoint)
-            return
+        uv = np.asarray(state.annotation.keypoints[sel], dtype=np.float64)
+        picked = None if obj is None else obj.pixel
+        request = (id(ref.frame), sel, tuple(uv), id(tgt.frame))
+        hf = cached_heatmap_frames(ref.frame, uv, tgt.frame, picked)
+        if hf is None and found is not None and found.request == request:
+            hf = found
+        if hf is not None:
+            rk, tk = state.reference + hf.ref_key, state.target + hf.tgt_key
+            self._say_choice(hf)
+            pair = ctx.app.features.cached(hs.backbone, rk, tk)
+            if pair is None and extracted is not None and extracted[0] == (hs.backbone, rk, tk):
+                pair = extracted[1]
+            if pair is not None:
+                self._draw(pair, sel, hf.target, hf.keypoint)
+                return
+        known = hf
 
         def extract() -> None:
+            # One queued job: find the objects (the first click on one parses the frames), then their features.
             t0 = time.perf_counter()
+            f = known
+            if f is None:
+                f = dataclasses.replace(heatmap_frames(ref.frame, sel, uv, tgt.frame, picked), request=request)
+            rk, tk = state.reference + f.ref_key, state.target + f.tgt_key
             note = ctx.client.add_notification(
                 "Extracting features", f"{hs.backbone} on {ref.entry.label} and {tgt.entry.label}", loading=True
             )
             try:
-                pair = ctx.app.features.get(hs.backbone, rk, rframe, tk, tframe)
-                warm_target(pair, tframe)  # per-target prep now, so the first click is fast too
+                pair = ctx.app.features.get(hs.backbone, rk, f.reference, tk, f.target)
+                warm_target(pair, f.target)  # per-target prep now, so the first click is fast too
             finally:
                 note.remove()
-            log.info("features %s: %.2fs", hs.backbone, time.perf_counter() - t0)
-            ctx.guarded("Heatmap", self.refresh, ((hs.backbone, rk, tk), pair))
+            log.info("objects and features %s: %.2fs", hs.backbone, time.perf_counter() - t0)
+            ctx.guarded("Heatmap", self.refresh, ((hs.backbone, rk, tk), pair), f)
 
         ctx.background("Extracting features", extract)
 

@@ -375,3 +375,25 @@ def test_session_builds_the_panels_and_opens_the_sample_scene(tmp_path: Path) ->
         gta.sessions.clear()
         gta.pool.shutdown(wait=True)
         gta.server.stop()
+
+
+def test_the_heatmap_names_its_best_match_target_object_once_and_a_close_call(ctx: PanelContext) -> None:
+    from app.web.heatmap_view import HeatmapFrames
+    from gta_core.correspondence.objects import ObjectChoice
+
+    _scenes, _annotate, heatmap = _three_panels(ctx)
+    choice = ObjectChoice(3, "best match", score=0.436, runner_up=(5, 0.429), n_objects=13, warnings=["a close call"])
+    hf = HeatmapFrames(ctx.frames.ref.frame, ctx.frames.tgt.frame, "#object1", "#object3", np.zeros(2), choice)
+    before = len(ctx.client.notes)
+    heatmap._say_choice(hf, ("ref_a#object1", "tgt_a#object3"))
+    heatmap._say_choice(hf, ("ref_a#object1", "tgt_a#object3"))  # the same objects: said once
+    said = ctx.client.notes[before:]
+    assert [n[0] for n in said] == ["Target object", "Target object"], said
+    assert (
+        "#3 of 13" in said[0][1]
+        and "runner-up #5" in said[0][1]
+        and said[1] == ("Target object", "a close call", "yellow")
+    )
+    pointed = HeatmapFrames(hf.reference, hf.target, "#object1", "#object5", np.zeros(2), ObjectChoice(5, "pointed"))
+    heatmap._say_choice(pointed, ("ref_a#object1", "tgt_a#object5"))  # a clicked object needs no word
+    assert len(ctx.client.notes) == before + 2

@@ -98,13 +98,13 @@ class HeatmapPanel(Panel):
         # features are cached under the objects' own keys.
         uv = np.asarray(state.annotation.keypoints[sel], dtype=np.float64)
         picked = None if obj is None else obj.pixel
-        request = (id(ref.frame), sel, tuple(uv), id(tgt.frame))
+        request = (id(ref.frame), sel, tuple(uv), id(tgt.frame), None if picked is None else tuple(picked))
         hf = cached_heatmap_frames(ref.frame, uv, tgt.frame, picked)
         if hf is None and found is not None and found.request == request:
             hf = found
         if hf is not None:
             rk, tk = state.reference + hf.ref_key, state.target + hf.tgt_key
-            self._say_choice(hf)
+            self._say_choice(hf, (rk, tk))
             pair = ctx.app.features.cached(hs.backbone, rk, tk)
             if pair is None and extracted is not None and extracted[0] == (hs.backbone, rk, tk):
                 pair = extracted[1]
@@ -133,12 +133,12 @@ class HeatmapPanel(Panel):
 
         ctx.background("Extracting features", extract)
 
-    def _say_choice(self, hf: HeatmapFrames) -> None:
+    def _say_choice(self, hf: HeatmapFrames, keys: tuple[str, str]) -> None:
         """Notify once per (reference object, target object) how the target object was found, and a close call."""
         c = hf.choice
-        if c is None or c.how != "best match" or (hf.ref_key, hf.tgt_key) == self.last_choice:
+        if c is None or c.how != "best match" or keys == self.last_choice:
             return
-        self.last_choice = (hf.ref_key, hf.tgt_key)
+        self.last_choice = keys
         body = f"object #{c.index} of {c.n_objects}, the best match (score {c.score:.3f}"
         body += f"; runner-up #{c.runner_up[0]} at {c.runner_up[1]:.3f})" if c.runner_up else ")"
         self.ctx.notify("Target object", body + "; click another object on the target to use it", "blue", 6)

@@ -281,9 +281,9 @@ class HeatmapFrames:
     request: tuple[Any, ...] | None = None
 
 
-#: (id(reference), id(target), picked) -> (reference, target, the reference's object labels, the frames found, by
-#: the parsed object under the keypoint and by the pair of objects they focus).
-_HEATMAP_FRAMES: dict[tuple[Any, ...], tuple[Frame, Frame, np.ndarray | None, dict[Any, HeatmapFrames]]] = {}
+#: (id(reference), id(target), picked) -> (reference, target, the reference's scene parse, the frames found, by the
+#: parsed object under the keypoint and by the pair of objects they focus).
+_HEATMAP_FRAMES: dict[tuple[Any, ...], tuple[Frame, Frame, Any, dict[Any, HeatmapFrames]]] = {}
 
 
 def cached_heatmap_frames(
@@ -294,11 +294,8 @@ def cached_heatmap_frames(
     hit = _HEATMAP_FRAMES.get((id(reference), id(target), _pick(picked)))
     if hit is None or hit[0] is not reference or hit[1] is not target or hit[2] is None:
         return None
-    u, v = (int(round(float(x))) for x in np.asarray(uv, dtype=np.float64).reshape(2))
-    labels = hit[2]
-    if not (0 <= v < labels.shape[0] and 0 <= u < labels.shape[1]) or labels[v, u] < 0:
-        return None
-    known = hit[3].get(int(labels[v, u]))
+    on = hit[2].object_at(uv, radius=0)
+    known = None if on is None else hit[3].get(on)
     return None if known is None else dataclasses.replace(known, keypoint=np.asarray(uv, dtype=np.float64))
 
 
@@ -338,8 +335,7 @@ def heatmap_frames(
     key = (id(reference), id(target), _pick(picked))
     hit = _HEATMAP_FRAMES.get(key)
     if hit is None or hit[0] is not reference or hit[1] is not target:
-        labels = parse_scene(reference).labels if reference.depth is not None else None
-        hit = (reference, target, labels, {})
+        hit = (reference, target, parse_scene(reference) if reference.depth is not None else None, {})
         while len(_HEATMAP_FRAMES) >= 8:
             _HEATMAP_FRAMES.pop(next(iter(_HEATMAP_FRAMES)))
         _HEATMAP_FRAMES[key] = hit
@@ -352,9 +348,8 @@ def heatmap_frames(
         kp,
         tc,
     )
-    u, v = (int(round(float(x))) for x in uv)
-    labels = hit[2]
     hit[3].setdefault((ref_key, tgt_key), out)
-    if labels is not None and 0 <= v < labels.shape[0] and 0 <= u < labels.shape[1] and labels[v, u] >= 0:
-        hit[3][int(labels[v, u])] = out
+    on = None if hit[2] is None else hit[2].object_at(uv, radius=0)
+    if on is not None:
+        hit[3][on] = out
     return out

@@ -103,11 +103,16 @@ def realpairs_section(results: Path) -> str | None:
         median = math.inf if s["median_cm"] is None else float(s["median_cm"])
         if s["n_keypoints"] == 0:
             median = math.nan
-        sums.append(MethodSummary(s["method"], s["n_keypoints"], median, within, s["misses"], s["refused_pairs"]))
+        held, pairs = s.get("target_holds_annotations"), int(s.get("pairs", 0))
+        sums.append(
+            MethodSummary(s["method"], s["n_keypoints"], median, within, s["misses"], s["refused_pairs"], held, pairs)
+        )
     head = (
         f"Annotated real pairs (`{Path(doc['pairs_file']).name}`), backbone `{doc['backbone']}`: error of each "
         "transferred keypoint against the annotated target keypoint lifted through the target's depth, a miss "
-        "counted as an infinite error; `identity` copies the reference pixel."
+        "counted as an infinite error; `identity` copies the reference pixel. *Target holds annotations*: the "
+        "pairs whose target object, as searched (chosen by the transfer, with the parts its focus holds), holds "
+        "every annotated target keypoint."
     )
     return head + "\n\n" + method_table(sums)
 

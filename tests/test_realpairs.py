@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -56,7 +57,7 @@ def _table_rows(md: str) -> dict[str, list[str]]:
     out = {}
     for line in md.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if len(cells) == 8 and cells[0] not in ("method", "---") and not cells[0].startswith("-"):
+        if len(cells) == 9 and cells[0] not in ("method", "---") and not cells[0].startswith("-"):
             out[cells[0]] = cells
     return out
 
@@ -144,6 +145,34 @@ def test_evaluate_spatula_pair_writes_consistent_outputs(tmp_path):
     assert sorted(p.name for p in (tmp_path / "out" / "pairs").iterdir()) == ["00.png", "01.png"]
     img = load_frame_png(tmp_path / "out" / "pairs" / "00.png")
     assert img.shape[1] == 640 * 2 + 8 and img.shape[0] > 480
+
+
+def test_target_object_holding_the_annotations_is_counted(tmp_path):
+    pair = _spatula_pair()
+    tk = dict(pair["target_keypoints"])
+    tk["handle"] = [5.0, 5.0]  # on the table in the image's corner: off the spatula the search is limited to
+    pf = _pairs_file(tmp_path, [pair, dict(pair, object="one annotation on the table", target_keypoints=tk)])
+    rp.evaluate_pairs(pf, tmp_path / "out", backbone="geometry", progress=False, images=False)
+    data = json.loads((tmp_path / "out" / "results.json").read_text())
+    summ = {s["method"]: s for s in data["summary"]}
+    assert (summ["geometry"]["target_holds_annotations"], summ["geometry"]["pairs"]) == (1, 2)
+    assert summ["identity"]["target_holds_annotations"] is None
+    held = {t["pair"]: t for t in data["target_objects"]}
+    assert held[0]["holds_annotations"] and held[0]["annotated_on_target_object"] == 3
+    assert not held[1]["holds_annotations"] and held[1]["annotated_on_target_object"] == 2
+    assert held[1]["target_object"]["how"] == "only object"
+    md = (tmp_path / "out" / "summary.md").read_text()
+    assert _table_rows(md)["geometry"][7] == "1 of 2" and _table_rows(md)["identity"][7] == "-"
+    assert "#0 only object: all 3 on it" in md and "#0 only object: 2 of 3 on it" in md
+
+
+def test_on_search_region_counts_annotations_on_the_focus():
+    f = _flat_frame(np.full((20, 30), 0.5))
+    kps = {"a": [3.0, 4.0], "b": [20.0, 10.0], "c": [29.4, 19.4]}
+    assert rp.on_search_region(f, kps) == 3  # not focused: the search covers the frame
+    focus = np.zeros((20, 30), bool)
+    focus[8:20, 15:30] = True
+    assert rp.on_search_region(dataclasses.replace(f, focus=focus), kps) == 2
 
 
 def load_frame_png(path: Path) -> np.ndarray:

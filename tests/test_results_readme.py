@@ -134,7 +134,7 @@ def test_realpairs_section_renders_from_its_results(tmp_path: Path) -> None:
     (results / "realpairs").mkdir(parents=True)
     summary = [
         {"method": "geometry", "n_keypoints": 10, "median_cm": 2.5, "within_2cm": 0.4, "within_3cm": 0.6,
-         "misses": 2, "refused_pairs": 1},
+         "misses": 2, "refused_pairs": 1, "target_holds_annotations": 3, "pairs": 4},
         {"method": "identity", "n_keypoints": 10, "median_cm": None, "within_2cm": 0.1, "within_3cm": 0.2,
          "misses": 6, "refused_pairs": 0},
     ]  # fmt: skip
@@ -142,8 +142,8 @@ def test_realpairs_section_renders_from_its_results(tmp_path: Path) -> None:
         json.dumps({"pairs_file": "docs/realdata/dev_pairs.json", "backbone": "geometry", "summary": summary})
     )
     text = publish.render("realpairs", results)
-    assert "| geometry | 10 | 2.5 | 60% | 40% | 2 | 1 | inf |" in text
-    assert "| identity | 10 | miss |" in text
+    assert "| geometry | 10 | 2.5 | 60% | 40% | 2 | 1 | 3 of 4 | inf |" in text
+    assert "| identity | 10 | miss | 20% | 10% | 6 | 0 | - |" in text  # no target object, and results without one
 
 
 def test_missing_markers_are_a_clear_error(tmp_path: Path) -> None:

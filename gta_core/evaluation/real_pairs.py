@@ -26,7 +26,15 @@ Misses are never dropped: a refused pair (any :class:`GTAError`), a keypoint abs
 point, or an identity pixel without depth in its window counts as a miss with an infinite error and its reason. Medians
 are taken with the misses as ``+inf``.
 
-Outputs: ``results.json`` (one row per pair x keypoint x method), ``summary.md`` (a table per method and per pair) and
+Target object
+    Each pair also records the target object the transfer searched (:class:`~gta_core.correspondence.objects.
+    ObjectChoice`: which, how chosen, its score and runner-up) and how many annotated target keypoints lie on it as
+    searched (its focus, :func:`on_search_region`). A pair whose target does not hold them all cannot reach them: a
+    wrong object, or the right one with a part left out of its focus. The method table counts the pairs that hold
+    them all, which separates a wrong choice from a wrong match on the right object.
+
+Outputs: ``results.json`` (one row per pair x keypoint x method, and ``target_objects``: one entry per pair x method),
+``summary.md`` (a table per method and per pair) and
 ``pairs/NN.png`` (reference and target side by side: annotated points green, predicted red, identity grey, and the
 target heatmap of the pair's first keypoint).
 """
@@ -34,9 +42,7 @@ target heatmap of the pair's first keypoint).
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import os
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -47,134 +53,24 @@ import numpy as np
 
 from gta_core.correspondence import transfer
 from gta_core.correspondence.estimators import TEMPERATURE, check_estimator
-from gta_core.errors import BackboneError, FrameError, GTAError, KeypointsError, SchemaError
+from gta_core.errors import BackboneError, FrameError, GTAError, KeypointsError
+from gta_core.evaluation.pairs_file import (
+    BAND,
+    WINDOW,
+    AnnotatedPair,
+    PairsFile,
+    lift_pixel,
+    load_pairs,
+    parse_pairs,
+    robust_depth,
+)
 from gta_core.io import atomic_write_bytes, atomic_write_text, write_json
 from gta_core.photos import PHOTO_MARGIN, PHOTO_QUALITY, PHOTO_SIDE, photo_crop
 from gta_core.scene import Frame, load_frame
 
-#: side of the square depth window used to lift an annotated pixel, pixels
-WINDOW = 7
-#: depths farther than this behind the window's nearest valid depth are another surface, metres
-BAND = 0.03
 #: the thresholds reported, centimetres
 THRESHOLDS_CM = (3.0, 2.0)
 IDENTITY = "identity"
-
-
-# --------------------------------------------------------------------------- the pairs file
-
-
-@dataclass(frozen=True)
-class AnnotatedPair:
-    """One annotated pair: the same keypoint names in both frames, pixels ``[u, v]``."""
-
-    index: int
-    reference: str
-    target: str
-    object: str
-    reference_keypoints: dict[str, tuple[float, float]]
-    target_keypoints: dict[str, tuple[float, float]]
-
-
-@dataclass(frozen=True)
-class PairsFile:
-    path: Path
-    frames_root: Path
-    pairs: list[AnnotatedPair]
-    about: str = ""
-
-
-def _pixels(data: Any, where: str) -> dict[str, tuple[float, float]]:
-    if not isinstance(data, dict) or not data:
-        raise SchemaError(f"{where}: expected a non-empty object {{name: [u, v]}}, got {type(data).__name__}")
-    out: dict[str, tuple[float, float]] = {}
-    for name, uv in data.items():
-        ok = isinstance(uv, (list, tuple)) and len(uv) == 2
-        ok = ok and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in uv)
-        if not ok or not all(math.isfinite(float(x)) for x in uv):
-            raise SchemaError(f"{where}: keypoint '{name}' must be a pixel [u, v] of two numbers, got {uv!r}")
-        out[str(name)] = (float(uv[0]), float(uv[1]))
-    return out
-
-
-def parse_pairs(data: Any, where: str = "pairs file") -> list[AnnotatedPair]:
-    """Validate the ``pairs`` list of a pairs file (frames are not opened here).
-
-    Raises:
-        SchemaError: naming the pair and the field that is wrong.
-    """
-    if not isinstance(data, dict) or not isinstance(data.get("pairs"), list):
-        raise SchemaError(f'{where}: expected an object with a "pairs" list')
-    if not data["pairs"]:
-        raise SchemaError(f"{where}: the pairs list is empty")
-    pairs = []
-    for i, p in enumerate(data["pairs"]):
-        w = f"{where}: pair {i}"
-        if not isinstance(p, dict):
-            raise SchemaError(f"{w}: expected an object, got {type(p).__name__}")
-        for key in ("reference", "target"):
-            if not isinstance(p.get(key), str) or not p[key].strip():
-                raise SchemaError(f'{w}: "{key}" must name a frame folder')
-        ref = _pixels(p.get("reference_keypoints"), f"{w} reference_keypoints")
-        tgt = _pixels(p.get("target_keypoints"), f"{w} target_keypoints")
-        if set(ref) != set(tgt):
-            raise SchemaError(
-                f"{w}: reference and target keypoints must have the same names, got {sorted(ref)} and {sorted(tgt)}"
-            )
-        pairs.append(AnnotatedPair(i, p["reference"], p["target"], str(p.get("object", "")), ref, tgt))
-    return pairs
-
-
-def load_pairs(path: str | Path, frames: str | Path | None = None) -> PairsFile:
-    """Read a pairs file; ``frames`` overrides its ``frames_root`` (default: the file's own folder).
-
-    Raises:
-        SchemaError: missing or malformed file; FrameError: the frames folder does not exist.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise SchemaError(f"{path}: pairs file not found")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise SchemaError(f"{path}: not valid JSON ({e})") from None
-    pairs = parse_pairs(data, str(path))
-    if frames is not None:
-        root = Path(frames)
-    elif isinstance(data.get("frames_root"), str):
-        root = Path(os.path.normpath(path.parent / data["frames_root"]))
-    else:
-        root = path.parent
-    if not root.is_dir():
-        raise FrameError(f"{root}: frames folder not found (the pairs file's frames_root; set it with --frames DIR)")
-    return PairsFile(path, root, pairs, str(data.get("about", "")))
-
-
-# --------------------------------------------------------------------------- ground truth
-
-
-def robust_depth(frame: Frame, uv: Sequence[float], window: int = WINDOW, band: float = BAND) -> float | None:
-    """Depth (metres) at pixel ``uv``: the median of the window's valid depths within ``band`` of its nearest one.
-
-    Returns None when the ``window`` x ``window`` neighbourhood has no valid depth.
-    """
-    d = frame.require_depth()
-    u = int(np.clip(round(uv[0]), 0, frame.width - 1))
-    v = int(np.clip(round(uv[1]), 0, frame.height - 1))
-    h = window // 2
-    z = d[max(0, v - h) : v + h + 1, max(0, u - h) : u + h + 1]
-    z = z[z > 0]
-    if z.size == 0:
-        return None
-    return float(np.median(z[z <= z.min() + band]))
-
-
-def lift_pixel(frame: Frame, uv: Sequence[float], window: int = WINDOW, band: float = BAND) -> np.ndarray | None:
-    """World point (3,) of pixel ``uv`` through :func:`robust_depth`, or None without depth there."""
-    z = robust_depth(frame, uv, window, band)
-    if z is None:
-        return None
-    return frame.camera.pixel_to_world(np.asarray(uv, dtype=np.float64).reshape(1, 2), np.array([z]))[0]
 
 
 # --------------------------------------------------------------------------- scoring
@@ -208,6 +104,11 @@ class MethodSummary:
     within: dict[float, float]
     misses: int
     refused_pairs: int
+    #: pairs whose target object, as searched (its focus), holds every annotated target keypoint, of ``pairs``;
+    #: None for a method without a target object (``identity``). A wrong object, or the right one with a part
+    #: left out of its focus (a handle the parser cut off), is a pair whose search cannot reach the annotation.
+    target_holds: int | None = None
+    pairs: int = 0
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -217,6 +118,8 @@ class MethodSummary:
             **{f"within_{t:g}cm": f for t, f in self.within.items()},
             "misses": self.misses,
             "refused_pairs": self.refused_pairs,
+            "target_holds_annotations": self.target_holds,
+            "pairs": self.pairs,
         }
 
 
@@ -235,12 +138,17 @@ def median_with_misses(rows: Iterable[Row]) -> float:
     return float(s[mid]) if len(s) % 2 else float((s[mid - 1] + s[mid]) / 2)
 
 
-def summarise(rows: Sequence[Row], method: str, refused_pairs: int = 0) -> MethodSummary:
+def summarise(
+    rows: Sequence[Row], method: str, refused_pairs: int = 0, outcomes: Sequence[PairOutcome] | None = None
+) -> MethodSummary:
+    """A method's figures over its rows; with ``outcomes`` (its pairs), how many targets hold the annotations."""
     sel = [r for r in rows if r.method == method]
     e = errors_with_misses(sel)
     within = {t: float(np.mean(e <= t)) if e.size else 0.0 for t in THRESHOLDS_CM}
     misses = int(np.sum(np.isinf(e)))
-    return MethodSummary(method, len(sel), median_with_misses(sel), within, misses, refused_pairs)
+    held = None if outcomes is None else sum(o.target_holds for o in outcomes)
+    n_pairs = len({r.pair for r in sel}) if outcomes is None else len(outcomes)
+    return MethodSummary(method, len(sel), median_with_misses(sel), within, misses, refused_pairs, held, n_pairs)
 
 
 def _error_cm(pred: np.ndarray, gt: np.ndarray) -> float:
@@ -261,6 +169,25 @@ class PairOutcome:
     heatmap: np.ndarray | None = None
     refused: str = ""
     seconds: float = 0.0
+    #: the target object the search was limited to (:meth:`ObjectChoice.to_json`), None without one
+    target_object: dict[str, Any] | None = None
+    #: how many annotated target keypoints lie on it (its focus, the region the search covers)
+    on_target: int = 0
+
+    @property
+    def target_holds(self) -> bool:
+        """Whether the transfer searched where every annotated target keypoint is (a refused pair: no)."""
+        return not self.refused and self.on_target == len(self.pair.target_keypoints)
+
+    def target_json(self, method: str) -> dict[str, Any]:
+        return {
+            "pair": self.pair.index,
+            "method": method,
+            "target_object": self.target_object,
+            "annotated_on_target_object": self.on_target,
+            "annotated": len(self.pair.target_keypoints),
+            "holds_annotations": self.target_holds,
+        }
 
 
 @dataclass
@@ -357,6 +284,9 @@ def _run_pair(
         )
         matches = dict(res.matches)
         failures = {str(k): str(v) for k, v in (getattr(res, "failures", None) or {}).items()}
+        choice, searched = getattr(res, "target_object", None), getattr(res, "target", None)
+        out.target_object = None if choice is None else choice.to_json()
+        out.on_target = on_search_region(tgt if searched is None else searched, p.target_keypoints)
     except GTAError as e:
         out.refused = " ".join(str(e).split()) or type(e).__name__
     out.seconds = time.perf_counter() - t0
@@ -378,6 +308,19 @@ def _run_pair(
     ident = score_identity(p, tgt, gt)
     out.identity_ok = {r.keypoint: r.error_cm is not None for r in ident}
     return rows + ident, out
+
+
+def on_search_region(target: Frame, keypoints: Mapping[str, Sequence[float]]) -> int:
+    """How many of the annotated target ``keypoints`` ([u, v]) lie on the target's focus (the object the
+    transfer searched); all of them when the target is not focused (the search covers the frame)."""
+    if target.focus is None:
+        return len(keypoints)
+    h, w = target.focus.shape
+    n = 0
+    for uv in keypoints.values():
+        u, v = int(round(float(uv[0]))), int(round(float(uv[1])))
+        n += bool(0 <= u < w and 0 <= v < h and target.focus[v, u])
+    return n
 
 
 def score_identity(p: AnnotatedPair, tgt: Frame, gt: dict[str, np.ndarray]) -> list[Row]:
@@ -481,6 +424,7 @@ def evaluate_pairs(
     refused = refused_photo = 0
     photo_method = f"{method} photo"
     outcomes: list[PairOutcome] = []
+    photo_outcomes: list[PairOutcome] = []
     for p in tqdm(pf.pairs, desc=f"pairs {method}", unit="pair", disable=not progress, dynamic_ncols=True):
         ref, tgt = frame_of(p.reference), frame_of(p.target)
         truth = {n: gt[(p.index, n)] for n in p.target_keypoints}
@@ -496,12 +440,13 @@ def evaluate_pairs(
             r, o = _run_pair(pp, photo, tgt, truth, bb, photo_method, point_targets, match_options)
             rows += [x for x in r if x.method == photo_method]
             refused_photo += bool(o.refused)
+            photo_outcomes.append(o)
             if images:
                 o.identity_ok = {}
                 atomic_write_bytes(out / "pairs" / f"{p.index:02d}-photo.png", pair_image(photo, tgt, o, photo_method))
-    summaries = [summarise(rows, method, refused)]
+    summaries = [summarise(rows, method, refused, outcomes)]
     if photo_references:
-        summaries.append(summarise(rows, photo_method, refused_photo))
+        summaries.append(summarise(rows, photo_method, refused_photo, photo_outcomes))
     summaries.append(summarise(rows, IDENTITY, 0))
     seconds = time.perf_counter() - t_start
     paths = {"results": out / "results.json", "summary": out / "summary.md"}
@@ -520,10 +465,13 @@ def evaluate_pairs(
             "seconds": seconds,
             "summary": [s.to_json() for s in summaries],
             "refused": {str(o.pair.index): o.refused for o in outcomes if o.refused},
+            "target_objects": [o.target_json(method) for o in outcomes]
+            + [o.target_json(photo_method) for o in photo_outcomes],
             "rows": [r.to_json() for r in rows],
         },
     )
-    atomic_write_text(paths["summary"], summary_markdown(summaries, rows, pf, reason))
+    targets = {method: outcomes, photo_method: photo_outcomes}
+    atomic_write_text(paths["summary"], summary_markdown(summaries, rows, pf, reason, targets))
     if images:
         paths["pairs"] = out / "pairs"
     return RealPairsResult(rows, summaries, method, reason, paths, seconds)
@@ -549,24 +497,50 @@ def _ratio(identity: float, m: float) -> str:
 def method_table(summaries: Sequence[MethodSummary]) -> str:
     """The Markdown table of :class:`MethodSummary` rows, with identity median / method median."""
     ident = next((s.median_cm for s in summaries if s.method == IDENTITY), math.nan)
-    head = "| method | keypoints | median cm | <=3 cm | <=2 cm | misses | refused pairs | identity median / median |"
-    lines = [head, "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    head = (
+        "| method | keypoints | median cm | <=3 cm | <=2 cm | misses | refused pairs | target holds annotations "
+        "| identity median / median |"
+    )
+    lines = [head, "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for s in summaries:
+        held = "-" if s.target_holds is None else f"{s.target_holds} of {s.pairs}"
         lines.append(
             f"| {s.method} | {s.n} | {_cm(s.median_cm)} | {100 * s.within[3.0]:.0f}% | {100 * s.within[2.0]:.0f}% "
-            f"| {s.misses} | {s.refused_pairs} | {_ratio(ident, s.median_cm)} |"
+            f"| {s.misses} | {s.refused_pairs} | {held} | {_ratio(ident, s.median_cm)} |"
         )
     return "\n".join(lines)
 
 
-def summary_markdown(summaries: Sequence[MethodSummary], rows: Sequence[Row], pf: PairsFile, reason: str) -> str:
+def _target_cell(o: PairOutcome | None) -> str:
+    """A pair's target object in the per-pair table: which, how chosen, and how many annotations lie on it."""
+    if o is None or o.refused:
+        return "-"
+    t = o.target_object or {}
+    which = "whole frame" if t.get("index") is None else f"#{t['index']} {t.get('how', '')}".strip()
+    n = len(o.pair.target_keypoints)
+    return f"{which}: {f'all {n}' if o.target_holds else f'{o.on_target} of {n}'} on it"
+
+
+def summary_markdown(
+    summaries: Sequence[MethodSummary],
+    rows: Sequence[Row],
+    pf: PairsFile,
+    reason: str,
+    targets: Mapping[str, Sequence[PairOutcome]] | None = None,
+) -> str:
+    """``summary.md``: the method table, a per-pair table and the misses. ``targets``: each method's pair
+    outcomes, for the per-pair target object and the annotated target keypoints on it."""
     methods = [s.method for s in summaries]
+    by_pair = {m: {o.pair.index: o for o in v} for m, v in (targets or {}).items() if v}
+    tcols = [m for m in methods if m in by_pair]
     out = [
         f"# Real-pair evaluation: {pf.path.name}",
         "",
         f"{len(pf.pairs)} pairs, {summaries[0].n} keypoints. Error: 3-D distance to the annotated target pixel "
         f"back-projected through the target depth ({WINDOW}x{WINDOW} px window, surfaces within {BAND * 100:g} cm of "
-        "the nearest). Misses (refused pairs, ungrounded keypoints, identity pixels without depth) count as +inf.",
+        "the nearest). Misses (refused pairs, ungrounded keypoints, identity pixels without depth) count as +inf. "
+        "The target holds the annotations when every annotated target keypoint lies on the target object as "
+        "searched (its focus).",
         f"Backbone: {summaries[0].method} ({reason}).",
         "",
         method_table(summaries),
@@ -575,14 +549,16 @@ def summary_markdown(summaries: Sequence[MethodSummary], rows: Sequence[Row], pf
         "",
         "| pair | reference -> target | object | keypoints | "
         + " | ".join(f"{m} median cm | {m} misses" for m in methods)
+        + "".join(f" | {m} target object" for m in tcols)
         + " |",
-        "|---:|---|---|---:|" + "---:|---:|" * len(methods),
+        "|---:|---|---|---:|" + "---:|---:|" * len(methods) + "---|" * len(tcols),
     ]
     for p in pf.pairs:
         cells = []
         for m in methods:
             sel = [r for r in rows if r.pair == p.index and r.method == m]
             cells += [_cm(median_with_misses(sel)), str(sum(r.error_cm is None for r in sel))]
+        cells += [_target_cell(by_pair[m].get(p.index)) for m in tcols]
         obj = p.object.replace("|", "/")
         n = len(p.target_keypoints)
         out.append(f"| {p.index} | {p.reference} -> {p.target} | {obj} | {n} | " + " | ".join(cells) + " |")

@@ -173,6 +173,10 @@ def test_on_search_region_counts_annotations_on_the_focus():
     focus = np.zeros((20, 30), bool)
     focus[8:20, 15:30] = True
     assert rp.on_search_region(dataclasses.replace(f, focus=focus), kps) == 2
+    # an annotation on the outline: its ground-truth window reaches the object beside it
+    near = {"edge": [12.0, 10.0], "far": [10.0, 10.0]}
+    assert rp.on_search_region(dataclasses.replace(f, focus=focus), near) == 1
+    assert rp.on_search_region(dataclasses.replace(f, focus=focus), near, window=1) == 0
 
 
 def load_frame_png(path: Path) -> np.ndarray:

@@ -310,16 +310,19 @@ def _run_pair(
     return rows + ident, out
 
 
-def on_search_region(target: Frame, keypoints: Mapping[str, Sequence[float]]) -> int:
+def on_search_region(target: Frame, keypoints: Mapping[str, Sequence[float]], window: int = WINDOW) -> int:
     """How many of the annotated target ``keypoints`` ([u, v]) lie on the target's focus (the object the
-    transfer searched); all of them when the target is not focused (the search covers the frame)."""
+    transfer searched): within the ``window`` x ``window`` neighbourhood that their ground truth is lifted from
+    (:func:`lift_pixel`; an annotation on an object's outline takes its depth from the object beside it). All of
+    them when the target is not focused (the search covers the frame)."""
     if target.focus is None:
         return len(keypoints)
     h, w = target.focus.shape
+    r = max(0, int(window) // 2)
     n = 0
     for uv in keypoints.values():
         u, v = int(round(float(uv[0]))), int(round(float(uv[1])))
-        n += bool(0 <= u < w and 0 <= v < h and target.focus[v, u])
+        n += bool(target.focus[max(v - r, 0) : min(v + r + 1, h), max(u - r, 0) : min(u + r + 1, w)].any())
     return n
 
 

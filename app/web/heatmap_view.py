@@ -291,12 +291,20 @@ def cached_heatmap_frames(
 ) -> HeatmapFrames | None:
     """:func:`heatmap_frames` for a keypoint on an object whose frames are known already (a click or a drag on
     it, after the first): no parse, no object step. None when they are not known yet."""
-    hit = _HEATMAP_FRAMES.get((id(reference), id(target), _pick(picked)))
-    if hit is None or hit[0] is not reference or hit[1] is not target or hit[2] is None:
+    hit = _live_entry(reference, target, picked)
+    if hit is None or hit[2] is None:
         return None
     on = hit[2].object_at(uv, radius=0)
     known = None if on is None else hit[3].get(on)
     return None if known is None else dataclasses.replace(known, keypoint=np.asarray(uv, dtype=np.float64))
+
+
+def _live_entry(
+    reference: Frame, target: Frame, picked: np.ndarray | None
+) -> tuple[Frame, Frame, Any, dict[Any, HeatmapFrames]] | None:
+    """The cache's entry for these frame objects (not for frames built where dropped ones lived), or None."""
+    hit = _HEATMAP_FRAMES.get((id(reference), id(target), _pick(picked)))
+    return None if hit is None or hit[0] is not reference or hit[1] is not target else hit
 
 
 def _pick(picked: np.ndarray | None) -> tuple[float, float] | None:
@@ -332,13 +340,12 @@ def heatmap_frames(
     ref_key = "" if rc is None or rc.index is None else f"#object{rc.index}"
     tgt_key = "" if tc is None or tc.index is None else f"#object{tc.index}"
     kp = np.asarray(fp.keypoints[0][name], dtype=np.float64)
-    key = (id(reference), id(target), _pick(picked))
-    hit = _HEATMAP_FRAMES.get(key)
-    if hit is None or hit[0] is not reference or hit[1] is not target:
+    hit = _live_entry(reference, target, picked)
+    if hit is None:
         hit = (reference, target, parse_scene(reference) if reference.depth is not None else None, {})
         while len(_HEATMAP_FRAMES) >= 8:
             _HEATMAP_FRAMES.pop(next(iter(_HEATMAP_FRAMES)))
-        _HEATMAP_FRAMES[key] = hit
+        _HEATMAP_FRAMES[(id(reference), id(target), _pick(picked))] = hit
     same = hit[3].get((ref_key, tgt_key))
     out = HeatmapFrames(
         fp.references[0] if same is None else same.reference,

@@ -4,7 +4,9 @@ Two paths, one result (:class:`Segment`):
 
 - **RGB-D frames** (:func:`segment_depth`): every pixel is lifted to the world; its signed height above the
   support plane is taken; pixels between ``min_height`` and ``max_height`` are object candidates; the best
-  8-connected component is kept (largest area, discounted by distance from the image centre).
+  8-connected component is kept (largest area, discounted by distance from the image centre). In a frame
+  focused on one object of a parsed scene (a real capture), the table that the sensor's smoothed depth raises
+  around the object's foot is then cut by colour (:func:`cut_halo`, OpenCV's GrabCut).
 - **RGB-only frames** (:func:`segment_color`): the table colour is modelled from a band along the image
   border (robust mean, chroma covariance in Lab); a pixel is object when its chroma is far from the table's,
   when it is clearly brighter, or when it is darker than ``shadow_ratio`` of the table (cast shadows are
@@ -269,9 +271,10 @@ def segment_depth(frame: Frame, cfg: dict[str, Any], whole_frame: bool = False) 
     attach_px = 3
     win = (slice(0, H), slice(0, W))
     if not whole_frame and frame.focus is not None and frame.support is not None and frame.focus.any():
-        # Every candidate lies within focus_px of the focus: work in its box, with room for the opening and the
-        # attachment around the candidates (all as on the whole frame; the results are pasted back).
-        pad = int(cfg["focus_px"]) + int(cfg["open_px"]) + attach_px + 2
+        # Every candidate lies within focus_px of the focus: work in its box, with room for the opening, the
+        # attachment and the halo cut's box around the candidates (all as on the whole frame; the results are
+        # pasted back).
+        pad = int(cfg["focus_px"]) + int(cfg["open_px"]) + attach_px + 2 + int(cfg.get("halo_pad_px", 0))
         rows, cols = np.nonzero(frame.focus.any(axis=1))[0], np.nonzero(frame.focus.any(axis=0))[0]
         win = (
             slice(max(int(rows[0]) - pad, 0), min(int(rows[-1]) + pad + 1, H)),
@@ -297,6 +300,8 @@ def segment_depth(frame: Frame, cfg: dict[str, Any], whole_frame: bool = False) 
         why += " near the chosen object"
     origin = (win[0].start, win[1].start)
     mask = _select_component(cand, cfg["min_pixels"], cfg["open_px"], frame.name, why, attach_px, ((H, W), origin))
+    if frame.focus is not None:
+        mask = cut_halo(frame.color[win], mask, h, cfg)
     holes = fill_holes(mask) & ~mask & np.isfinite(h)
     region = mask | holes
     pts = np.where(region[..., None], points, np.nan).astype(np.float64)
@@ -306,6 +311,77 @@ def segment_depth(frame: Frame, cfg: dict[str, Any], whole_frame: bool = False) 
         mask, holes, pts, hh = (_paste(a, win, (H, W)) for a in (mask, holes, pts, hh))
         opening = None if opening is None else _paste(opening, win, (H, W))
     return Segment(mask, pts, hh, n, d, src, True, holes, opening, top_h)
+
+
+def cut_halo(color: np.ndarray, mask: np.ndarray, height: np.ndarray, cfg: dict[str, Any]) -> np.ndarray:
+    """An object mask less its *depth halo*: the table around its foot that a real sensor's smoothed depth
+    raises a few millimetres to a few centimetres, which the height test alone takes for object.
+
+    Real RGB-D cameras blur depth across an object's outline, so the table within about 20 px of it stands
+    above ``min_height`` while keeping the table's colour (measured on the development frames: up to 19 mm
+    beside a mug in uoc_7, whose footprint it stretched from 11 to 23 cm). OpenCV's GrabCut
+    (:func:`cv2.grabCut`, ``halo_iterations`` rounds, seeded) separates them by colour: the object's pixels
+    that stand tall (at least ``halo_sure_fraction`` of its height, or ``halo_sure_m``) and lie at least
+    ``halo_erode_px`` inside its outline are sure object; the rest of the mask is probably object, a 3 px ring
+    around it probably table, and the other pixels of its box (``halo_pad_px`` around it) table. The mask keeps
+    what GrabCut calls object among its own pixels (it never grows), in the parts that hold sure pixels. A mask
+    with no sure pixel, or one the cut would leave under ``min_pixels``, is kept whole. Off with
+    ``halo_iterations`` 0.
+
+    Args:
+        color: (H, W, 3) RGB of the mask's window; ``mask`` (H, W) bool the object; ``height`` (H, W) metres
+            above the support plane (NaN without depth).
+    """
+    iters = int(cfg.get("halo_iterations", 0))
+    if iters <= 0 or not mask.any():
+        return mask
+    ys, xs = np.nonzero(mask)
+    pad = int(cfg["halo_pad_px"])
+    win = (
+        slice(max(int(ys.min()) - pad, 0), min(int(ys.max()) + pad + 1, mask.shape[0])),
+        slice(max(int(xs.min()) - pad, 0), min(int(xs.max()) + pad + 1, mask.shape[1])),
+    )
+    m, h = mask[win], height[win]
+    top = float(np.quantile(h[m], 0.98))
+    with np.errstate(invalid="ignore"):
+        sure = m & (h >= min(float(cfg["halo_sure_fraction"]) * top, float(cfg["halo_sure_m"])))
+    r = int(cfg["halo_erode_px"])
+    if r > 0:
+        sure &= cv2.erode(m.view(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
+    if not sure.any():
+        return mask
+    labels = np.full(m.shape, cv2.GC_BGD, dtype=np.uint8)
+    labels[cv2.dilate(m.view(np.uint8), np.ones((7, 7), np.uint8)) > 0] = cv2.GC_PR_BGD
+    labels[m] = cv2.GC_PR_FGD
+    labels[sure] = cv2.GC_FGD
+    bgr = np.ascontiguousarray(color[win][..., ::-1])
+    shape = labels.shape
+    scale = min(1.0, float(np.sqrt(float(cfg["halo_max_pixels"]) / labels.size)))
+    if scale < 1.0:  # a large object: the cut on a smaller image (its cost grows with the pixels)
+        small = (max(1, round(shape[1] * scale)), max(1, round(shape[0] * scale)))
+        bgr = cv2.resize(bgr, small, interpolation=cv2.INTER_AREA)
+        cut = cv2.resize(labels, small, interpolation=cv2.INTER_NEAREST)
+    else:
+        cut = labels
+    cv2.setRNGSeed(0)  # GrabCut's colour models start from k-means: the same cut every time
+    try:
+        cv2.grabCut(bgr, cut, None, np.zeros((1, 65)), np.zeros((1, 65)), iters, cv2.GC_INIT_WITH_MASK)
+    except cv2.error:  # pragma: no cover - a degenerate colour model; the height test's mask stands
+        return mask
+    if scale < 1.0:
+        up = cv2.resize(cut, (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST)
+        labels = np.where((labels == cv2.GC_FGD) | (labels == cv2.GC_BGD), labels, up)
+    else:
+        labels = cut
+    keep = m & ((labels == cv2.GC_FGD) | (labels == cv2.GC_PR_FGD))
+    _, comp = cv2.connectedComponents(keep.view(np.uint8), connectivity=8)
+    held = np.unique(comp[sure & keep])
+    keep = np.isin(comp, held[held > 0])
+    if int(keep.sum()) < int(cfg["min_pixels"]):
+        return mask
+    out = np.zeros_like(mask)
+    out[win] = keep
+    return out
 
 
 def _paste(a: np.ndarray, win: tuple[slice, slice], shape: tuple[int, int]) -> np.ndarray:

@@ -37,7 +37,7 @@ from gta_core.scene import Frame
 DEFAULT_FUSION: dict[str, Any] = {
     "w_geometry": 1.0,
     "w_appearance": 1.0,
-    "w_registered": 2.0,  # the registered-position block, scaled by the registration's quality
+    "w_registered": 4.0,  # the registered-position block, scaled by the registration's quality
     "sigma_registered": 0.015,  # m: its kernel width ...
     "registered_frequencies": 64,  # ... approximated by this many random Fourier frequencies
     "register": True,  # RGB-D pairs with focus objects: align the reference object onto the target's

@@ -56,3 +56,11 @@ def test_without_the_cut_or_the_focus_the_halo_stays():
     assert segment_depth(_halo_scene(), {**cfg, "halo_iterations": 0}).mask[ring].all()
     assert segment_depth(_halo_scene(focus=False), cfg).mask[ring].all()
     assert not segment_depth(_halo_scene(), cfg).mask[ring].any()
+
+
+def test_a_large_box_is_cut_at_a_smaller_scale_with_the_same_outcome():
+    """Past ``halo_max_pixels`` the cut runs on a scaled-down box; the block and its halo come out as at full size."""
+    cfg = {**DEFAULT_CONFIG, "halo_max_pixels": 4000}  # the box is about 150 x 180 px: cut at about 1/2.6 scale
+    seg = segment_depth(_halo_scene(), cfg)
+    assert seg.mask[200:280, 280:360].all()
+    assert not seg.mask[190:196, 300:340].any()

@@ -324,9 +324,10 @@ def cut_halo(color: np.ndarray, mask: np.ndarray, height: np.ndarray, cfg: dict[
     that stand tall (at least ``halo_sure_fraction`` of its height, or ``halo_sure_m``) and lie at least
     ``halo_erode_px`` inside its outline are sure object; the rest of the mask is probably object, a 3 px ring
     around it probably table, and the other pixels of its box (``halo_pad_px`` around it) table. The mask keeps
-    what GrabCut calls object among its own pixels (it never grows), in the parts that hold sure pixels. A mask
-    with no sure pixel, or one the cut would leave under ``min_pixels``, is kept whole. Off with
-    ``halo_iterations`` 0.
+    what GrabCut calls object among its own pixels (it never grows), in the parts that hold sure pixels. A box of
+    more than ``halo_max_pixels`` is cut at the scale that brings it to that many (GrabCut's cost grows with the
+    pixels), the sure pixels staying at full resolution. A mask with no sure pixel, or one the cut would leave
+    under ``min_pixels``, is kept whole. Off with ``halo_iterations`` 0.
 
     Args:
         color: (H, W, 3) RGB of the mask's window; ``mask`` (H, W) bool the object; ``height`` (H, W) metres
@@ -342,7 +343,10 @@ def cut_halo(color: np.ndarray, mask: np.ndarray, height: np.ndarray, cfg: dict[
         slice(max(int(xs.min()) - pad, 0), min(int(xs.max()) + pad + 1, mask.shape[1])),
     )
     m, h = mask[win], height[win]
-    top = float(np.quantile(h[m], 0.98))
+    tall = h[m][np.isfinite(h[m])]
+    if len(tall) == 0:
+        return mask
+    top = float(np.quantile(tall, 0.98))
     with np.errstate(invalid="ignore"):
         sure = m & (h >= min(float(cfg["halo_sure_fraction"]) * top, float(cfg["halo_sure_m"])))
     r = int(cfg["halo_erode_px"])

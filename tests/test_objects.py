@@ -142,6 +142,7 @@ def test_the_reference_signature_leaves_out_the_table_around_its_object() -> Non
     red box and a box of the same size, half red, half green. The red box is the match, as it is with a plain
     table; counting the green ring would favour the mixed box."""
     from gta_core.correspondence import objects as O
+    from gta_core.features.appearance import standing_pixels
 
     ref = _scene([(100, 100, 200, 200, 0.04, RED)], "ref")  # 4 cm: the table beside it is in its focus
     ring = np.zeros((480, 640), dtype=bool)
@@ -153,7 +154,7 @@ def test_the_reference_signature_leaves_out_the_table_around_its_object() -> Non
     fref, choice, fails = O.focus_reference(ref, {"c": np.array([150.0, 150.0])})
     assert not fails and choice is not None
     assert fref.focus[ring].mean() > 0.5  # the focus holds most of the ring ...
-    standing = O._standing(fref)
+    standing = standing_pixels(fref)
     assert not standing[ring].any() and standing[105:195, 105:195].all()  # ... the signature none of it
     _, t = O.choose_target(fref, tgt, reference_choice=choice)
     assert t is not None and t.how == "best match" and 80 <= t.center_px[0] <= 180, t.center_px

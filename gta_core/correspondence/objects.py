@@ -8,7 +8,7 @@ Real frames hold several objects on a table (:mod:`gta_core.parsing`). A transfe
 - **the target object** is pointed at (a pixel on it, ``--target-object U,V`` or a click in the app), or else
   the object whose *signature* best matches the reference object's (:func:`choose_target`): its colour
   (a Hellinger kernel of Lab histograms; the reference's over its focus pixels that stand above the table,
-  :func:`_standing`, as a target object's parse mask holds them) and its metric size (the three principal
+  :func:`~gta_core.features.appearance.standing_pixels`, as a target object's parse mask holds them) and its metric size (the three principal
   extents of its points, and its height above the support plane, which a turn on the table leaves alone). A
   re-ranking of the few best by how well the reference object's points align onto theirs (coloured ICP) is
   available (``W_SHAPE``) but off: on the development pairs (parser of stop 21) it picked the annotated object
@@ -34,7 +34,8 @@ import cv2
 import numpy as np
 
 from gta_core.errors import GroundingError
-from gta_core.features.geometry_segment import fill_holes, off_depth
+from gta_core.features.appearance import colour_histogram, standing_pixels
+from gta_core.features.geometry_segment import fill_holes, off_depth, plane_heights
 from gta_core.parsing import (
     DEFAULT_PARSE,
     SceneObject,
@@ -289,29 +290,12 @@ WIRE_HALF_WIDTH_PX = 2.5
 WIRE_REACH_PX = 20.0
 
 
-def _heights(frame: Frame, normal: np.ndarray, offset: float) -> np.ndarray:
-    """(H, W) metres each pixel stands above the plane ``normal . p + offset = 0`` (world), NaN without depth.
-
-    No point cloud: with the plane in camera coordinates (n_c, d_c), a pixel's height is its depth times its ray's
-    factor ``n_c . ((u - cx) / fx, (v - cy) / fy, 1)``, plus d_c.
-    """
-    cam, depth = frame.camera, frame.require_depth()
-    R, t = cam.T_world_camera[:3, :3], cam.T_world_camera[:3, 3]
-    n_w = np.asarray(normal, dtype=np.float64)
-    n_c, d_c = R.T @ n_w, float(offset) + float(n_w @ t)
-    au = n_c[0] * (np.arange(frame.width) - cam.K[0, 2]) / cam.K[0, 0]
-    av = n_c[1] * (np.arange(frame.height) - cam.K[1, 2]) / cam.K[1, 1] + n_c[2]
-    h = depth.astype(np.float64) * (av[:, None] + au[None, :]) + d_c
-    h[depth <= 0] = np.nan
-    return h
-
-
 def _wires(frame: Frame, parse: SceneParse, region: np.ndarray) -> np.ndarray:
     """(H, W) bool the thin unclaimed structures that reach out from ``region`` (:data:`WIRE_REACH_PX`)."""
     out = np.zeros_like(region)
     if parse.normal is None or frame.depth is None:
         return out
-    h = _heights(frame, parse.normal, parse.offset)
+    h = plane_heights(frame, parse.normal, parse.offset)
     with np.errstate(invalid="ignore"):
         cand = (parse.labels < 0) & (h > WIRE_MIN_HEIGHT_M) & (h < float(DEFAULT_PARSE["max_height"]))
     n, comp, stats, _ = cv2.connectedComponentsWithStats(cand.view(np.uint8), connectivity=8)
@@ -457,35 +441,14 @@ def _size(extent: np.ndarray | None, height: float | None) -> np.ndarray | None:
 def _signature(
     frame: Frame, mask: np.ndarray, size: np.ndarray | None, lab: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray | None]:
-    """(colour histogram (unit, square-rooted), size (:func:`_size`) or None) of an object's pixels.
+    """(colour histogram (:func:`~gta_core.features.appearance.colour_histogram`), size (:func:`_size`) or None)
+    of an object's pixels.
 
     ``lab``: the frame's colour in Lab, when it is already converted (one conversion for a scene's objects).
     """
     if lab is None:
         lab = cv2.cvtColor(frame.color, cv2.COLOR_RGB2LAB)
-    lab = lab[mask].astype(np.float64)
-    hist = np.histogramdd(lab, bins=(4, 8, 8), range=((0, 256), (64, 192), (64, 192)))[0].ravel()
-    hist = np.sqrt(hist / max(hist.sum(), 1.0))
-    return hist, size
-
-
-#: The reference object's signature counts its focus pixels at least this high (m) above the support plane.
-SIGNATURE_MIN_HEIGHT = 0.005
-
-
-def _standing(frame: Frame) -> np.ndarray:
-    """(H, W) bool a focused frame's focus pixels that stand at least :data:`SIGNATURE_MIN_HEIGHT` above its
-    support plane: the object's own pixels, as a target object's parse mask holds them, without the table
-    around its foot that the focus margin adds (that table would count in its colour; on the development
-    pairs it made a moved mustard bottle's colour closer to a soup can's). The whole focus when it has no
-    support plane or depth, or when too few of its pixels stand."""
-    focus = frame.focus
-    if frame.support is None or frame.depth is None:
-        return focus
-    with np.errstate(invalid="ignore"):
-        up = _heights(frame, *frame.support) >= SIGNATURE_MIN_HEIGHT
-    mask = focus & up & frame.valid
-    return mask if int(mask.sum()) >= 0.2 * int(focus.sum()) else focus
+    return colour_histogram(lab, mask), size
 
 
 def _similarity(a: tuple[np.ndarray, np.ndarray | None], b: tuple[np.ndarray, np.ndarray | None]) -> float:
@@ -553,7 +516,7 @@ def choose_target(
     ref_sig = None
     if reference.focus is not None:
         size = None if reference_choice is None else _size(reference_choice.extent, reference_choice.height)
-        ref_sig = _signature(reference, _standing(reference), size)
+        ref_sig = _signature(reference, standing_pixels(reference), size)
     if ref_sig is None:
         # An RGB-only reference without an object mask: the largest object.
         return focused(target, parse, 0), _choice(parse, 0, "largest object", warnings=list(parse.warnings))

@@ -32,6 +32,7 @@ import numpy as np
 
 from gta_core.errors import BackboneError
 from gta_core.features.base import BaseBackbone, FeatureMap
+from gta_core.features.geometry_segment import plane_heights
 from gta_core.scene import Frame
 
 #: Every setting that changes the output.
@@ -167,6 +168,35 @@ def describe_cells(frame: Frame, cells: np.ndarray, config: dict[str, Any]) -> n
     return out
 
 
+#: An object's colour signature counts its focus pixels at least this high (m) above the support plane.
+STANDING_MIN_HEIGHT = 0.005
+
+
+def colour_histogram(lab: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(256,) the unit, square-rooted Lab histogram (4 x 8 x 8 bins) of the ``mask`` pixels of ``lab`` (an (H, W, 3)
+    8-bit Lab image): the dot product of two is the Bhattacharyya coefficient (a Hellinger kernel) of their
+    colour distributions, 1 for the same colours and 0 for colours that share no bin."""
+    hist = np.histogramdd(lab[mask].astype(np.float64), bins=(4, 8, 8), range=((0, 256), (64, 192), (64, 192)))[
+        0
+    ].ravel()
+    return np.sqrt(hist / max(hist.sum(), 1.0))
+
+
+def standing_pixels(frame: Frame) -> np.ndarray:
+    """(H, W) bool a focused frame's focus pixels that stand at least :data:`STANDING_MIN_HEIGHT` above its
+    support plane: the object's own pixels, as a target object's parse mask holds them, without the table
+    around its foot that the focus margin adds (that table would count in its colour; on the development
+    pairs it made a moved mustard bottle's colour closer to a soup can's). The whole focus when it has no
+    support plane or depth, or when too few of its pixels stand."""
+    focus = frame.focus
+    if frame.support is None or frame.depth is None:
+        return focus
+    with np.errstate(invalid="ignore"):
+        up = plane_heights(frame, *frame.support) >= STANDING_MIN_HEIGHT
+    mask = focus & up & frame.valid
+    return mask if int(mask.sum()) >= 0.2 * int(focus.sum()) else focus
+
+
 class AppearanceBackbone(BaseBackbone):
     """Dense metric-scale SIFT plus colour on every pixel with depth (every pixel for RGB-only frames).
 
@@ -204,4 +234,12 @@ class AppearanceBackbone(BaseBackbone):
         )
 
 
-__all__ = ["DEFAULT_APPEARANCE", "AppearanceBackbone", "describe_cells", "grid_shape"]
+__all__ = [
+    "DEFAULT_APPEARANCE",
+    "STANDING_MIN_HEIGHT",
+    "AppearanceBackbone",
+    "colour_histogram",
+    "describe_cells",
+    "grid_shape",
+    "standing_pixels",
+]

@@ -244,6 +244,23 @@ def _snap_to_world(frame: Frame, n: np.ndarray, d: float, cfg: dict[str, Any]) -
     return np.asarray(n, dtype=np.float64), float(d), "parsed"
 
 
+def plane_heights(frame: Frame, normal: np.ndarray, offset: float) -> np.ndarray:
+    """(H, W) metres each pixel stands above the plane ``normal . p + offset = 0`` (world), NaN without depth.
+
+    No point cloud: with the plane in camera coordinates (n_c, d_c), a pixel's height is its depth times its ray's
+    factor ``n_c . ((u - cx) / fx, (v - cy) / fy, 1)``, plus d_c.
+    """
+    cam, depth = frame.camera, frame.require_depth()
+    R, t = cam.T_world_camera[:3, :3], cam.T_world_camera[:3, 3]
+    n_w = np.asarray(normal, dtype=np.float64)
+    n_c, d_c = R.T @ n_w, float(offset) + float(n_w @ t)
+    au = n_c[0] * (np.arange(frame.width) - cam.K[0, 2]) / cam.K[0, 0]
+    av = n_c[1] * (np.arange(frame.height) - cam.K[1, 2]) / cam.K[1, 1] + n_c[2]
+    h = depth.astype(np.float64) * (av[:, None] + au[None, :]) + d_c
+    h[depth <= 0] = np.nan
+    return h
+
+
 def off_depth(region: np.ndarray, depth: np.ndarray, gap: float) -> np.ndarray:
     """(H, W) bool pixels with depth that lie more than ``gap`` (m) in depth from the nearest ``region`` pixel
     with depth: the background seen past a region's outline, or what stands in front of it. All False when the

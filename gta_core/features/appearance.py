@@ -197,6 +197,23 @@ def standing_pixels(frame: Frame) -> np.ndarray:
     return mask if int(mask.sum()) >= 0.2 * int(focus.sum()) else focus
 
 
+def colour_agreement(a: Frame, b: Frame) -> float:
+    """How alike the colours of two focused frames' objects are, in [0, 1]: the dot product of their
+    :func:`colour_histogram` over their :func:`standing_pixels` (0 when either has no such pixel).
+
+    On the development real pairs (target objects pointed at) it is 0.85 to 0.99 for 6 of the 7 same-instance
+    pairs (0.53 for the moved mustard bottle), 0.14 for a teal bowl against a white one, 0.16 for a white mug
+    against a dark blue one and 0.25 against a pale green one.
+    """
+    hists = []
+    for f in (a, b):
+        mask = standing_pixels(f)
+        if mask is None or not mask.any():
+            return 0.0
+        hists.append(colour_histogram(cv2.cvtColor(f.color, cv2.COLOR_RGB2LAB), mask))
+    return float(np.clip(hists[0] @ hists[1], 0.0, 1.0))
+
+
 class AppearanceBackbone(BaseBackbone):
     """Dense metric-scale SIFT plus colour on every pixel with depth (every pixel for RGB-only frames).
 
@@ -238,6 +255,7 @@ __all__ = [
     "DEFAULT_APPEARANCE",
     "STANDING_MIN_HEIGHT",
     "AppearanceBackbone",
+    "colour_agreement",
     "colour_histogram",
     "describe_cells",
     "grid_shape",

@@ -9,6 +9,7 @@ Example::
     gta eval --data /tmp/gta-eval --backbone-option n_frequencies=64 --out /tmp/gta-eval-64   # an ablation
     gta eval --pairs docs/realdata/dev_pairs.json --backbone geometry --out /tmp/gta-realpairs
     gta eval --pairs docs/realdata/dev_pairs.json --backbone geometry --photo-references --out /tmp/gta-photos
+    gta eval --pairs docs/realdata/dev_pairs.json --also-pointed --out /tmp/gta-pointed   # plus one click per target
     gta eval --readme       # re-render the README's results sections from docs/results
 
 Failures count: a pair that cannot be grounded is an infinite error in every median and percentile and a failed
@@ -56,6 +57,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="with --pairs: point at each target object (its first annotated pixel, as one click would) "
         "instead of letting the transfer choose it",
+    )
+    p.add_argument(
+        "--also-pointed",
+        action="store_true",
+        help="with --pairs: also score each pair with its target object pointed at (one click, as in the app), "
+        "beside the automatic choice",
     )
     p.add_argument(
         "--backbones",
@@ -161,8 +168,9 @@ def run(args: argparse.Namespace) -> int:
         if args.objects:
             raise GTAError("--objects applies to --data: real pairs always go through the object step")
         return run_pairs(args)
-    if args.photo_references:
-        raise GTAError("--photo-references applies to --pairs FILE (annotated real pairs)")
+    if args.photo_references or args.also_pointed:
+        flag = "--photo-references" if args.photo_references else "--also-pointed"
+        raise GTAError(f"{flag} applies to --pairs FILE (annotated real pairs)")
     _check_common(args)
     options = _options(args)
     if args.publish:
@@ -279,6 +287,10 @@ def run_pairs(args: argparse.Namespace) -> int:
 
     if args.data is not None:
         raise GTAError("give either --data or --pairs, not both")
+    if args.also_pointed and args.point_targets:
+        raise GTAError(
+            "--also-pointed adds a pointed run to the automatic choice; with --point-targets every run is pointed"
+        )
     options = _options(args)
     out = args.out if args.out is not None else (RESULTS / "realpairs" if args.publish else None)
     if out is None:
@@ -294,6 +306,7 @@ def run_pairs(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         photo_references=args.photo_references,
         point_targets=args.point_targets,
+        also_pointed=args.also_pointed,
         estimator=args.estimator,
         temperature=args.temperature,
         images=not args.publish,  # the pair images show the real frames, which the repository must not hold

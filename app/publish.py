@@ -8,7 +8,7 @@ section        source                                          written by
 =============  ==============================================  ================================================
 ``eval``       ``eval.json``                                   ``gta eval --publish`` (data + evaluation, seeds 0-2)
 ``realpairs``  ``realpairs/results.json``                      ``gta eval --pairs docs/realdata/dev_pairs.json --publish``
-                                                               ``--photo-references``
+                                                               ``--photo-references --also-pointed``
 ``bench``      ``bench.json`` (and the machine line of         ``gta bench --publish``
                ``bench.md``)
 =============  ==============================================  ================================================
@@ -129,7 +129,10 @@ def eval_section(results: Path) -> str | None:
 #: Section name -> (renderer, the command that writes its source).
 SECTIONS: dict[str, tuple[Callable[[Path], str | None], str]] = {
     "eval": (eval_section, "gta eval --publish"),
-    "realpairs": (realpairs_section, "gta eval --pairs docs/realdata/dev_pairs.json --publish --photo-references"),
+    "realpairs": (
+        realpairs_section,
+        "gta eval --pairs docs/realdata/dev_pairs.json --publish --photo-references --also-pointed",
+    ),
     "bench": (bench_section, "gta bench --publish"),
 }
 

@@ -166,6 +166,61 @@ def test_target_object_holding_the_annotations_is_counted(tmp_path):
     assert "#0 only object: all 3 on it" in md and "#0 only object: 2 of 3 on it" in md
 
 
+def _boxes_frame(boxes: list[tuple[int, int, int, int, float, tuple[int, int, int]]], name: str) -> Frame:
+    """A camera looking down at a grey table 0.8 m away with boxes ``(u0, v0, u1, v1, height, rgb)`` on it."""
+    depth = np.full((480, 640), 0.8, dtype=np.float32)
+    rng = np.random.default_rng(0)
+    color = np.clip(150 + rng.integers(-6, 7, (480, 640, 3)), 0, 255).astype(np.uint8)
+    for u0, v0, u1, v1, h, rgb in boxes:
+        depth[v0:v1, u0:u1] = 0.8 - h
+        color[v0:v1, u0:u1] = rgb
+    cam = Camera(640, 480, np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]]), 0.0001)
+    return Frame(color, cam, depth, name=name)
+
+
+def test_also_pointed_scores_each_pair_again_with_its_target_object_pointed_at(tmp_path, capsys):
+    """The reference is a red box; the target scene holds a red box and a blue one, and the annotations lie on
+    the blue one. The automatic choice takes the red box (its colour), the pointed run the blue one."""
+    red, blue = (200, 40, 40), (40, 60, 200)
+    save_frame(_boxes_frame([(100, 100, 220, 200, 0.06, red)], "ref"), tmp_path / "frames" / "ref")
+    tgt = [(80, 260, 200, 360, 0.06, red), (380, 120, 500, 220, 0.06, blue)]
+    save_frame(_boxes_frame(tgt, "tgt"), tmp_path / "frames" / "tgt")
+    pair = {
+        "reference": "ref",
+        "target": "tgt",
+        "object": "red box -> blue box",
+        "reference_keypoints": {"corner": [110.0, 110.0], "middle": [160.0, 150.0]},
+        "target_keypoints": {"corner": [390.0, 130.0], "middle": [440.0, 170.0]},
+    }
+    pf = _pairs_file(tmp_path, [pair], frames=tmp_path / "frames")
+    res = rp.evaluate_pairs(pf, tmp_path / "out", backbone="geometry", progress=False, also_pointed=True)
+    assert [s.method for s in res.summaries] == ["geometry", "geometry (target pointed)", "identity"]
+    data = json.loads((tmp_path / "out" / "results.json").read_text())
+    methods = {r["method"] for r in data["rows"]}
+    assert methods == {"geometry", "geometry (target pointed)", "identity"}
+    assert len(data["rows"]) == 3 * 2  # every keypoint under every method, none dropped
+    choice = {t["method"]: t for t in data["target_objects"]}
+    assert choice["geometry"]["target_object"]["how"] == "best match" and not choice["geometry"]["holds_annotations"]
+    pointed = choice["geometry (target pointed)"]
+    assert pointed["target_object"]["how"] == "pointed" and pointed["holds_annotations"]
+    err = {(r["method"], r["keypoint"]): r["error_cm"] for r in data["rows"]}
+    assert all(err[("geometry (target pointed)", k)] < err[("geometry", k)] for k in ("corner", "middle"))
+    table = _table_rows((tmp_path / "out" / "summary.md").read_text())
+    assert table["geometry"][7] == "0 of 1" and table["geometry (target pointed)"][7] == "1 of 1"
+    assert (tmp_path / "out" / "pairs" / "00-pointed.png").is_file()
+    # Not with --point-targets (every run is pointed then), nor without --pairs.
+    with pytest.raises(GroundingError, match="also_pointed"):
+        rp.evaluate_pairs(
+            pf, tmp_path / "o2", backbone="geometry", progress=False, also_pointed=True, point_targets=True
+        )
+    args = ["eval", "--pairs", str(pf), "--out", str(tmp_path / "o3"), "--also-pointed", "--point-targets"]
+    assert main([*args, "--no-progress"]) == 2
+    err_lines = capsys.readouterr().err.strip().splitlines()
+    assert len(err_lines) == 1 and err_lines[0].startswith("error: ") and "--also-pointed" in err_lines[0]
+    assert main(["eval", "--data", str(tmp_path), "--also-pointed", "--out", str(tmp_path / "o4")]) == 2
+    assert "--also-pointed applies to --pairs" in capsys.readouterr().err
+
+
 def test_on_search_region_counts_annotations_on_the_focus():
     f = _flat_frame(np.full((20, 30), 0.5))
     kps = {"a": [3.0, 4.0], "b": [20.0, 10.0], "c": [29.4, 19.4]}

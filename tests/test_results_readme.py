@@ -122,7 +122,10 @@ def test_update_readme_rewrites_only_between_markers(tmp_path: Path) -> None:
     assert not publish.readme_drift(readme, results) and publish.update_readme(readme, results) == []
     assert all(f"kept {n}" in text and f"old {n}" not in text for n in publish.SECTIONS)
     # No real-pair results yet: the section says which command fills it.
-    assert "Not published yet: run `gta eval --pairs docs/realdata/dev_pairs.json --publish --photo-references`" in text
+    assert (
+        "Not published yet: run `gta eval --pairs docs/realdata/dev_pairs.json --publish --photo-references --also-pointed`"
+        in text
+    )
     assert "| one strict control step, 3-level cascade + posture, DAQP (`qp_strict_step_ms`) |" in text
     # A number edited by hand is drift.
     readme.write_text(re.sub(r"1\.70 / 11\.00", "0.70 / 1.00", text, count=1))

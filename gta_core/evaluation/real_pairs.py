@@ -53,7 +53,7 @@ import numpy as np
 
 from gta_core.correspondence import transfer
 from gta_core.correspondence.estimators import TEMPERATURE, check_estimator
-from gta_core.errors import BackboneError, FrameError, GTAError, KeypointsError
+from gta_core.errors import BackboneError, FrameError, GroundingError, GTAError, KeypointsError
 from gta_core.evaluation.pairs_file import (
     BAND,
     WINDOW,
@@ -376,6 +376,7 @@ def evaluate_pairs(
     backbone_options: Mapping[str, Any] | None = None,
     estimator: str = "soft-argmax",
     temperature: float = TEMPERATURE,
+    also_pointed: bool = False,
 ) -> RealPairsResult:
     """Score the transfer and the identity baseline on every pair of a pairs file; write the outputs.
 
@@ -389,15 +390,24 @@ def evaluate_pairs(
         photo_references: also score each reference turned into a photo (:func:`photo_reference`), as method
             ``"<backbone> photo"``.
         point_targets: point at each target object (its first annotated pixel) instead of choosing it.
+        also_pointed: score each pair a second time with its target object pointed at, as method
+            ``"<backbone> (target pointed)"``, beside the automatic choice (what a click on the target in the app
+            gives); not with ``point_targets``.
         backbone_options: settings for a backbone given by name (``get_backbone(name, **options)``).
         estimator, temperature: the match estimator (:data:`~gta_core.correspondence.estimators.ESTIMATORS`) and
             the soft-argmax temperature; other than the defaults, they are named in the method.
 
     Raises:
         SchemaError, FrameError, KeypointsError: bad input, before any pair is run; BackboneError: unknown backbone;
-        GroundingError: an unknown estimator or a temperature that is not positive, before any pair is run.
+        GroundingError: an unknown estimator or a temperature that is not positive, or ``also_pointed`` with
+        ``point_targets``, before any pair is run.
     """
     from tqdm.auto import tqdm
+
+    if also_pointed and point_targets:
+        raise GroundingError(
+            "also_pointed adds a pointed run to the automatic choice; with point_targets every run is pointed"
+        )
 
     from gta_core.features.registry import get_backbone_with_reason
 
@@ -426,8 +436,10 @@ def evaluate_pairs(
     rows: list[Row] = []
     refused = refused_photo = 0
     photo_method = f"{method} photo"
+    pointed_method = f"{method} (target pointed)"
     outcomes: list[PairOutcome] = []
     photo_outcomes: list[PairOutcome] = []
+    pointed_outcomes: list[PairOutcome] = []
     for p in tqdm(pf.pairs, desc=f"pairs {method}", unit="pair", disable=not progress, dynamic_ncols=True):
         ref, tgt = frame_of(p.reference), frame_of(p.target)
         truth = {n: gt[(p.index, n)] for n in p.target_keypoints}
@@ -437,6 +449,15 @@ def evaluate_pairs(
         outcomes.append(o)
         if images:
             atomic_write_bytes(out / "pairs" / f"{p.index:02d}.png", pair_image(ref, tgt, o, method))
+        if also_pointed:
+            r, o = _run_pair(p, ref, tgt, truth, bb, pointed_method, True, match_options)
+            rows += [x for x in r if x.method == pointed_method]
+            pointed_outcomes.append(o)
+            if images:
+                o.identity_ok = {}
+                atomic_write_bytes(
+                    out / "pairs" / f"{p.index:02d}-pointed.png", pair_image(ref, tgt, o, pointed_method)
+                )
         if photo_references:
             photo, kps = photo_reference(ref, p.reference_keypoints)
             pp = dataclasses.replace(p, reference_keypoints=kps)
@@ -448,6 +469,10 @@ def evaluate_pairs(
                 o.identity_ok = {}
                 atomic_write_bytes(out / "pairs" / f"{p.index:02d}-photo.png", pair_image(photo, tgt, o, photo_method))
     summaries = [summarise(rows, method, refused, outcomes)]
+    if also_pointed:
+        summaries.append(
+            summarise(rows, pointed_method, sum(bool(o.refused) for o in pointed_outcomes), pointed_outcomes)
+        )
     if photo_references:
         summaries.append(summarise(rows, photo_method, refused_photo, photo_outcomes))
     summaries.append(summarise(rows, IDENTITY, 0))
@@ -469,11 +494,12 @@ def evaluate_pairs(
             "summary": [s.to_json() for s in summaries],
             "refused": {str(o.pair.index): o.refused for o in outcomes if o.refused},
             "target_objects": [o.target_json(method) for o in outcomes]
+            + [o.target_json(pointed_method) for o in pointed_outcomes]
             + [o.target_json(photo_method) for o in photo_outcomes],
             "rows": [r.to_json() for r in rows],
         },
     )
-    targets = {method: outcomes, photo_method: photo_outcomes}
+    targets = {method: outcomes, pointed_method: pointed_outcomes, photo_method: photo_outcomes}
     atomic_write_text(paths["summary"], summary_markdown(summaries, rows, pf, reason, targets))
     if images:
         paths["pairs"] = out / "pairs"

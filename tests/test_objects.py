@@ -124,6 +124,32 @@ def test_the_target_choice_weighs_height_the_top_down_view_hides() -> None:
     assert 80 <= t_flat.center_px[0] <= 196, t_flat.center_px
 
 
+def test_a_target_object_of_another_height_ranks_after_those_of_the_reference_height(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The reference is a red box 8 cm tall. The target holds a red box 3 cm tall (its colour, under half its
+    height) and a blue box 9 cm tall with the reference's footprint. Colour and size together favour the low red
+    box; the height gate takes the blue one, and the warnings name the red box it passed over. Without the gate,
+    or when no candidate has the reference's height, the best signature wins."""
+    from gta_core.correspondence import objects as O
+
+    ref = _scene([(100, 100, 200, 200, 0.08, RED)], "ref")
+    tgt = _scene([(80, 120, 180, 220, 0.03, RED), (400, 150, 500, 250, 0.09, BLUE)], "tgt")
+    fref, choice, fails = O.focus_reference(ref, {"c": np.array([150.0, 150.0])})
+    assert not fails and choice is not None and choice.height == pytest.approx(0.08, abs=0.005)
+    _, t = O.choose_target(fref, tgt, reference_choice=choice)
+    assert t is not None and t.how == "best match" and 400 <= t.center_px[0] <= 500, t.center_px
+    assert any("better by colour and size" in w and "times its height" in w for w in t.warnings), t.warnings
+    low = t.runner_up[0]
+    assert t.runner_up[1] > t.score  # the red box scored higher, and ranks second
+    monkeypatch.setattr(O, "HEIGHT_GATE", 1e6)
+    _, ungated = O.choose_target(fref, tgt, reference_choice=choice)
+    assert ungated.index == low and 80 <= ungated.center_px[0] <= 180 and not ungated.warnings
+    monkeypatch.setattr(O, "HEIGHT_GATE", 1.01)  # neither box within it: the gate says nothing
+    _, none_within = O.choose_target(fref, tgt, reference_choice=choice)
+    assert none_within.index == low and not none_within.warnings
+
+
 def test_a_click_just_past_the_outline_is_moved_onto_the_object() -> None:
     """A click just past a box's edge is on the table behind it, which the focus leaves out; its descriptor is
     taken on the box's nearest parsed pixel, 3 px in, so it transfers like a click there, and a warning says so."""

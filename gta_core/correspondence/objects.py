@@ -8,8 +8,10 @@ Real frames hold several objects on a table (:mod:`gta_core.parsing`). A transfe
 - **the target object** is pointed at (a pixel on it, ``--target-object U,V`` or a click in the app), or else
   the object whose *signature* best matches the reference object's (:func:`choose_target`): its colour
   (a Hellinger kernel of Lab histograms; the reference's over its focus pixels that stand above the table,
-  :func:`~gta_core.features.appearance.standing_pixels`, as a target object's parse mask holds them) and its metric size (the three principal
-  extents of its points, and its height above the support plane, which a turn on the table leaves alone). A
+  :func:`~gta_core.features.appearance.standing_pixels`, as a target object's parse mask holds them) and its
+  metric size (the three principal extents of its points, and its height above the support plane, which a turn
+  on the table leaves alone). Objects whose height is within :data:`HEIGHT_GATE` of the reference object's rank
+  before the others, and a taller or lower object that matched better is named in the choice's warnings. A
   re-ranking of the few best by how well the reference object's points align onto theirs (coloured ICP) is
   available (``W_SHAPE``) but off: on the development pairs (parser of stop 21) it picked the annotated object
   for 14 of 24 pairs, against 18 of 24 without it. A best match that is a fragment of another object (below)
@@ -60,6 +62,12 @@ W_SHAPE = 0.0
 #: margin holds 3 of those 5 and 5 of those 12, against 2 of the 19 right RGB-D choices and 2 of the 12 right
 #: photo choices.
 CLOSE_CALL = 0.02
+#: An object standing on the table keeps its height whatever its turn, and objects of one kind differ in height by
+#: less than this factor: a candidate whose height differs from the reference object's by more ranks after every
+#: candidate within it (when there is one). On the development real pairs, any factor from 1.5 to 1.8 took the
+#: choice from 19 to 20 of 24 (a white mug's scene: the white bowl, half its height, and a can on a tin, twice it,
+#: came first by colour; the dark blue mug is 1.2 times it) and moved no other choice; 2.0 and more changed nothing.
+HEIGHT_GATE = 1.6
 
 
 @dataclass
@@ -74,7 +82,8 @@ class ObjectChoice:
         bbox: (u0, v0, u1, v1) pixel box.
         score: the match to the reference object (``best match``): the signature similarity in [0, 1], plus
             ``W_SHAPE`` times the alignment quality in [0, 1] for the re-ranked RGB-D candidates.
-        runner_up: the second-best object and its score.
+        runner_up: the second-best object and its score (the second in the ranking, where objects of the
+            reference object's height come first: :data:`HEIGHT_GATE`).
         n_objects: how many objects the frame's parse found.
         warnings: what could not be done as asked.
         extent: (3,) metres, the object's principal extents (its size, for matching objects by signature).
@@ -461,6 +470,14 @@ def _similarity(a: tuple[np.ndarray, np.ndarray | None], b: tuple[np.ndarray, np
     return W_COLOR * col + W_SIZE * size
 
 
+def _height_apart(reference: float | None, height: float | None) -> bool:
+    """Whether an object's height differs from the reference object's by more than :data:`HEIGHT_GATE` (False
+    when either is unknown or not above the table)."""
+    if reference is None or height is None or reference <= 0 or height <= 0:
+        return False
+    return abs(float(np.log(height / reference))) > float(np.log(HEIGHT_GATE))
+
+
 def _holders_first(order: list[int], parse: SceneParse, scores: list[float]) -> list[int]:
     """Objects best first, each fragment (:func:`_fragment`) replaced by the object that holds it
     (:func:`_holder`), which takes the fragment's score when that is higher: the best match may be a whisk's cage
@@ -522,7 +539,12 @@ def choose_target(
         return focused(target, parse, 0), _choice(parse, 0, "largest object", warnings=list(parse.warnings))
     lab = cv2.cvtColor(target.color, cv2.COLOR_RGB2LAB)
     scores = [_similarity(ref_sig, _signature(target, o.mask, _size(o.extent, o.height), lab)) for o in parse.objects]
-    order = _holders_first([int(i) for i in np.argsort(scores)[::-1]], parse, scores)
+    ref_h = None if reference_choice is None else reference_choice.height
+    apart = [_height_apart(ref_h, o.height) for o in parse.objects]
+    if all(apart):  # nothing of the reference's height: the gate says nothing
+        apart = [False] * len(apart)
+    ranked = sorted(range(len(scores)), key=lambda i: (apart[i], -scores[i]))  # within the gate first, best first
+    order = _holders_first(ranked, parse, scores)
     frames = {order[0]: focused(target, parse, order[0])}
     if reference.depth is not None and REFINE_TOP > 1 and W_SHAPE > 0:
         # Shape decides among the few best-looking objects: how well the reference object aligns onto each.
@@ -543,6 +565,14 @@ def choose_target(
             f"{target.name}: the target object is a close call (object #{best} scored {scores[best]:.3f}, "
             f"#{second} {scores[second]:.3f}); if #{best} is not the one, point at it (--target-object U,V, or a "
             "click on it in the app)"
+        )
+    passed = [i for i in order if apart[i] and scores[i] > scores[best]]
+    if passed and not apart[best]:
+        k = max(passed, key=lambda i: scores[i])
+        warnings.append(
+            f"{target.name}: object #{k} matched the reference object better by colour and size ({scores[k]:.3f}, "
+            f"against {scores[best]:.3f}) but stands {parse.objects[k].height / ref_h:.2f} times its height, so "
+            f"#{best} was taken; if #{k} is the one, point at it (--target-object U,V, or a click on it in the app)"
         )
     return frames[best], _choice(
         parse,

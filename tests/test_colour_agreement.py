@@ -8,7 +8,7 @@ import pytest
 
 from gta_core.correspondence.objects import choose_target, focus_reference
 from gta_core.errors import BackboneError
-from gta_core.features.appearance import colour_agreement
+from gta_core.features.appearance import appearance_channels, colour_agreement
 from gta_core.features.hybrid import GeometrySiftBackbone
 from gta_core.scene import Camera, Frame
 
@@ -46,7 +46,7 @@ OFF = {"colour_agreement_low": 0.0, "colour_agreement_high": 0.0}
 def _blocks(fm, bb: GeometrySiftBackbone) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # noqa: ANN001
     """(geometry, appearance, registered) channels of a fused map."""
     width = 2 * int(bb.config["registered_frequencies"])
-    n_app = 128 + 2 * int(bb.config["app_n_frequencies"])
+    n_app = appearance_channels(bb.config["app_n_frequencies"])
     g = fm.grid
     return g[: -width - n_app], g[-width - n_app : -width], g[-width:]
 

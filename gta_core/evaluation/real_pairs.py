@@ -434,7 +434,6 @@ def evaluate_pairs(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rows: list[Row] = []
-    refused = refused_photo = 0
     photo_method = f"{method} photo"
     pointed_method = f"{method} (target pointed)"
     outcomes: list[PairOutcome] = []
@@ -445,7 +444,6 @@ def evaluate_pairs(
         truth = {n: gt[(p.index, n)] for n in p.target_keypoints}
         r, o = _run_pair(p, ref, tgt, truth, bb, method, point_targets, match_options)
         rows += r
-        refused += bool(o.refused)
         outcomes.append(o)
         if images:
             atomic_write_bytes(out / "pairs" / f"{p.index:02d}.png", pair_image(ref, tgt, o, method))
@@ -463,18 +461,16 @@ def evaluate_pairs(
             pp = dataclasses.replace(p, reference_keypoints=kps)
             r, o = _run_pair(pp, photo, tgt, truth, bb, photo_method, point_targets, match_options)
             rows += [x for x in r if x.method == photo_method]
-            refused_photo += bool(o.refused)
             photo_outcomes.append(o)
             if images:
                 o.identity_ok = {}
                 atomic_write_bytes(out / "pairs" / f"{p.index:02d}-photo.png", pair_image(photo, tgt, o, photo_method))
-    summaries = [summarise(rows, method, refused, outcomes)]
+    runs = [(method, outcomes)]
     if also_pointed:
-        summaries.append(
-            summarise(rows, pointed_method, sum(bool(o.refused) for o in pointed_outcomes), pointed_outcomes)
-        )
+        runs.append((pointed_method, pointed_outcomes))
     if photo_references:
-        summaries.append(summarise(rows, photo_method, refused_photo, photo_outcomes))
+        runs.append((photo_method, photo_outcomes))
+    summaries = [summarise(rows, m, sum(bool(o.refused) for o in outs), outs) for m, outs in runs]
     summaries.append(summarise(rows, IDENTITY, 0))
     seconds = time.perf_counter() - t_start
     paths = {"results": out / "results.json", "summary": out / "summary.md"}
@@ -493,14 +489,11 @@ def evaluate_pairs(
             "seconds": seconds,
             "summary": [s.to_json() for s in summaries],
             "refused": {str(o.pair.index): o.refused for o in outcomes if o.refused},
-            "target_objects": [o.target_json(method) for o in outcomes]
-            + [o.target_json(pointed_method) for o in pointed_outcomes]
-            + [o.target_json(photo_method) for o in photo_outcomes],
+            "target_objects": [o.target_json(m) for m, outs in runs for o in outs],
             "rows": [r.to_json() for r in rows],
         },
     )
-    targets = {method: outcomes, pointed_method: pointed_outcomes, photo_method: photo_outcomes}
-    atomic_write_text(paths["summary"], summary_markdown(summaries, rows, pf, reason, targets))
+    atomic_write_text(paths["summary"], summary_markdown(summaries, rows, pf, reason, dict(runs)))
     if images:
         paths["pairs"] = out / "pairs"
     return RealPairsResult(rows, summaries, method, reason, paths, seconds)

@@ -119,6 +119,15 @@ def dense_sift(gray: np.ndarray, u: np.ndarray, v: np.ndarray, patch_px: float) 
     return np.sqrt(d / np.maximum(d.sum(axis=1, keepdims=True), 1e-12))
 
 
+#: Dense SIFT's channels: 4 x 4 cells x 8 orientations (the colour block follows them).
+SIFT_CHANNELS = 128
+
+
+def appearance_channels(n_frequencies: int) -> int:
+    """How many channels :func:`describe_cells` gives: dense SIFT's, then the colour block's ``2 x n_frequencies``."""
+    return SIFT_CHANNELS + 2 * int(n_frequencies)
+
+
 def describe_cells(frame: Frame, cells: np.ndarray, config: dict[str, Any]) -> np.ndarray:
     """Appearance descriptors of the grid cells ``cells`` ((Hg, Wg) bool, stride ``config['stride']``).
 
@@ -129,13 +138,13 @@ def describe_cells(frame: Frame, cells: np.ndarray, config: dict[str, Any]) -> n
 
     Returns:
         (N, D) float32 descriptors of the True cells in row-major order, each block unit-norm then weighted;
-        D = 128 + 2 * n_frequencies.
+        D = :func:`appearance_channels` of ``n_frequencies``.
     """
     s = int(config["stride"])
     gy, gx = np.nonzero(cells)
     n = len(gy)
     nf = int(config["n_frequencies"])
-    out = np.zeros((n, 128 + 2 * nf), dtype=np.float32)
+    out = np.zeros((n, appearance_channels(nf)), dtype=np.float32)
     if n == 0:
         return out
     u = np.minimum(gx * s + (s - 1) // 2, frame.width - 1).astype(np.int64)
@@ -150,7 +159,7 @@ def describe_cells(frame: Frame, cells: np.ndarray, config: dict[str, Any]) -> n
         size = float(config["patch_frac"]) * float(np.hypot(np.ptp(u) + s, np.ptp(v) + s))
     size = float(np.clip(size, float(config["min_patch_px"]), float(config["max_patch_px"])))
     desc = dense_sift(cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY), u, v, size)
-    out[:, :128] = float(config["w_sift"]) * desc
+    out[:, :SIFT_CHANNELS] = float(config["w_sift"]) * desc
     if float(config["w_color"]) > 0:
         k = int(np.clip(size / 2, 3, 31)) | 1
         # Only the window the blur reads around the cells (the blur's border is the image's where they meet).
@@ -164,7 +173,7 @@ def describe_cells(frame: Frame, cells: np.ndarray, config: dict[str, Any]) -> n
         W = rng.normal(size=(3, nf))
         ph = (c @ W).astype(np.float32)  # the descriptor is float32: so are its (several times faster) sines
         emb = np.concatenate([np.cos(ph), np.sin(ph)], axis=1) / np.float32(np.sqrt(nf))
-        out[:, 128:] = float(config["w_color"]) * emb
+        out[:, SIFT_CHANNELS:] = float(config["w_color"]) * emb
     return out
 
 
@@ -253,8 +262,10 @@ class AppearanceBackbone(BaseBackbone):
 
 __all__ = [
     "DEFAULT_APPEARANCE",
+    "SIFT_CHANNELS",
     "STANDING_MIN_HEIGHT",
     "AppearanceBackbone",
+    "appearance_channels",
     "colour_agreement",
     "colour_histogram",
     "describe_cells",

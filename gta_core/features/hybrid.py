@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from gta_core.errors import BackboneError
-from gta_core.features.appearance import DEFAULT_APPEARANCE, colour_agreement, describe_cells
+from gta_core.features.appearance import DEFAULT_APPEARANCE, appearance_channels, colour_agreement, describe_cells
 from gta_core.features.base import FeatureMap
 from gta_core.features.geometry import GeometryBackbone, ObjectGeometry, _fourier, cell_map
 from gta_core.features.registration import object_centre_and_diagonal, register_images, register_objects
@@ -131,7 +131,7 @@ class GeometrySiftBackbone(GeometryBackbone):
             info = {"registered": True, "fitness": round(reg.fitness, 4), "rmse_m": round(reg.rmse, 5)}
         if agreement is not None:
             info = {**info, "colour_agreement": round(agreement, 4), "appearance_scale": round(scale, 4)}
-        n_app = 128 + 2 * int(self.config["app_n_frequencies"])
+        n_app = appearance_channels(self.config["app_n_frequencies"])
         out = []
         for fm, b in zip((fr, ft), blocks, strict=True):
             cfg = {**fm.config, "registration": info}

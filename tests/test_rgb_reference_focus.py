@@ -74,3 +74,33 @@ def test_a_frame_without_an_object_by_any_rule_is_left_whole() -> None:
     (a backbone that does not segment still gets it), not an error."""
     blank = Frame(np.full((480, 640, 3), 200, np.uint8), top_camera(H), None, name="blank")
     assert photo_focus(blank, {"k": np.array([320.0, 240.0])}, DEFAULT_CONFIG).focus is None
+
+
+def _plate() -> Frame:
+    """A grey plate on the pale table: its far part a lightness between the table's and a shadow's (not
+    object by colour), its near part in shade (object by colour), as a plate's lit top and shaded front."""
+    color = np.full((480, 640, 3), (208, 214, 218), np.uint8)
+    color[170:310, 250:390] = (150, 153, 156)
+    color[260:310, 250:390] = (60, 60, 62)
+    return Frame(color, top_camera(), None, name="plate")
+
+
+def test_a_click_beside_the_colour_region_is_not_on_it() -> None:
+    """A click on the plate's far part 5 px from its shaded near part: within the descriptors' reach
+    (``fill_px``) of the colour region (the shaded part), but not on it. That region is not the object clicked;
+    the clicks focus the reference on the whole plate."""
+    from gta_core.features.photo import PHOTO_CONFIG, _held
+
+    ref = _plate()
+    region = segment_color(ref, DEFAULT_CONFIG).region
+    assert region[280, 320] and not region[255, 320]
+    clicks = {"hole": np.array([320.0, 255.0]), "corner": np.array([385.0, 305.0])}
+    uv = np.array(list(clicks.values()))
+    assert _held(region, uv, {**PHOTO_CONFIG, "on_region_px": PHOTO_CONFIG["fill_px"]}) == 2  # the former rule
+    assert _held(region, uv, PHOTO_CONFIG) == 1
+    focused = photo_focus(ref, clicks, DEFAULT_CONFIG)
+    assert focused.focus is not None
+    plate = np.zeros((480, 640), dtype=bool)
+    plate[170:310, 250:390] = True
+    assert (focused.focus & plate).sum() >= 0.9 * plate.sum()
+    assert (focused.focus & ~plate).sum() <= 0.05 * plate.sum()

@@ -112,6 +112,10 @@ PHOTO_CONFIG: dict[str, Any] = {
     "appearance_diag_px": 192,  # appearance runs on a crop resized to this silhouette diagonal (pixels) ...
     "appearance_stride": 3,  # ... on a grid of this many of its pixels
     "fill_px": 6,  # reference descriptors reach this many pixels off the silhouette
+    # A click lies on a segmentation within this many pixels (about a click's noise), where segmentations compete
+    # for the clicks; the descriptors' fill_px reach would count a plate's shaded half as holding the hole clicked
+    # beside it on the lit half
+    "on_region_px": 3,
     "grabcut_side": 256,  # photo segmentation: GrabCut on a copy this many pixels on its longer side ...
     "grabcut_border": 0.04,  # ... with this fraction of the shorter side along the border as background ...
     "grabcut_iterations": 4,
@@ -274,7 +278,7 @@ def _count(keypoints: np.ndarray | None) -> int:
 
 
 def _held(mask: np.ndarray, keypoints: np.ndarray | None, cfg: dict[str, Any]) -> int:
-    """How many keypoints lie on ``mask`` (within ``fill_px``, the reach of a reference's descriptors)."""
+    """How many keypoints lie on ``mask`` (within ``on_region_px`` of it)."""
     if not _count(keypoints):
         return 0
     from scipy.ndimage import distance_transform_edt
@@ -282,7 +286,7 @@ def _held(mask: np.ndarray, keypoints: np.ndarray | None, cfg: dict[str, Any]) -
     h, w = mask.shape
     uv = np.clip(np.round(np.asarray(keypoints, float).reshape(-1, 2)).astype(int), 0, [w - 1, h - 1])
     dist = distance_transform_edt(~mask)
-    return int(np.sum(dist[uv[:, 1], uv[:, 0]] <= float(cfg["fill_px"])))
+    return int(np.sum(dist[uv[:, 1], uv[:, 0]] <= float(cfg["on_region_px"])))
 
 
 def _plain_border(photo: Frame, geometry_cfg: dict[str, Any], max_spread: float) -> bool:
@@ -571,9 +575,9 @@ def photo_focus(
 
     A photo is always focused; the transfer then chooses the target object that best matches it, for every
     backbone. A *posed* RGB-only reference keeps the colour segmentation of the geometry backbone
-    (:func:`~gta_core.features.geometry_segment.segment_color`, no focus) while its region holds every click;
-    when it leaves one out (a grey pan on a pale table segments as its handle, a grey plate as its hole), the
-    object under the clicks is the focus, which :func:`segment_color` then takes as the object. ``region``: that
+    (:func:`~gta_core.features.geometry_segment.segment_color`, no focus) while every click lies on its region
+    (within ``on_region_px``); when it leaves one out (a grey pan on a pale table segments as its handle, a grey
+    plate as its hole or as its shaded front), the object under the clicks is the focus, which :func:`segment_color` then takes as the object. ``region``: that
     colour segmentation's (H, W) region where the caller has it already (the geometry backbone's analysis).
     """
     uv = np.array([np.asarray(v, float).reshape(2) for v in keypoints.values()]) if keypoints else None

@@ -225,3 +225,35 @@ def test_real_frame_pan(realdata):
     assert fm.valid.sum() > 500
     geo = bb.analyze(frame)
     assert geo.frame.sign_source in ("round-body", "thin-end", "low-end", "skew", "world-x")
+
+
+def _screw(head_half_px: int) -> Frame:
+    """A screw lying along image x seen from above: a 200 px shaft 12 px wide, 10 mm high, and at its right end a
+    head 20 px long, ``head_half_px`` either side of the axis and 16 mm high (a hex head is wide, a flat one not)."""
+    h, w, H = 480, 640, 0.45
+    color = np.full((h, w, 3), (120, 90, 60), np.uint8)
+    z = np.full((h, w), H, np.float32)
+    z[234:246, 220:400] = H - 0.010
+    color[234:246, 220:400] = (200, 190, 120)
+    z[240 - head_half_px : 240 + head_half_px, 400:420] = H - 0.016
+    color[240 - head_half_px : 240 + head_half_px, 400:420] = (210, 200, 130)
+    return Frame(color, top_camera(H), z, name=f"screw{head_half_px}")
+
+
+def test_a_slender_object_measures_across_in_the_unit_along():
+    """On a screw 12 mm wide and 21 cm long, a click 3 px (about 3 mm) off the axis describes nearly the same place
+    as one on it: across the axis the unit is at least 0.75 times the one along it (``minor_floor``). Normalised by
+    the screw's own width, 3 mm across is half its half-width, several kernel widths, and the two clicks share
+    little: a person's click noise would move a keypoint to another part."""
+    ref = _screw(16)
+    cf = GeometryBackbone().analyze(ref).frame
+    assert abs(cf.hi[1] - DEFAULT_CONFIG["minor_floor"] * cf.hi[0]) < 1e-9 and cf.hi[0] > 0.09  # the floor holds
+    raw = GeometryBackbone(minor_floor=0.0).analyze(ref).frame
+    assert raw.hi[1] < 0.2 * raw.hi[0]  # the screw's own half-width
+
+    def cos(bb: GeometryBackbone) -> float:
+        d = bb.extract(ref).sample(np.array([[300.0, 240.0], [300.0, 243.0]]))
+        return float(d[0] @ d[1] / (np.linalg.norm(d[0]) * np.linalg.norm(d[1])))
+
+    assert cos(GeometryBackbone()) > 0.85
+    assert cos(GeometryBackbone(minor_floor=0.0)) < 0.5

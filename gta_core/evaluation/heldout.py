@@ -1,7 +1,9 @@
 """The held-out protocol: choose settings on the development seed, report the seeds nothing was tuned on.
 
 Seed 0 is the development set: every setting (axis recipes, thresholds, the geometry backbone's parameters)
-is chosen on it. Seeds 1 and 2 are held out: they are generated and scored only to report. :func:`run_protocol`
+is chosen on it (and on further development seeds from 3 up, generated apart, since seed 0 was developed on
+long enough to no longer show the held-out seeds' failures). Seeds 1 and 2 are held out: they are generated and
+scored only to report. :func:`run_protocol`
 generates each seed's dataset with the paper's defaults (``gta synth --seed S``: 3 variants x 3 configurations
 x 6 references per class), scores it (:func:`gta_core.evaluation.run_eval`, failures counted, reference clicks
 perturbed as a person's), and writes into ``out``:

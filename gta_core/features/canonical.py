@@ -15,8 +15,10 @@ blob. The up axis is the table normal and ``e2 = up x e1``; ``e1`` is, in this o
    whose depth is missing looks thin); when the ends hold alike areas, to the end that stands *lower* (depth
    frames: a screw's tip against its head); failing that by the skewness, and failing that world +x.
 
-Coordinates are normalised per axis by the footprint's extent (a round body's: by its radius) and the height by
-the object's height, so instances of different size align.
+Coordinates are normalised by the footprint's extent (a round body's: by its radius) and the height by the
+object's height, so instances of different size align. Across the major axis the unit is at least
+``minor_floor`` times the one along it, so a slender object's lateral position is not magnified by its small
+width.
 """
 
 from __future__ import annotations
@@ -159,6 +161,10 @@ def canonical_frame(
         off = centre2 - body[1]
         extent_centre = np.array([off @ d2, off @ p2])
         centre2, half = body[1], np.full(2, body[2])
+    # A slender object's width is a small part of its length and differs between instances (a screw's hex head
+    # against a flat one): normalised by it, a millimetre across is several kernel widths. The e2 extent is at
+    # least minor_floor times the e1 extent (1 would measure across and along in one unit).
+    half[1] = max(half[1], float(cfg.get("minor_floor", 0.0)) * half[0])
     origin = centre2[0] * t1 + centre2[1] * t2 - offset * n
     hs = max(float(np.quantile(h, 0.98)) if len(h) else 0.0, float(cfg["min_height_scale"]))
     return CanonicalFrame(

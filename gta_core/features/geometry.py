@@ -17,8 +17,12 @@ different poses:
    isotropic footprint (eigenvalue ratio below ``isotropy_ratio``: bowls, square plates) takes ``e1`` =
    world x. In depth frames the interior-hole pixels (what is seen *through* a whisk's cage: the table
    behind it, up to 10 cm past the tip when the camera looks along the whisk) enter the footprint where their
-   rays reach the height of the nearest object pixel (``frame_without_holes``), not at their measured depth. Coordinates are normalised per axis by the footprint's extent (``u1, u2`` in [-1, 1]) and the
-   height by the object's height (``uh`` in [0, 1]), so instances of different size align.
+   rays reach the height of the nearest object pixel (``frame_without_holes``), not at their measured depth.
+   Coordinates are normalised by the footprint's extent (``u1`` in [-1, 1]) and the height by the object's height
+   (``uh`` in [0, 1]), so instances of different size align; ``u2`` is normalised by at least ``minor_floor`` =
+   0.75 times the e1 extent, since a slender object's width is a small part of its length and differs between
+   instances (a screw's hex head against a flat one): normalised by the width, a click 1 mm off the axis would
+   lie several kernel widths away.
 3. **Descriptor**: each feature group is embedded so that a dot product is a kernel of the coordinate
    difference, then scaled by its weight; the groups are concatenated:
 
@@ -133,6 +137,10 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "round_body_frame": True,  # ... and coordinates are in body radii from the body's centre
     "min_height_scale": 0.02,  # m: heights are divided by max(object height, this)
     "extent_quantile": 0.005,  # robust footprint extent: this quantile and its complement
+    # The e2 extent that normalises u2 is at least this times the e1 extent (canonical.py). Development seeds 0 and 3
+    # (main pairs, of 432 each) and the development real pairs (within 3 cm, of 42): 0 (off) 402, 372, 30;
+    # 0.35: 395, 378; 0.5: 399, 379, 30; 0.75: 402, 380, 30; 1: 404, 380, 29.
+    "minor_floor": 0.75,
     "frame_without_holes": True,  # depth frames: the canonical frame ignores interior-hole pixels (see-through)
     # descriptor
     # Random Fourier frequencies per group (2 dims each). The features' cross-talk between distant positions

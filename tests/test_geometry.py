@@ -229,7 +229,7 @@ def test_real_frame_pan(realdata):
 
 def _screw(head_half_px: int) -> Frame:
     """A screw lying along image x seen from above: a 200 px shaft 12 px wide, 10 mm high, and at its right end a
-    head 20 px long, ``head_half_px`` either side of the axis and 16 mm high (a hex head is wide, a flat one not)."""
+    head 20 px long, ``head_half_px`` either side of the axis and 16 mm high (1 px is about 1 mm)."""
     h, w, H = 480, 640, 0.45
     color = np.full((h, w, 3), (120, 90, 60), np.uint8)
     z = np.full((h, w), H, np.float32)
@@ -243,8 +243,8 @@ def _screw(head_half_px: int) -> Frame:
 def test_a_slender_object_measures_across_in_the_unit_along():
     """On a screw 12 mm wide and 21 cm long, a click 3 px (about 3 mm) off the axis describes nearly the same place
     as one on it: across the axis the unit is at least 0.75 times the one along it (``minor_floor``). Normalised by
-    the screw's own width, 3 mm across is half its half-width, several kernel widths, and the two clicks share
-    little: a person's click noise would move a keypoint to another part."""
+    the screw's own half-width (its head's, 16 mm), 3 mm across is more than two kernel widths, and the two clicks
+    share little: a person's click noise would move a keypoint to another part."""
     ref = _screw(16)
     cf = GeometryBackbone().analyze(ref).frame
     assert abs(cf.hi[1] - DEFAULT_CONFIG["minor_floor"] * cf.hi[0]) < 1e-9 and cf.hi[0] > 0.09  # the floor holds

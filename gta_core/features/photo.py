@@ -577,8 +577,9 @@ def photo_focus(
     backbone. A *posed* RGB-only reference keeps the colour segmentation of the geometry backbone
     (:func:`~gta_core.features.geometry_segment.segment_color`, no focus) while every click lies on its region
     (within ``on_region_px``); when it leaves one out (a grey pan on a pale table segments as its handle, a grey
-    plate as its hole or as its shaded front), the object under the clicks is the focus, which :func:`segment_color` then takes as the object. ``region``: that
-    colour segmentation's (H, W) region where the caller has it already (the geometry backbone's analysis).
+    plate as its hole or as its shaded front), the object under the clicks is the focus, which
+    :func:`segment_color` then takes as the object. ``region``: that colour segmentation's (H, W) region where the
+    caller has it already (the geometry backbone's analysis).
     """
     uv = np.array([np.asarray(v, float).reshape(2) for v in keypoints.values()]) if keypoints else None
     if photo.is_photo:

@@ -256,4 +256,6 @@ def test_a_slender_object_measures_across_in_the_unit_along():
         return float(d[0] @ d[1] / (np.linalg.norm(d[0]) * np.linalg.norm(d[1])))
 
     assert cos(GeometryBackbone()) > 0.85
-    assert cos(GeometryBackbone(minor_floor=0.0)) < 0.5
+    # The fine kernels alone (the coarse copies, three times wider, share more of any two nearby places).
+    assert cos(GeometryBackbone(w_coarse=0.0)) > 0.85
+    assert cos(GeometryBackbone(minor_floor=0.0, w_coarse=0.0)) < 0.5

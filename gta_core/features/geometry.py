@@ -29,6 +29,11 @@ different poses:
    - ``planar`` (all frames): random Fourier features of ``(u1, u2) / sigma_planar`` -- the dot product of two
      descriptors approximates ``exp(-|du|^2 / (2 sigma^2))``;
    - ``spatial`` (depth frames): the same for ``(u1, u2, uh) / sigma_spatial``;
+   - ``coarse`` (``w_coarse`` = 0.6): both again with kernels ``coarse_scale`` = 3 times wider
+     (:func:`~gta_core.features.kernels.position_blocks`). A random-feature kernel is under the features' noise
+     beyond about 2.5 widths, where which place wins is chance; the coarse copy still ranks those places by
+     distance (a mug's rim clicked on the inner edge of its lip matched the inner wall 6 cm below the target's
+     lip, rather than the lip a few widths further out);
    - ``normal`` (depth frames): the unit surface normal in the canonical frame;
    - ``hole`` (all frames): for pixels in an interior hole of the silhouette (a plate's hole, a mug
      handle's gap), the position relative to that hole's centre in hole radii; zero elsewhere;
@@ -88,6 +93,7 @@ from gta_core.features.geometry_segment import (
     segment_color,
     segment_depth,
 )
+from gta_core.features.kernels import fourier_features, position_blocks
 from gta_core.features.photo import photo_dispatch, photo_features
 from gta_core.scene import Frame
 
@@ -154,6 +160,12 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "w_planar": 1.0,
     "w_spatial": 1.0,
     "w_normal": 0.3,
+    # Coarse copies of the planar and spatial kernels, coarse_scale times wider, weighted w_coarse (kernels.py):
+    # they rank places by distance where the fine kernels have fallen under the features' noise. Development
+    # seeds 0 and 3 (main pairs, of 432) and real pairs (within 3 cm, of 42): 0 (off) 402, 380, 30;
+    # 0.3: mug pairs alone 28, 25 of 54 (from 28, 24); 0.6: 403, 384, 30; 0.8: real 29; 1: 405, 387, 29.
+    "w_coarse": 0.6,
+    "coarse_scale": 3.0,
     "w_color": 0.0,
     "w_hole": 1.0,  # interior holes: position relative to the hole's centre, in hole radii
     "sigma_hole": 0.35,
@@ -170,17 +182,6 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "match_on_object": True,  # extract_pair: a depth target's matches on its object's own pixels (pixel_mask)
     "virtual_view": True,  # extract_pair: virtual-camera shadows for RGB-only references
 }
-
-
-def _fourier(coords: np.ndarray, sigma: np.ndarray, n_freq: int, seed: int, tag: int) -> np.ndarray:
-    """Unit-norm random Fourier features (N, 2 n_freq) of coords (N, D): dot ~ Gaussian kernel of width sigma.
-
-    In float32, as the descriptors are stored: its sine and cosine are several times faster than float64's.
-    """
-    rng = np.random.default_rng([seed, tag])
-    W = rng.standard_normal((coords.shape[1], n_freq)).astype(np.float32)
-    z = (coords / sigma).astype(np.float32) @ W
-    return np.concatenate([np.cos(z), np.sin(z)], axis=1) / np.float32(np.sqrt(n_freq))
 
 
 def _normals_map(points: np.ndarray, camera_pos: np.ndarray) -> np.ndarray:
@@ -212,8 +213,8 @@ def cell_map(
     The grid covers the valid cells' bounding box and a :data:`CROP_MARGIN_CELLS` zero margin, its ``offset``
     placing it in the frame. Every pixel outside it reads the zero margin (:meth:`FeatureMap.sample` and the
     heatmaps clamp to the grid), as it read the zero cells of a whole-frame grid, so the descriptors and the
-    heatmaps are the same. A whole-frame grid of the geometry-sift backbone's 547 channels at stride 2 is 168 MB
-    for a 640x480 frame, whatever the object's size; uoc_0's largest object's box is 94 x 95 cells, 20 MB.
+    heatmaps are the same. A whole-frame grid of the geometry-sift backbone's 675 channels at stride 2 is 207 MB
+    for a 640x480 frame, whatever the object's size; uoc_0's largest object's box is 94 x 95 cells, 24 MB.
     """
     s = int(config["stride"])
     valid = cells.valid
@@ -377,9 +378,11 @@ class GeometryBackbone(BaseBackbone):
             raise BackboneError(f"geometry backbone: 'stride' must be an integer in 1..16, got {cfg['stride']!r}")
         if cfg["plane"] not in ("auto", "world", "ransac"):
             raise BackboneError(f"geometry backbone: 'plane' must be auto, world or ransac, got {cfg['plane']!r}")
-        for k in ("w_planar", "w_spatial", "w_normal", "w_color"):
+        for k in ("w_planar", "w_spatial", "w_normal", "w_color", "w_coarse"):
             if not float(cfg[k]) >= 0:
                 raise BackboneError(f"geometry backbone: '{k}' must be a non-negative weight, got {cfg[k]!r}")
+        if not float(cfg["coarse_scale"]) > 0:
+            raise BackboneError(f"geometry backbone: 'coarse_scale' must be > 0, got {cfg['coarse_scale']!r}")
         if float(cfg["sigma_planar"]) <= 0 or len(cfg["sigma_spatial"]) != 3 or min(cfg["sigma_spatial"]) <= 0:
             raise BackboneError("geometry backbone: 'sigma_planar' must be > 0 and 'sigma_spatial' three values > 0")
         cfg["sigma_spatial"] = [float(s) for s in cfg["sigma_spatial"]]
@@ -537,9 +540,7 @@ class GeometryBackbone(BaseBackbone):
         u_pl = cf.normalise(np.column_stack([x[:, 3:5], np.zeros(len(x))]))[:, :2]
         c = 5
         nf, seed = int(cfg["n_frequencies"]), int(cfg["seed"])
-        blocks = [float(cfg["w_planar"]) * _fourier(u_pl, np.full(2, float(cfg["sigma_planar"])), nf, seed, 1)]
-        sp = _fourier(u_loc, np.asarray(cfg["sigma_spatial"]), nf, seed, 2)
-        blocks.append(float(cfg["w_spatial"]) * sp * (1.0 if seg.has_depth else 0.0))
+        blocks = position_blocks(u_pl, u_loc, seg.has_depth, cfg)
         if cfg["w_normal"] > 0:
             nv = np.zeros((len(x), 3))
             if use_normal:
@@ -551,13 +552,13 @@ class GeometryBackbone(BaseBackbone):
             hc = x[:, c : c + 2]
             c += 2
             ok = np.isfinite(hc).all(axis=1)
-            hb = _fourier(np.nan_to_num(hc), np.full(2, float(cfg["sigma_hole"])), nf, seed, 3)
+            hb = fourier_features(np.nan_to_num(hc), np.full(2, float(cfg["sigma_hole"])), nf, seed, 3)
             blocks.append(float(cfg["w_hole"]) * hb * ok[:, None])
         if use_opening:
             rd = x[:, c : c + 1]
             c += 1
             ok = np.isfinite(rd[:, 0])
-            ob = _fourier(np.nan_to_num(rd), np.full(1, float(cfg["sigma_opening"])), nf, seed, 4)
+            ob = fourier_features(np.nan_to_num(rd), np.full(1, float(cfg["sigma_opening"])), nf, seed, 4)
             blocks.append(float(cfg["w_opening"]) * ob * ok[:, None])
         if cfg["w_color"] > 0:
             ab = np.nan_to_num(x[:, c : c + 2])

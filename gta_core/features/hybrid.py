@@ -35,7 +35,8 @@ import numpy as np
 from gta_core.errors import BackboneError
 from gta_core.features.appearance import DEFAULT_APPEARANCE, appearance_channels, colour_agreement, describe_cells
 from gta_core.features.base import FeatureMap
-from gta_core.features.geometry import GeometryBackbone, ObjectGeometry, _fourier, cell_map
+from gta_core.features.geometry import GeometryBackbone, ObjectGeometry, cell_map
+from gta_core.features.kernels import fourier_features
 from gta_core.features.registration import object_centre_and_diagonal, register_images, register_objects
 from gta_core.scene import Frame
 
@@ -126,7 +127,7 @@ class GeometrySiftBackbone(GeometryBackbone):
                 p = _cell_points(frame, fm, valid)
                 if i == 1:
                     p = p @ Tinv[:3, :3].T + Tinv[:3, 3]
-                emb = _fourier(p, sig, nf, seed, 7) * w
+                emb = fourier_features(p, sig, nf, seed, 7) * w
                 blocks[i][:, valid] = emb.T.astype(np.float32)
             info = {"registered": True, "fitness": round(reg.fitness, 4), "rmse_m": round(reg.rmse, 5)}
         if agreement is not None:
@@ -181,7 +182,7 @@ class GeometrySiftBackbone(GeometryBackbone):
             uv = fm.grid_to_pixel(np.stack([gx, gy], axis=1))
             if i == 0:
                 uv = reg.apply(uv)
-            blocks[i][:, valid] = (_fourier(uv, sig, nf, seed, 8) * w).T.astype(np.float32)
+            blocks[i][:, valid] = (fourier_features(uv, sig, nf, seed, 8) * w).T.astype(np.float32)
         return {"registered": True, "inliers": reg.inliers, "matches": reg.matches, "quality": round(reg.quality, 4)}
 
     def extract(self, frame: Frame) -> FeatureMap:

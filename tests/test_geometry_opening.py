@@ -50,6 +50,20 @@ def test_opening_found_in_depth_and_rgb_frames() -> None:
             assert abs(seg.opening_height - 0.015) < 0.002
 
 
+def test_a_small_far_hole_is_an_opening() -> None:
+    """A hole of 37 pixels (a plate's hole seen from afar: seed 3's target_v2_c1 shows one that size) is an
+    opening at the default ``opening_min_pixels`` = 30; at the former 40 it was not, and the hole matched by
+    position alone."""
+    for depth in (True, False):
+        f = _plate(depth, r_px=3.4)
+        seg = (segment_depth if depth else segment_color)(f, DEFAULT_CONFIG)
+        assert seg.opening is not None and 30 <= int(seg.opening.sum()) < 40, depth
+        v, u = np.nonzero(seg.opening)
+        assert abs(u.mean() - 300) < 1.0 and abs(v.mean() - 250) < 1.0
+        old = (segment_depth if depth else segment_color)(f, {**DEFAULT_CONFIG, "opening_min_pixels": 40})
+        assert old.opening is None
+
+
 def test_slot_is_not_an_opening() -> None:
     for depth in (True, False):
         f = _bar(depth)

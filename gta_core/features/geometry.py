@@ -172,7 +172,9 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "hole_min_pixels": 20,
     "w_opening": 2.0,  # an opening in a flat top (a plate's hole): radial distance from its centre, in its radii
     "sigma_opening": 0.35,
-    "opening_min_pixels": 40,  # an opening holds at least this many pixels ...
+    # An opening holds at least this many pixels ... (seed 3's plate target_v2_c1 shows its hole in 37: 40 missed
+    # it. Development seeds 0 and 3, main pairs of 432: 40: 403, 384; 30: 404, 388; real pairs 30 of 42 kept.)
+    "opening_min_pixels": 30,
     "opening_max_fraction": 0.1,  # an opening holds at most this fraction of the object's filled outline ...
     "opening_roundness": 0.35,  # ... covers at least this fraction of its enclosing circle ...
     "opening_margin": 2.5,  # ... and its centre lies this many of its radii inside the outline

@@ -4,13 +4,21 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import SAMPLE_DATA
 
+from gta_core.errors import BackboneError
 from gta_core.features.geometry import DEFAULT_CONFIG, GeometryBackbone
 from gta_core.features.kernels import fourier_features, position_blocks
+from gta_core.scene import load_frame
 
 
 def _cos(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return (a * b).sum(1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+
+
+def _desc(u: np.ndarray, cfg: dict) -> np.ndarray:
+    """The position groups of (N, 3) depth-frame coordinates ``u``, concatenated."""
+    return np.concatenate(position_blocks(u[:, :2], u, True, cfg), axis=1)
 
 
 def _nearer_wins(w_coarse: float, n: int = 400) -> float:
@@ -25,11 +33,7 @@ def _nearer_wins(w_coarse: float, n: int = 400) -> float:
 
     near, far = step(3.0), step(6.0)
     cfg = {**DEFAULT_CONFIG, "w_coarse": w_coarse}
-
-    def desc(u: np.ndarray) -> np.ndarray:
-        return np.concatenate(position_blocks(u[:, :2], u, True, cfg), axis=1)
-
-    d, dn, df = desc(ref), desc(near), desc(far)
+    d, dn, df = _desc(ref, cfg), _desc(near, cfg), _desc(far, cfg)
     return float(np.mean(_cos(d, dn) > _cos(d, df)))
 
 
@@ -47,9 +51,8 @@ def test_the_coarse_kernel_keeps_a_close_match_the_best():
     ref = rng.uniform(-1, 1, (300, 3))
     d = rng.normal(size=(300, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    desc = lambda u: np.concatenate(position_blocks(u[:, :2], u, True, DEFAULT_CONFIG), axis=1)  # noqa: E731
-    c0 = _cos(desc(ref), desc(ref + 0.5 * d * sig))
-    c1 = _cos(desc(ref), desc(ref + 1.5 * d * sig))
+    c0 = _cos(_desc(ref, DEFAULT_CONFIG), _desc(ref + 0.5 * d * sig, DEFAULT_CONFIG))
+    c1 = _cos(_desc(ref, DEFAULT_CONFIG), _desc(ref + 1.5 * d * sig, DEFAULT_CONFIG))
     assert np.mean(c0 > c1) > 0.97
     assert np.median(c0) > 0.8
 
@@ -66,10 +69,6 @@ def test_blocks_are_unit_norm_before_weighting_and_zero_without_depth():
 
 
 def test_geometry_channels_follow_w_coarse():
-    from conftest import SAMPLE_DATA
-
-    from gta_core.scene import load_frame
-
     d = SAMPLE_DATA / "mug" / "reference_0"
     if not d.is_dir():
         pytest.skip(f"{d} not present")
@@ -83,8 +82,6 @@ def test_geometry_channels_follow_w_coarse():
 
 
 def test_bad_coarse_options_are_refused():
-    from gta_core.errors import BackboneError
-
     with pytest.raises(BackboneError, match="'w_coarse' must be a non-negative weight"):
         GeometryBackbone(w_coarse=-1)
     with pytest.raises(BackboneError, match="'coarse_scale' must be > 0"):

@@ -56,10 +56,10 @@ Where it fails:
 
 - **target choice**: in a cluttered scene another object that looks alike (colour, texture, elongation) wins;
   the target must have depth, a support plane and the object standing on it;
-- **viewpoint**: the image-plane frame assumes the photo and the target show the object from similar directions;
-  a top view matched to a side view, or an object turned by more than ~60 degrees out of the image plane,
-  distorts the normalised coordinates (the projection from the direction that best explains the silhouette is
-  not searched);
+- **viewpoint**: the image-plane frame assumes the photo and the target show the object from similar directions.
+  For a compact silhouette (a mug, a bowl, a can) the target is seen instead from the direction that best
+  explains the photo's silhouette (:mod:`gta_core.features.photo_views`, with its own failure modes); an
+  elongated one (a tool) keeps the image-plane frame, and a tool turned far out of the image plane distorts it;
 - **symmetric silhouettes**: when both ends hold similar area and the skewness is small, the sign of ``e1`` is a
   guess (image right) and a flip moves every keypoint to its mirror image; round silhouettes (a bowl from above,
   a can) take ``e1`` = image right, so keypoints defined in the object's own frame do not transfer;
@@ -129,6 +129,15 @@ PHOTO_CONFIG: dict[str, Any] = {
     "w_choose_appearance": 2.0,  # ... weight of their appearance similarity against the colour histogram's ...
     "w_choose_shape": 0.3,  # ... and of the difference of their elongations (log principal-axis ratio)
     "hist_bins": 8,
+    # A compact photo silhouette (elongation, log principal-axis ratio, at most view_max_elongation) is matched to
+    # the target seen from the direction that explains it best (gta_core.features.photo_views), in upright frames;
+    # an elongated one keeps its principal axis, which fixes its turn in the image
+    "view_search": True,
+    "view_max_elongation": 0.75,
+    "view_elevations": (0, 20, 40, 60, 80),  # degrees above the table
+    "view_azimuths": 24,  # directions around the table's normal at each elevation (15 degrees apart)
+    "view_raster_px": 96,
+    "view_grid": 48,
 }
 
 
@@ -453,9 +462,19 @@ def _fourier(x: np.ndarray, sigma: float, nf: int, seed: int) -> np.ndarray:
 
 
 def describe_silhouette(
-    frame: Frame, mask: np.ndarray, cfg: dict[str, Any], fill_px: int = 0, config: dict[str, Any] | None = None
+    frame: Frame,
+    mask: np.ndarray,
+    cfg: dict[str, Any],
+    fill_px: int = 0,
+    config: dict[str, Any] | None = None,
+    sil_frame: Any = None,
 ) -> FeatureMap:
-    """The feature map of ``frame`` over the silhouette ``mask`` ((H, W) bool); see the module docstring."""
+    """The feature map of ``frame`` over the silhouette ``mask`` ((H, W) bool); see the module docstring.
+
+    ``sil_frame``: what normalises the cells' pixels (anything with ``normalise((N, 2) uv) -> (N, 2)``, an
+    upright frame or a virtual view of :mod:`gta_core.features.photo_views`); default the silhouette's own
+    image-plane frame (:func:`silhouette_frame`).
+    """
     ys, xs = np.nonzero(mask)
     if len(ys) == 0:
         raise BackboneError(f"{frame.name}: photo path: empty silhouette")
@@ -468,7 +487,7 @@ def describe_silhouette(
     cells = frac >= 0.25
     if not cells.any():
         cells = frac > 0
-    sf = silhouette_frame(mask, cfg)
+    sf = silhouette_frame(mask, cfg) if sil_frame is None else sil_frame
     gy, gx = np.nonzero(cells)
     uv = np.column_stack([gx * s + (s - 1) / 2.0, gy * s + (s - 1) / 2.0])
     planar = _fourier(sf.normalise(uv), float(cfg["sigma_planar"]), int(cfg["n_frequencies"]), int(cfg["seed"]))
@@ -543,7 +562,18 @@ def photo_features(photo: Frame, geometry_cfg: dict[str, Any]) -> FeatureMap:
     """The feature map of a photo on its own (its silhouette's image-plane frame)."""
     cfg = dict(PHOTO_CONFIG)
     mask = photo.focus if photo.focus is not None else segment_photo(photo, geometry_cfg, cfg)
-    return describe_silhouette(photo, mask, cfg, int(cfg["fill_px"]), {**geometry_cfg, "photo": cfg})
+    conf = {**geometry_cfg, "photo": cfg}
+    return describe_silhouette(photo, mask, cfg, int(cfg["fill_px"]), conf, _upright(mask, cfg))
+
+
+def _upright(mask: np.ndarray, cfg: dict[str, Any]) -> Any:
+    """The photo silhouette's upright frame when the view search takes it (compact, ``view_search`` on), else
+    None (its image-plane frame)."""
+    if not cfg["view_search"] or _elongation(mask) > float(cfg["view_max_elongation"]):
+        return None
+    from gta_core.features.photo_views import UprightFrame
+
+    return UprightFrame.of_mask(mask, float(cfg["extent_quantile"]))
 
 
 def photo_pair(
@@ -561,9 +591,15 @@ def photo_pair(
     cfg = dict(PHOTO_CONFIG)
     conf = {**geometry_cfg, "photo": cfg}
     mask = photo.focus if photo.focus is not None else segment_photo(photo, geometry_cfg, cfg, keypoints)
-    ref = describe_silhouette(photo, mask, cfg, int(cfg["fill_px"]), conf)
+    upright = _upright(mask, cfg)
+    ref = describe_silhouette(photo, mask, cfg, int(cfg["fill_px"]), conf, upright)
     tmask = choose_target_object(photo, mask, target, geometry_cfg, cfg)
-    tgt = describe_silhouette(target, tmask, cfg, 0, {**conf, "paired_with": _digest(photo)})
+    view = None
+    if upright is not None:
+        from gta_core.features.photo_views import best_view
+
+        view = best_view(mask, target, tmask, cfg)
+    tgt = describe_silhouette(target, tmask, cfg, 0, {**conf, "paired_with": _digest(photo)}, view)
     return ref, tgt
 
 

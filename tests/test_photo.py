@@ -18,7 +18,7 @@ from gta_core.correspondence import transfer
 from gta_core.errors import FrameError, KeypointsError
 from gta_core.evaluation import real_pairs as rp
 from gta_core.features.photo import segment_photo, silhouette_frame
-from gta_core.scene import load_frame, load_keypoints, save_frame
+from gta_core.scene import Camera, Frame, load_frame, load_keypoints, save_frame
 from gta_core.skills.task_schema import load_task
 from tests.conftest import SAMPLE_DATA
 
@@ -175,6 +175,22 @@ def test_photo_segmentation_follows_the_keypoints(tmp_path: Path) -> None:
     assert m[100, 70] and not m[100, 220]
     m = segment_photo(f, DEFAULT_CONFIG, keypoints=np.array([[220.0, 100.0]]))
     assert m[100, 220] and not m[100, 70]
+
+
+def test_photo_segmentation_keeps_the_object_not_the_table_it_stands_on() -> None:
+    from gta_core.features.geometry import DEFAULT_CONFIG
+    from gta_core.features.photo import PHOTO_CONFIG
+
+    img = np.random.default_rng(0).integers(0, 255, (240, 320, 3)).astype(np.uint8)  # a busy room
+    img[40:220, 40:290] = (150, 120, 90)  # a wooden table ...
+    img[90:150, 130:180] = (235, 235, 235)  # ... and a white mug on it, clicked once
+    photo = Frame(img, Camera.nominal(320, 240), None, name="mug-on-table")
+    click = np.array([[155.0, 120.0]])
+    one = segment_photo(photo, DEFAULT_CONFIG, {**PHOTO_CONFIG, "seed_reaches": (0.15,)}, click)
+    assert one[60, 60]  # one seed box: GrabCut's object model learns the table inside it and keeps it
+    m = segment_photo(photo, DEFAULT_CONFIG, PHOTO_CONFIG, click)
+    assert m[120, 155] and not m[60, 60] and not m[100, 100]
+    assert abs(int(m.sum()) - 60 * 50) < 300  # the mug: the cut that holds while the seed box grows
 
 
 # --------------------------------------------------------------------------- tasks, uploads, evaluation

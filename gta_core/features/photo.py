@@ -7,8 +7,9 @@ both frames of a pair *in their image planes* instead:
 1. **Segment** the photo's object (:func:`segment_photo`). On a plain background (the border band's robust
    colour spread below ``plain_border``) the background colour model of the backbone's RGB-only path
    (:func:`~gta_core.features.geometry_segment.color_candidates`) decides; on a busy one GrabCut, with the border
-   as background and the keypoints as object seeds. The connected part under most keypoints is kept (without
-   keypoints, the best one: large and central), with its interior holes. The object holds every click: when the
+   as background and the keypoints as object seeds, run with several sizes of the probable-object box around
+   them (the cut that holds best while the box grows is kept). The connected part under most keypoints is kept
+   (without keypoints, the best one: large and central), with its interior holes. The object holds every click: when the
    colour model's part leaves one out, GrabCut's parts under the clicks and the colour model's compete, and the
    silhouette that holds the most clicks wins.
 
@@ -63,8 +64,9 @@ Where it fails:
 - **symmetric silhouettes**: when both ends hold similar area and the skewness is small, the sign of ``e1`` is a
   guess (image right) and a flip moves every keypoint to its mirror image; round silhouettes (a bowl from above,
   a can) take ``e1`` = image right, so keypoints defined in the object's own frame do not transfer;
-- **segmentation**: GrabCut takes table next to the object when the keypoints' box holds much of it, and a
-  photo cropped into the object (no background at the border) has nothing to model the background on;
+- **segmentation**: GrabCut takes the table with the object when the table's cut holds too (a mug on a board
+  that fills the photo), or a clicked part alone (a can's lid) when that cut holds best, and a photo cropped
+  into the object (no background at the border) has nothing to model the background on;
 - **parts**: the transfer is by normalised silhouette position, helped by appearance: classes whose parts vary in
   proportion between instances transfer to the wrong part, and textureless objects get no help from SIFT.
 """
@@ -93,6 +95,7 @@ from gta_core.features.geometry_segment import (
     segment_depth,
     support_plane,
 )
+from gta_core.features.photo_views import best_view, elongation, upright_frame
 from gta_core.scene import Camera, Frame
 
 #: Every setting of the photo path (recorded in the feature maps' config under ``photo``).
@@ -120,7 +123,8 @@ PHOTO_CONFIG: dict[str, Any] = {
     "grabcut_border": 0.04,  # ... with this fraction of the shorter side along the border as background ...
     "grabcut_iterations": 4,
     "seed_radius": 0.02,  # with keypoints: object disks of this fraction of the shorter side at each ...
-    "seed_reach": 0.15,  # ... and probable object within this fraction of it around the keypoints' box
+    # ... and probable object within each of these fractions of it around the keypoints' box: the most stable cut
+    "seed_reaches": (0.03, 0.06, 0.1, 0.15, 0.22, 0.3),
     "snap_frac": 0.05,  # a keypoint this close (fraction of the shorter side) to a component is on it
     "plain_border": 6.0,  # Lab units: a border band this uniform is a plain background (colour model, no GrabCut)
     "choose_object": True,  # target: pick the object on the table whose colours match the photo's
@@ -220,16 +224,13 @@ def segment_photo(
     object and background; the ``grabcut_border`` band along the border is background. Without ``keypoints``
     ((K, 2) pixels [u, v]) everything inside the band starts as probable object and the best connected component
     (large and central) is kept. With them, disks of ``seed_radius`` (fraction of the shorter side) at the
-    keypoints are object, their surroundings (the keypoints' box grown by ``seed_reach``) probable object, the
-    rest probable background, and the parts under the keypoints are kept: the object under the clicks.
+    keypoints are object, their surroundings (the keypoints' box grown by a seed reach) probable object, the
+    rest probable background, and the parts under the keypoints are kept: the object under the clicks. GrabCut
+    runs at each of the ``seed_reaches`` and the most stable cut wins (:func:`_most_stable`).
     When GrabCut finds nothing, the border-band colour model
     (:func:`~gta_core.features.geometry_segment.color_candidates`) decides instead. On a plain background that
     colour model decides first, unless the part it keeps leaves a keypoint out.
     """
-    h, w = photo.height, photo.width
-    k = min(1.0, float(cfg["grabcut_side"]) / max(h, w))
-    sw, sh = max(8, round(w * k)), max(8, round(h * k))
-    img = cv2.resize(photo.color[..., ::-1], (sw, sh), interpolation=cv2.INTER_AREA)
     cand = color_candidates(photo, geometry_cfg)
     tried: list[np.ndarray] = []  # candidate silhouettes, best first: of those holding the most clicks, the first wins
     if _plain_border(photo, geometry_cfg, float(cfg["plain_border"])):
@@ -239,12 +240,46 @@ def segment_photo(
         if picked is not None and _held(picked, keypoints, cfg) == _count(keypoints):
             return picked
         tried += [] if picked is None else [picked]
+    reaches = tuple(cfg["seed_reaches"]) if _count(keypoints) else (0.0,)  # no clicks: no box to grow
+    return _most_stable([_grabcut(photo, geometry_cfg, cfg, keypoints, cand, list(tried), r) for r in reaches])
+
+
+def _most_stable(masks: list[np.ndarray]) -> np.ndarray:
+    """Of masks cut with growing seed reaches, the one that agrees best (the smaller IoU) with both its
+    neighbours: too small a reach keeps the clicked part (a can's lid), too large takes the table around the
+    object, and in between the object's own outline holds while the reach grows. Ties go to the smaller
+    reach; fewer than three masks: the first."""
+    if len(masks) < 3:
+        return masks[0]
+
+    def iou(a: np.ndarray, b: np.ndarray) -> float:
+        return float((a & b).sum() / max(1, (a | b).sum()))
+
+    agree = [min(iou(masks[i], masks[i - 1]), iou(masks[i], masks[i + 1])) for i in range(1, len(masks) - 1)]
+    return masks[1 + int(np.argmax(agree))]
+
+
+def _grabcut(
+    photo: Frame,
+    geometry_cfg: dict[str, Any],
+    cfg: dict[str, Any],
+    keypoints: np.ndarray | None,
+    cand: np.ndarray,
+    tried: list[np.ndarray],
+    seed_reach: float,
+) -> np.ndarray:
+    """:func:`segment_photo`'s GrabCut with one seed reach; ``cand``: the colour model's candidates, ``tried``:
+    the silhouettes already in competition for the clicks."""
+    h, w = photo.height, photo.width
+    k = min(1.0, float(cfg["grabcut_side"]) / max(h, w))
+    sw, sh = max(8, round(w * k)), max(8, round(h * k))
+    img = cv2.resize(photo.color[..., ::-1], (sw, sh), interpolation=cv2.INTER_AREA)
     small = cv2.resize(cand.astype(np.uint8), (sw, sh), interpolation=cv2.INTER_NEAREST) > 0
     kp = None if keypoints is None or not len(keypoints) else (np.asarray(keypoints, float).reshape(-1, 2) + 0.5) * k
     gc = np.full((sh, sw), cv2.GC_PR_FGD, dtype=np.uint8)
     if kp is not None:
         side = min(sw, sh)
-        reach = float(cfg["seed_reach"]) * side
+        reach = float(seed_reach) * side
         gc[:] = cv2.GC_PR_BGD
         lo = np.maximum(np.floor(kp.min(axis=0) - reach), 0).astype(int)
         hi = np.minimum(np.ceil(kp.max(axis=0) + reach), [sw, sh]).astype(int)
@@ -417,28 +452,19 @@ def choose_target_object(
     bins = int(cfg["hist_bins"])
     ref_h = _colour_hist(photo.color, photo_mask, bins)
     ref_a = _appearance(photo, photo_mask, _sample_pixels(photo_mask, int(cfg["choose_samples"])), cfg)
-    ref_shape = _elongation(photo_mask)
+    ref_shape = elongation(photo_mask)
     biggest = float(max(c.sum() for c in cands))
     best, best_score = cands[0], -np.inf
     for m in cands:
         colour = float(np.sum(np.sqrt(ref_h * _colour_hist(target.color, m, bins))))
         app = _appearance(target, m, _sample_pixels(m, int(cfg["choose_samples"])), cfg)
         look = float(np.mean(np.max(ref_a @ app.T, axis=1)))  # each photo patch's best match on the candidate
-        shape = abs(ref_shape - _elongation(m))
+        shape = abs(ref_shape - elongation(m))
         score = colour + float(cfg["w_choose_appearance"]) * look - float(cfg["w_choose_shape"]) * shape
         score += 0.05 * float(np.sqrt(m.sum() / biggest))
         if score > best_score:
             best, best_score = m, score
     return best
-
-
-def _elongation(mask: np.ndarray) -> float:
-    """log of the silhouette's major/minor principal standard deviation ratio (0 for a disc)."""
-    v, u = np.nonzero(mask)
-    if len(u) < 3:
-        return 0.0
-    ev = np.linalg.eigvalsh(np.cov(np.column_stack([u, v]).T.astype(np.float64)))
-    return 0.5 * float(np.log(max(ev[1], 1e-9) / max(ev[0], 1e-9)))
 
 
 def _sample_pixels(mask: np.ndarray, n: int) -> np.ndarray:
@@ -563,17 +589,7 @@ def photo_features(photo: Frame, geometry_cfg: dict[str, Any]) -> FeatureMap:
     cfg = dict(PHOTO_CONFIG)
     mask = photo.focus if photo.focus is not None else segment_photo(photo, geometry_cfg, cfg)
     conf = {**geometry_cfg, "photo": cfg}
-    return describe_silhouette(photo, mask, cfg, int(cfg["fill_px"]), conf, _upright(mask, cfg))
-
-
-def _upright(mask: np.ndarray, cfg: dict[str, Any]) -> Any:
-    """The photo silhouette's upright frame when the view search takes it (compact, ``view_search`` on), else
-    None (its image-plane frame)."""
-    if not cfg["view_search"] or _elongation(mask) > float(cfg["view_max_elongation"]):
-        return None
-    from gta_core.features.photo_views import UprightFrame
-
-    return UprightFrame.of_mask(mask, float(cfg["extent_quantile"]))
+    return describe_silhouette(photo, mask, cfg, int(cfg["fill_px"]), conf, upright_frame(mask, cfg))
 
 
 def photo_pair(
@@ -591,14 +607,10 @@ def photo_pair(
     cfg = dict(PHOTO_CONFIG)
     conf = {**geometry_cfg, "photo": cfg}
     mask = photo.focus if photo.focus is not None else segment_photo(photo, geometry_cfg, cfg, keypoints)
-    upright = _upright(mask, cfg)
+    upright = upright_frame(mask, cfg)
     ref = describe_silhouette(photo, mask, cfg, int(cfg["fill_px"]), conf, upright)
     tmask = choose_target_object(photo, mask, target, geometry_cfg, cfg)
-    view = None
-    if upright is not None:
-        from gta_core.features.photo_views import best_view
-
-        view = best_view(mask, target, tmask, cfg)
+    view = None if upright is None else best_view(mask, target, tmask, cfg)
     tgt = describe_silhouette(target, tmask, cfg, 0, {**conf, "paired_with": _digest(photo)}, view)
     return ref, tgt
 

@@ -50,6 +50,9 @@ from typing import Any
 import cv2
 import numpy as np
 
+from gta_core.errors import FrameError
+from gta_core.features.geometry_segment import fill_holes
+from gta_core.parsing import parse_scene
 from gta_core.scene import Frame
 
 
@@ -112,6 +115,24 @@ class ViewFrame:
         return self.frame.normalise(self._points(uv) @ self.basis.T)
 
 
+def elongation(mask: np.ndarray) -> float:
+    """log of the silhouette's major/minor principal standard deviation ratio (0 for a disc)."""
+    v, u = np.nonzero(mask)
+    if len(u) < 3:
+        return 0.0
+    ev = np.linalg.eigvalsh(np.cov(np.column_stack([u, v]).T.astype(np.float64)))
+    return 0.5 * float(np.log(max(ev[1], 1e-9) / max(ev[0], 1e-9)))
+
+
+def upright_frame(mask: np.ndarray, cfg: dict[str, Any]) -> UprightFrame | None:
+    """A photo silhouette's upright frame when the view search takes it (``view_search`` on, elongation at most
+    ``view_max_elongation``), else None (it keeps its image-plane frame); ``cfg``:
+    :data:`~gta_core.features.photo.PHOTO_CONFIG`."""
+    if not cfg["view_search"] or elongation(mask) > float(cfg["view_max_elongation"]):
+        return None
+    return UprightFrame.of_mask(mask, float(cfg["extent_quantile"]))
+
+
 def view_bases(up: np.ndarray, elevations: Any, n_azimuths: int) -> list[tuple[str, np.ndarray]]:
     """Upright orthographic views ``(name, (2, 3) basis)`` around ``up`` (unit, camera coordinates): the
     camera's own first, then ``n_azimuths`` directions around ``up`` at each elevation (degrees above the
@@ -140,8 +161,6 @@ _PAD = 3  # raster margin (pixels); the closing kernel is 2 * _PAD - 1 wide
 def _raster(xy: np.ndarray, side: int) -> np.ndarray:
     """(h, w) bool silhouette of points ``xy`` (N, 2), the longer side ``side`` pixels, gaps closed, holes
     filled."""
-    from gta_core.features.geometry_segment import fill_holes
-
     lo = xy.min(axis=0)
     k = (side - 1) / max(float(np.max(xy.max(axis=0) - lo)), 1e-9)
     px = np.round((xy - lo) * k).astype(int) + _PAD  # a margin, so that closing sees no image border
@@ -158,9 +177,6 @@ def best_view(photo_mask: np.ndarray, target: Frame, target_mask: np.ndarray, cf
     A target without a support plane is looked at around its camera's up (image -v).
     """
     from scipy.ndimage import distance_transform_edt
-
-    from gta_core.errors import FrameError
-    from gta_core.parsing import parse_scene
 
     try:
         parse = parse_scene(target)
@@ -203,4 +219,4 @@ def best_view(photo_mask: np.ndarray, target: Frame, target_mask: np.ndarray, cf
     return best
 
 
-__all__ = ["UprightFrame", "ViewFrame", "best_view", "view_bases"]
+__all__ = ["UprightFrame", "ViewFrame", "best_view", "elongation", "upright_frame", "view_bases"]

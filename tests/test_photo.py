@@ -193,6 +193,25 @@ def test_photo_segmentation_keeps_the_object_not_the_table_it_stands_on() -> Non
     assert abs(int(m.sum()) - 60 * 50) < 300  # the mug: the cut that holds while the seed box grows
 
 
+def test_a_photo_is_segmented_once_for_all_its_targets(monkeypatch: pytest.MonkeyPatch) -> None:
+    from gta_core.features import photo as photo_mod
+    from gta_core.features.geometry import DEFAULT_CONFIG
+
+    monkeypatch.setattr(photo_mod, "_SEGMENTS", {})
+    calls: list[int] = []
+    segment = photo_mod._segment
+    monkeypatch.setattr(photo_mod, "_segment", lambda *a: calls.append(1) or segment(*a))
+    img = np.full((120, 160, 3), 235, np.uint8)
+    img[40:80, 60:100] = (200, 30, 30)
+    photo = Frame(img, Camera.nominal(160, 120), None, name="red")
+    first = segment_photo(photo, DEFAULT_CONFIG, keypoints=np.array([[80.0, 60.0]]))
+    first[:] = False  # a caller's copy: the memo keeps its own
+    again = segment_photo(photo, DEFAULT_CONFIG, keypoints=np.array([[80.0, 60.0]]))
+    assert len(calls) == 1 and again[60, 80] and again.sum() == 40 * 40
+    segment_photo(photo, DEFAULT_CONFIG, keypoints=np.array([[70.0, 50.0]]))  # other clicks: segmented anew
+    assert len(calls) == 2
+
+
 # --------------------------------------------------------------------------- tasks, uploads, evaluation
 
 

@@ -89,15 +89,16 @@ def test_a_click_beside_the_colour_region_is_not_on_it() -> None:
     """A click on the plate's far part 5 px from its shaded near part: within the descriptors' reach
     (``fill_px``) of the colour region (the shaded part), but not on it. That region is not the object clicked;
     the clicks focus the reference on the whole plate."""
-    from gta_core.features.photo import PHOTO_CONFIG, _held
+    from gta_core.features.photo import PHOTO_CONFIG
+    from gta_core.features.photo_segment import clicks_held
 
     ref = _plate()
     region = segment_color(ref, DEFAULT_CONFIG).region
     assert region[280, 320] and not region[255, 320]
     clicks = {"hole": np.array([320.0, 255.0]), "corner": np.array([385.0, 305.0])}
     uv = np.array(list(clicks.values()))
-    assert _held(region, uv, {**PHOTO_CONFIG, "on_region_px": PHOTO_CONFIG["fill_px"]}) == 2  # the former rule
-    assert _held(region, uv, PHOTO_CONFIG) == 1
+    assert clicks_held(region, uv, {**PHOTO_CONFIG, "on_region_px": PHOTO_CONFIG["fill_px"]}) == 2  # the former rule
+    assert clicks_held(region, uv, PHOTO_CONFIG) == 1
     focused = photo_focus(ref, clicks, DEFAULT_CONFIG)
     assert focused.focus is not None
     plate = np.zeros((480, 640), dtype=bool)

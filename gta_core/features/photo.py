@@ -46,12 +46,10 @@ both frames of a pair *in their image planes* instead:
 Every setting is in :data:`PHOTO_CONFIG` and is recorded in the feature maps' config (``photo``), so caches key
 on it; the target map also records ``paired_with`` (a hash of the photo).
 
-Measured (``gta eval --pairs docs/realdata/dev_pairs.json --backbone geometry --photo-references``, 24 development
-pairs, 42 keypoints, photos cropped from the reference frames): median 22 cm, 2% within 3 cm, no pair refused
-(the RGB-D references with the same backbone in the same run: 19 cm, 14%). On the shipped synthetic samples (the
-RGB-only ``reference_1`` of each class against both targets, 42 keypoints) photos reach a 4.4 cm median (33% within
-3 cm), against 1.6 cm (64%) for the same images with their camera pose. Most real errors are the wrong target
-object or the wrong part of the right one.
+Measured on the 24 development real pairs with the default backbone: the ``photo`` row of docs/results/realpairs
+(``gta eval --pairs docs/realdata/dev_pairs.json --photo-references``); with each target object pointed at
+(``--point-targets``) the photo rows reach 1.7 cm and 60% of keypoints within 3 cm, so most of the remaining real
+error is the wrong target object, chosen by colour alone.
 
 Where it fails:
 
@@ -87,13 +85,20 @@ from gta_core.errors import BackboneError, FrameError
 from gta_core.features.appearance import DEFAULT_APPEARANCE, describe_cells
 from gta_core.features.base import FeatureMap
 from gta_core.features.geometry_segment import (
-    _select_component,
     color_candidates,
     fill_holes,
     points_map,
     segment_color,
     segment_depth,
     support_plane,
+)
+from gta_core.features.photo_segment import (
+    clicks_held,
+    component_under,
+    grabcut_cut,
+    most_stable,
+    n_clicks,
+    plain_border,
 )
 from gta_core.features.photo_views import best_view, elongation, upright_frame
 from gta_core.scene import Camera, Frame
@@ -226,161 +231,37 @@ def segment_photo(
     (large and central) is kept. With them, disks of ``seed_radius`` (fraction of the shorter side) at the
     keypoints are object, their surroundings (the keypoints' box grown by a seed reach) probable object, the
     rest probable background, and the parts under the keypoints are kept: the object under the clicks. GrabCut
-    runs at each of the ``seed_reaches`` and the most stable cut wins (:func:`_most_stable`).
+    runs at each of the ``seed_reaches`` and the most stable cut wins (:func:`~gta_core.features.photo_segment.most_stable`).
     When GrabCut finds nothing, the border-band colour model
     (:func:`~gta_core.features.geometry_segment.color_candidates`) decides instead. On a plain background that
     colour model decides first, unless the part it keeps leaves a keypoint out.
     """
+    key = (_digest(photo), None if keypoints is None else np.asarray(keypoints, float).tobytes())
+    key += (repr(sorted(cfg.items())), repr(sorted(geometry_cfg.items())))
+    if key not in _SEGMENTS:  # one photo is segmented once for all the targets it is matched to
+        if len(_SEGMENTS) >= 32:
+            _SEGMENTS.pop(next(iter(_SEGMENTS)))
+        _SEGMENTS[key] = _segment(photo, geometry_cfg, cfg, keypoints)
+    return _SEGMENTS[key].copy()
+
+
+_SEGMENTS: dict[tuple[Any, ...], np.ndarray] = {}  # segment_photo's memo, the oldest dropped first
+
+
+def _segment(
+    photo: Frame, geometry_cfg: dict[str, Any], cfg: dict[str, Any], keypoints: np.ndarray | None
+) -> np.ndarray:
     cand = color_candidates(photo, geometry_cfg)
     tried: list[np.ndarray] = []  # candidate silhouettes, best first: of those holding the most clicks, the first wins
-    if _plain_border(photo, geometry_cfg, float(cfg["plain_border"])):
-        picked = _component_under(cand, keypoints, cfg, geometry_cfg)
+    if plain_border(photo, geometry_cfg, float(cfg["plain_border"])):
+        picked = component_under(cand, keypoints, cfg, geometry_cfg)
         # a part that leaves a click out is not the object under the clicks (a grey top taken for the
         # background's shadow, its coloured side kept): GrabCut, seeded at every click, decides instead
-        if picked is not None and _held(picked, keypoints, cfg) == _count(keypoints):
+        if picked is not None and clicks_held(picked, keypoints, cfg) == n_clicks(keypoints):
             return picked
         tried += [] if picked is None else [picked]
-    reaches = tuple(cfg["seed_reaches"]) if _count(keypoints) else (0.0,)  # no clicks: no box to grow
-    return _most_stable([_grabcut(photo, geometry_cfg, cfg, keypoints, cand, list(tried), r) for r in reaches])
-
-
-def _most_stable(masks: list[np.ndarray]) -> np.ndarray:
-    """Of masks cut with growing seed reaches, the one that agrees best (the smaller IoU) with both its
-    neighbours: too small a reach keeps the clicked part (a can's lid), too large takes the table around the
-    object, and in between the object's own outline holds while the reach grows. Ties go to the smaller
-    reach; fewer than three masks: the first."""
-    if len(masks) < 3:
-        return masks[0]
-
-    def iou(a: np.ndarray, b: np.ndarray) -> float:
-        return float((a & b).sum() / max(1, (a | b).sum()))
-
-    agree = [min(iou(masks[i], masks[i - 1]), iou(masks[i], masks[i + 1])) for i in range(1, len(masks) - 1)]
-    return masks[1 + int(np.argmax(agree))]
-
-
-def _grabcut(
-    photo: Frame,
-    geometry_cfg: dict[str, Any],
-    cfg: dict[str, Any],
-    keypoints: np.ndarray | None,
-    cand: np.ndarray,
-    tried: list[np.ndarray],
-    seed_reach: float,
-) -> np.ndarray:
-    """:func:`segment_photo`'s GrabCut with one seed reach; ``cand``: the colour model's candidates, ``tried``:
-    the silhouettes already in competition for the clicks."""
-    h, w = photo.height, photo.width
-    k = min(1.0, float(cfg["grabcut_side"]) / max(h, w))
-    sw, sh = max(8, round(w * k)), max(8, round(h * k))
-    img = cv2.resize(photo.color[..., ::-1], (sw, sh), interpolation=cv2.INTER_AREA)
-    small = cv2.resize(cand.astype(np.uint8), (sw, sh), interpolation=cv2.INTER_NEAREST) > 0
-    kp = None if keypoints is None or not len(keypoints) else (np.asarray(keypoints, float).reshape(-1, 2) + 0.5) * k
-    gc = np.full((sh, sw), cv2.GC_PR_FGD, dtype=np.uint8)
-    if kp is not None:
-        side = min(sw, sh)
-        reach = float(seed_reach) * side
-        gc[:] = cv2.GC_PR_BGD
-        lo = np.maximum(np.floor(kp.min(axis=0) - reach), 0).astype(int)
-        hi = np.minimum(np.ceil(kp.max(axis=0) + reach), [sw, sh]).astype(int)
-        gc[lo[1] : hi[1], lo[0] : hi[0]] = cv2.GC_PR_FGD
-        for u, v in kp:
-            cv2.circle(gc, (int(u), int(v)), max(1, round(float(cfg["seed_radius"]) * side)), int(cv2.GC_FGD), -1)
-    b = max(1, round(float(cfg["grabcut_border"]) * min(sw, sh)))
-    border = np.zeros((sh, sw), dtype=bool)
-    border[:b], border[-b:], border[:, :b], border[:, -b:] = True, True, True, True
-    gc[border & (gc != cv2.GC_FGD)] = cv2.GC_BGD
-    fg = small
-    try:
-        cv2.setRNGSeed(0)
-        bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
-        cv2.grabCut(img, gc, None, bgd, fgd, int(cfg["grabcut_iterations"]), cv2.GC_INIT_WITH_MASK)
-        cut = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
-        fg = cut if cut.sum() >= 0.01 * cut.size else small
-    except cv2.error:  # pragma: no cover - degenerate colour models: keep the colour candidates
-        pass
-    full = cv2.resize(fg.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
-    # every part under a click: GrabCut may cut a pan's handle from its body at their junction
-    picked = _component_under(full, keypoints, cfg, geometry_cfg, union=True)
-    if keypoints is not None and len(keypoints):
-        # GrabCut takes the object for background where it runs into the photo's border (a crop into a pan's
-        # body): the colour model's parts under the clicks compete, and the silhouette holding most clicks wins
-        tried += [
-            m for m in (picked, _component_under(cand, keypoints, cfg, geometry_cfg, union=True)) if m is not None
-        ]
-        if tried:
-            return max(tried, key=lambda m: _held(m, keypoints, cfg))  # ties: the earlier
-    if picked is not None:
-        return picked
-    min_px = max(int(geometry_cfg["min_pixels"]), int(0.002 * w * h))
-    mask = _select_component(full, min_px, int(geometry_cfg["open_px"]), photo.name, "no pixel unlike the background")
-    return fill_holes(mask)
-
-
-def _count(keypoints: np.ndarray | None) -> int:
-    return 0 if keypoints is None else len(np.asarray(keypoints).reshape(-1, 2))
-
-
-def _held(mask: np.ndarray, keypoints: np.ndarray | None, cfg: dict[str, Any]) -> int:
-    """How many keypoints lie on ``mask`` (within ``on_region_px`` of it)."""
-    if not _count(keypoints):
-        return 0
-    from scipy.ndimage import distance_transform_edt
-
-    h, w = mask.shape
-    uv = np.clip(np.round(np.asarray(keypoints, float).reshape(-1, 2)).astype(int), 0, [w - 1, h - 1])
-    dist = distance_transform_edt(~mask)
-    return int(np.sum(dist[uv[:, 1], uv[:, 0]] <= float(cfg["on_region_px"])))
-
-
-def _plain_border(photo: Frame, geometry_cfg: dict[str, Any], max_spread: float) -> bool:
-    """Whether the border band is close to one colour (robust Lab spread below ``max_spread`` per channel)."""
-    lab = cv2.cvtColor(photo.color, cv2.COLOR_RGB2LAB).astype(np.float64)
-    b = int(geometry_cfg["border_px"])
-    band = np.concatenate([lab[:b].reshape(-1, 3), lab[-b:].reshape(-1, 3), lab[:, :b].reshape(-1, 3)])
-    band = np.concatenate([band, lab[:, -b:].reshape(-1, 3)])
-    mad = 1.4826 * np.median(np.abs(band - np.median(band, axis=0)), axis=0)
-    return bool(np.all(mad < max_spread))
-
-
-def _component_under(
-    mask: np.ndarray,
-    keypoints: np.ndarray | None,
-    cfg: dict[str, Any],
-    geometry_cfg: dict[str, Any],
-    union: bool = False,
-) -> np.ndarray | None:
-    """The connected part of ``mask`` under most keypoints (each snapped within ``snap_frac``; ``union``: every
-    part under one), holes filled; without keypoints the best part (large, central); None when there is none."""
-    h, w = mask.shape
-    if not mask.any():
-        return None
-    if keypoints is None or not len(keypoints):
-        try:
-            min_px = max(int(geometry_cfg["min_pixels"]), int(0.002 * w * h))
-            return fill_holes(_select_component(mask, min_px, int(geometry_cfg["open_px"]), "photo", "none"))
-        except BackboneError:
-            return None
-    from scipy.ndimage import distance_transform_edt
-
-    n, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
-    uv = np.clip(np.round(np.asarray(keypoints, float).reshape(-1, 2)).astype(int), 0, [w - 1, h - 1])
-    dist, (iy, ix) = distance_transform_edt(labels == 0, return_indices=True)
-    near = dist[uv[:, 1], uv[:, 0]] <= float(cfg["snap_frac"]) * min(w, h)
-    hit = labels[iy[uv[:, 1], uv[:, 0]], ix[uv[:, 1], uv[:, 0]]][near]
-    if not len(hit):
-        return None
-    if union:
-        # the parts under the clicks, but not a bare seed disk (GrabCut keeps a click's disk as object)
-        seed_px = np.pi * (float(cfg["seed_radius"]) * min(w, h)) ** 2
-        sizes = np.bincount(labels.ravel())
-        hit = [c for c in np.unique(hit) if sizes[c] >= max(4.0 * seed_px, float(geometry_cfg["min_pixels"]))]
-        if not hit:
-            return None
-        part = np.isin(labels, hit)
-    else:
-        part = labels == np.bincount(hit).argmax()
-    return fill_holes(part) if part.sum() >= int(geometry_cfg["min_pixels"]) else None
+    reaches = tuple(cfg["seed_reaches"]) if n_clicks(keypoints) else (0.0,)  # no clicks: no box to grow
+    return most_stable([grabcut_cut(photo, geometry_cfg, cfg, keypoints, cand, list(tried), r) for r in reaches])
 
 
 def _colour_hist(color: np.ndarray, mask: np.ndarray, bins: int) -> np.ndarray:
@@ -637,7 +518,7 @@ def photo_focus(
     try:
         if region is None:
             region = segment_color(photo, geometry_cfg).region
-        if _held(region, uv, PHOTO_CONFIG) == _count(uv):
+        if clicks_held(region, uv, PHOTO_CONFIG) == n_clicks(uv):
             return photo
     except BackboneError:
         pass  # no object by colour: the clicks decide

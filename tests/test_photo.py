@@ -6,6 +6,7 @@ import io
 import json
 import struct
 import zlib
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -197,7 +198,7 @@ def test_a_photo_is_segmented_once_for_all_its_targets(monkeypatch: pytest.Monke
     from gta_core.features import photo as photo_mod
     from gta_core.features.geometry import DEFAULT_CONFIG
 
-    monkeypatch.setattr(photo_mod, "_SEGMENTS", {})
+    monkeypatch.setattr(photo_mod, "_SEGMENTS", OrderedDict())
     calls: list[int] = []
     segment = photo_mod._segment
     monkeypatch.setattr(photo_mod, "_segment", lambda *a: calls.append(1) or segment(*a))

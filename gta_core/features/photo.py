@@ -74,6 +74,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -95,7 +96,7 @@ from gta_core.features.geometry_segment import (
 from gta_core.features.photo_segment import (
     clicks_held,
     component_under,
-    grabcut_cut,
+    grabcut_cuts,
     most_stable,
     n_clicks,
     plain_border,
@@ -238,14 +239,17 @@ def segment_photo(
     """
     key = (_digest(photo), None if keypoints is None else np.asarray(keypoints, float).tobytes())
     key += (repr(sorted(cfg.items())), repr(sorted(geometry_cfg.items())))
-    if key not in _SEGMENTS:  # one photo is segmented once for all the targets it is matched to
-        if len(_SEGMENTS) >= 32:
-            _SEGMENTS.pop(next(iter(_SEGMENTS)))
+    if key in _SEGMENTS:  # one photo is segmented once for all the targets it is matched to
+        _SEGMENTS.move_to_end(key)
+    else:
         _SEGMENTS[key] = _segment(photo, geometry_cfg, cfg, keypoints)
+        while len(_SEGMENTS) > 32:
+            _SEGMENTS.popitem(last=False)
     return _SEGMENTS[key].copy()
 
 
-_SEGMENTS: dict[tuple[Any, ...], np.ndarray] = {}  # segment_photo's memo, the oldest dropped first
+# segment_photo's memo, least recently used dropped first (as gta_core.parsing memoises its parses)
+_SEGMENTS: OrderedDict[tuple[Any, ...], np.ndarray] = OrderedDict()
 
 
 def _segment(
@@ -261,7 +265,7 @@ def _segment(
             return picked
         tried += [] if picked is None else [picked]
     reaches = tuple(cfg["seed_reaches"]) if n_clicks(keypoints) else (0.0,)  # no clicks: no box to grow
-    return most_stable([grabcut_cut(photo, geometry_cfg, cfg, keypoints, cand, list(tried), r) for r in reaches])
+    return most_stable(grabcut_cuts(photo, geometry_cfg, cfg, keypoints, cand, tried, reaches))
 
 
 def _colour_hist(color: np.ndarray, mask: np.ndarray, bins: int) -> np.ndarray:

@@ -1,7 +1,7 @@
 """Photo references: GrabCut under the clicks, at several seed reaches, and the cut that holds.
 
-The pieces of :func:`gta_core.features.photo.segment_photo` (which documents the method): one GrabCut cut
-(:func:`grabcut_cut`), the choice among cuts with growing seed reaches (:func:`most_stable`), the connected part
+The pieces of :func:`gta_core.features.photo.segment_photo` (which documents the method): GrabCut's cuts, one
+per seed reach (:func:`grabcut_cuts`), the choice among cuts with growing seed reaches (:func:`most_stable`), the connected part
 under the clicks (:func:`component_under`), how many clicks a silhouette holds (:func:`clicks_held`), and whether
 the photo's border is plain (:func:`plain_border`). Every setting comes in ``cfg``,
 :data:`~gta_core.features.photo.PHOTO_CONFIG`.
@@ -19,6 +19,11 @@ from gta_core.features.geometry_segment import _select_component, fill_holes
 from gta_core.scene import Frame
 
 
+def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two boolean masks of one shape (0 when both are empty)."""
+    return float((a & b).sum() / max(1, (a | b).sum()))
+
+
 def most_stable(masks: list[np.ndarray]) -> np.ndarray:
     """Of masks cut with growing seed reaches, the one that agrees best (the smaller IoU) with both its
     neighbours: too small a reach keeps the clicked part (a can's lid), too large takes the table around the
@@ -26,68 +31,75 @@ def most_stable(masks: list[np.ndarray]) -> np.ndarray:
     reach; fewer than three masks: the first."""
     if len(masks) < 3:
         return masks[0]
-
-    def iou(a: np.ndarray, b: np.ndarray) -> float:
-        return float((a & b).sum() / max(1, (a | b).sum()))
-
-    agree = [min(iou(masks[i], masks[i - 1]), iou(masks[i], masks[i + 1])) for i in range(1, len(masks) - 1)]
+    agree = [min(mask_iou(masks[i], masks[i - 1]), mask_iou(masks[i], masks[i + 1])) for i in range(1, len(masks) - 1)]
     return masks[1 + int(np.argmax(agree))]
 
 
-def grabcut_cut(
+def grabcut_cuts(
     photo: Frame,
     geometry_cfg: dict[str, Any],
     cfg: dict[str, Any],
     keypoints: np.ndarray | None,
     cand: np.ndarray,
     tried: list[np.ndarray],
-    seed_reach: float,
-) -> np.ndarray:
-    """:func:`segment_photo`'s GrabCut with one seed reach; ``cand``: the colour model's candidates, ``tried``:
-    the silhouettes already in competition for the clicks."""
+    seed_reaches: tuple[float, ...],
+) -> list[np.ndarray]:
+    """:func:`segment_photo`'s GrabCut, one silhouette per seed reach; ``cand``: the colour model's candidates,
+    ``tried``: the silhouettes already in competition for the clicks. What does not depend on the reach (the
+    small copies, the border band, the colour model's parts under the clicks) is prepared once."""
     h, w = photo.height, photo.width
     k = min(1.0, float(cfg["grabcut_side"]) / max(h, w))
     sw, sh = max(8, round(w * k)), max(8, round(h * k))
     img = cv2.resize(photo.color[..., ::-1], (sw, sh), interpolation=cv2.INTER_AREA)
     small = cv2.resize(cand.astype(np.uint8), (sw, sh), interpolation=cv2.INTER_NEAREST) > 0
     kp = None if keypoints is None or not len(keypoints) else (np.asarray(keypoints, float).reshape(-1, 2) + 0.5) * k
-    gc = np.full((sh, sw), cv2.GC_PR_FGD, dtype=np.uint8)
-    if kp is not None:
-        side = min(sw, sh)
-        reach = float(seed_reach) * side
-        gc[:] = cv2.GC_PR_BGD
-        lo = np.maximum(np.floor(kp.min(axis=0) - reach), 0).astype(int)
-        hi = np.minimum(np.ceil(kp.max(axis=0) + reach), [sw, sh]).astype(int)
-        gc[lo[1] : hi[1], lo[0] : hi[0]] = cv2.GC_PR_FGD
-        for u, v in kp:
-            cv2.circle(gc, (int(u), int(v)), max(1, round(float(cfg["seed_radius"]) * side)), int(cv2.GC_FGD), -1)
     b = max(1, round(float(cfg["grabcut_border"]) * min(sw, sh)))
     border = np.zeros((sh, sw), dtype=bool)
     border[:b], border[-b:], border[:, :b], border[:, -b:] = True, True, True, True
-    gc[border & (gc != cv2.GC_FGD)] = cv2.GC_BGD
-    fg = small
-    try:
-        cv2.setRNGSeed(0)
-        bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
-        cv2.grabCut(img, gc, None, bgd, fgd, int(cfg["grabcut_iterations"]), cv2.GC_INIT_WITH_MASK)
-        cut = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
-        fg = cut if cut.sum() >= 0.01 * cut.size else small
-    except cv2.error:  # pragma: no cover - degenerate colour models: keep the colour candidates
-        pass
-    full = cv2.resize(fg.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
-    # every part under a click: GrabCut may cut a pan's handle from its body at their junction
-    picked = component_under(full, keypoints, cfg, geometry_cfg, union=True)
-    if keypoints is not None and len(keypoints):
-        # GrabCut takes the object for background where it runs into the photo's border (a crop into a pan's
-        # body): the colour model's parts under the clicks compete, and the silhouette holding most clicks wins
-        tried += [m for m in (picked, component_under(cand, keypoints, cfg, geometry_cfg, union=True)) if m is not None]
-        if tried:
-            return max(tried, key=lambda m: clicks_held(m, keypoints, cfg))  # ties: the earlier
-    if picked is not None:
-        return picked
-    min_px = max(int(geometry_cfg["min_pixels"]), int(0.002 * w * h))
-    mask = _select_component(full, min_px, int(geometry_cfg["open_px"]), photo.name, "no pixel unlike the background")
-    return fill_holes(mask)
+    # GrabCut takes the object for background where it runs into the photo's border (a crop into a pan's body):
+    # the colour model's parts under the clicks compete, and the silhouette holding most clicks wins
+    colour = None if kp is None else component_under(cand, keypoints, cfg, geometry_cfg, union=True)
+    # (silhouette, clicks it holds) of the rivals that every reach shares, counted once
+    before = [(m, clicks_held(m, keypoints, cfg)) for m in tried]
+    after = [] if colour is None else [(colour, clicks_held(colour, keypoints, cfg))]
+    cuts = []
+    for reach in seed_reaches:
+        gc = np.full((sh, sw), cv2.GC_PR_FGD, dtype=np.uint8)
+        if kp is not None:
+            side = min(sw, sh)
+            grow = float(reach) * side
+            gc[:] = cv2.GC_PR_BGD
+            lo = np.maximum(np.floor(kp.min(axis=0) - grow), 0).astype(int)
+            hi = np.minimum(np.ceil(kp.max(axis=0) + grow), [sw, sh]).astype(int)
+            gc[lo[1] : hi[1], lo[0] : hi[0]] = cv2.GC_PR_FGD
+            for u, v in kp:
+                cv2.circle(gc, (int(u), int(v)), max(1, round(float(cfg["seed_radius"]) * side)), int(cv2.GC_FGD), -1)
+        gc[border & (gc != cv2.GC_FGD)] = cv2.GC_BGD
+        fg = small
+        try:
+            cv2.setRNGSeed(0)
+            bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+            cv2.grabCut(img, gc, None, bgd, fgd, int(cfg["grabcut_iterations"]), cv2.GC_INIT_WITH_MASK)
+            cut = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+            fg = cut if cut.sum() >= 0.01 * cut.size else small
+        except cv2.error:  # pragma: no cover - degenerate colour models: keep the colour candidates
+            pass
+        full = cv2.resize(fg.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
+        # every part under a click: GrabCut may cut a pan's handle from its body at their junction
+        picked = component_under(full, keypoints, cfg, geometry_cfg, union=True)
+        rivals = []
+        if kp is not None:
+            mine = [] if picked is None else [(picked, clicks_held(picked, keypoints, cfg))]
+            rivals = before + mine + after
+        if rivals:
+            cuts.append(max(rivals, key=lambda rival: rival[1])[0])  # ties: the earlier
+        elif picked is not None:
+            cuts.append(picked)
+        else:
+            min_px = max(int(geometry_cfg["min_pixels"]), int(0.002 * w * h))
+            why = "no pixel unlike the background"
+            cuts.append(fill_holes(_select_component(full, min_px, int(geometry_cfg["open_px"]), photo.name, why)))
+    return cuts
 
 
 def n_clicks(keypoints: np.ndarray | None) -> int:
@@ -156,4 +168,12 @@ def component_under(
     return fill_holes(part) if part.sum() >= int(geometry_cfg["min_pixels"]) else None
 
 
-__all__ = ["clicks_held", "component_under", "grabcut_cut", "most_stable", "n_clicks", "plain_border"]
+__all__ = [
+    "clicks_held",
+    "component_under",
+    "grabcut_cuts",
+    "mask_iou",
+    "most_stable",
+    "n_clicks",
+    "plain_border",
+]

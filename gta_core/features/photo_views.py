@@ -52,6 +52,7 @@ import numpy as np
 
 from gta_core.errors import FrameError
 from gta_core.features.geometry_segment import fill_holes
+from gta_core.features.photo_segment import mask_iou
 from gta_core.parsing import parse_scene
 from gta_core.scene import Frame
 
@@ -212,7 +213,7 @@ def best_view(photo_mask: np.ndarray, target: Frame, target_mask: np.ndarray, cf
         xy = pts @ basis.T
         sil = _raster(xy, int(cfg["view_raster_px"]))
         on_view = UprightFrame.of_mask(sil, q).inside(sil, g)
-        iou = float((on_photo & on_view).sum() / max(1, (on_photo | on_view).sum()))
+        iou = mask_iou(on_photo, on_view)
         if best is None or iou > best.iou:  # ties keep the earlier: the camera's own view first
             best = ViewFrame(name, basis, UprightFrame.of(xy, q), iou, points)
     assert best is not None  # the camera's own view is always a candidate

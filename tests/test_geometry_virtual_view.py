@@ -28,3 +28,36 @@ def test_see_through_holes_take_coordinates_but_do_not_shape_the_virtual_frame()
     without = bb._virtual_shadows(ref, ref_geo, solid)
     assert np.isfinite(with_holes[seg.holes]).all()  # the holes still get coordinates
     assert np.allclose(with_holes[seg.mask], without[seg.mask], atol=1e-9)
+
+
+def test_virtual_camera_stands_where_a_scaled_copy_of_the_reference_scene_puts_it(monkeypatch) -> None:
+    """An RGB-only mug's shadow footprint is longer than the mug by the shadows of its rim and handle. A virtual
+    camera placed at the ratio of the target's own footprint to that shadow footprint stands too close: the
+    target's virtual shadows then come out 15% larger than that ratio says. Refined, the camera's ratio and the
+    shadows' agree, as in a scaled copy of the reference scene."""
+    import gta_core.features.geometry as geometry
+
+    ref_dir, tgt_dir = SAMPLE_DATA / "mug" / "reference_1", SAMPLE_DATA / "mug" / "target_v0_c0"
+    if not ref_dir.is_dir():
+        pytest.skip("sample data not present")
+    ref, tgt = load_frame(ref_dir), load_frame(tgt_dir)
+    assert not ref.has_depth and tgt.has_depth
+    real = geometry.canonical_frame
+    frames: list = []
+
+    def recorded(*args, **kwargs):
+        frames.append(real(*args, **kwargs))
+        return frames[-1]
+
+    monkeypatch.setattr(geometry, "canonical_frame", recorded)
+    gaps = {}
+    for iterations in (0, 3):
+        bb = GeometryBackbone(virtual_scale_iterations=iterations)
+        ref_geo, tgt_geo = bb.analyze(ref), bb.analyze(tgt)
+        frames.clear()
+        bb._virtual_shadows(ref, ref_geo, tgt_geo)
+        assert len(frames) == iterations + 1
+        ratios = [tgt_geo.frame.size / ref_geo.frame.size] + [f.length / ref_geo.frame.size for f in frames]
+        gaps[iterations] = abs(ratios[-1] / ratios[-2] - 1)  # the shadows' ratio against the camera's
+    assert gaps[0] > 0.1
+    assert gaps[3] < 0.01

@@ -56,7 +56,8 @@ shifted by h r / (H - h) away from the camera: small for flat tools lying on the
 rim of a mug seen from the side. :meth:`GeometryBackbone.extract_pair` removes most of that bias when the
 reference is RGB-only and the target has depth: it computes the target's planar coordinates from the
 shadows cast from a *virtual camera* placed relative to the target object as the reference camera was
-relative to the reference object, so both frames are described the same way.
+relative to the reference object (at the distance of a scaled copy of the reference scene), so both frames are
+described the same way.
 
 Measured (``gta synth`` seed 0, 3 variants x 3 configs x 6 references, different instances): see the
 project report; in short flat tools transfer at sub-centimetre medians at the tips and ends, and the
@@ -183,6 +184,9 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "ref_fill_px": 6,  # extract_pair: reference descriptors reach this many pixels off the object
     "match_on_object": True,  # extract_pair: a depth target's matches on its object's own pixels (pixel_mask)
     "virtual_view": True,  # extract_pair: virtual-camera shadows for RGB-only references
+    # ... its distance refined this many times (extract_pair). Development seeds 0 and 3, main pairs of 432: 0: 404,
+    # 388; 3 (within 1% of convergence on the frames checked): 405, 389 (mug +1 each).
+    "virtual_scale_iterations": 3,
 }
 
 
@@ -601,8 +605,11 @@ class GeometryBackbone(BaseBackbone):
         When the reference is RGB-only and the target has depth (and ``virtual_view`` is on), the target's
         planar coordinates are those of the shadows its points would cast, onto the table, from a virtual
         camera placed relative to the target object as the reference camera was relative to the reference
-        object (scaled by the footprint-size ratio). The reference's planar coordinates are shadow points
-        too, so both are described alike. The target map's config records ``paired_with`` (a hash of the
+        object, scaled by the two objects' size ratio. The reference's footprint is its shadow footprint, longer
+        than the object by the shadows of its tall parts, so the ratio is refined (``virtual_scale_iterations``):
+        the target's virtual shadow footprint over the reference's shadow footprint, recomputed with the camera
+        so placed, as in a scaled copy of the reference scene. The reference's planar coordinates are shadow
+        points too, so both are described alike. The target map's config records ``paired_with`` (a hash of the
         reference image and camera) so a cache keyed on the config never mixes pairings.
         """
         ref_geo = self.analyze(reference)
@@ -621,26 +628,24 @@ class GeometryBackbone(BaseBackbone):
         c_ref = rf.to_local(reference.camera.position[None])[0]
         c_ref[:2] -= rf.extent_centre  # relative to the footprint extent's centre in both frames
         ratio = tf.size / max(rf.size, 1e-6)
-        cam = c_ref * ratio  # virtual camera in target canonical coordinates
-        cam[:2] += tf.extent_centre
         m = tgt_geo.segment.region
         P = tgt_geo.local[m]
-        H = cam[2]
-        h = np.minimum(P[:, 2], 0.9 * H)
-        t = H / (H - h)
-        S = cam + (P - cam) * t[:, None]
-        S[:, 2] = 0.0
-        # Recompute the target's frame from its virtual shadow footprint so both frames are built alike.
-        world = tf.to_world(S)
         seg = tgt_geo.segment
         solid = seg.mask[m]  # the frame from the object's own pixels: see-through holes only take coordinates
-        cf2 = canonical_frame(
-            world[solid],
-            seg.normal,
-            seg.offset,
-            {**self.config, "round_body_frame": False},
-            heights=np.zeros(int(solid.sum())),
-        )
+        for _ in range(int(self.config["virtual_scale_iterations"]) + 1):
+            cam = c_ref * ratio  # virtual camera in target canonical coordinates
+            cam[:2] += tf.extent_centre
+            H = cam[2]
+            h = np.minimum(P[:, 2], 0.9 * H)
+            t = H / (H - h)
+            S = cam + (P - cam) * t[:, None]
+            S[:, 2] = 0.0
+            # Recompute the target's frame from its virtual shadow footprint so both frames are built alike.
+            world = tf.to_world(S)
+            flat = {**self.config, "round_body_frame": False}
+            cf2 = canonical_frame(world[solid], seg.normal, seg.offset, flat, heights=np.zeros(int(solid.sum())))
+            # a scaled copy of the reference scene casts the reference's shadows, scaled alike
+            ratio = cf2.length / max(rf.size, 1e-6)
         # Keep the original axes' orientation (a re-estimate may flip e1 on near-symmetric footprints).
         if cf2.R[:, 0] @ tf.R[:, 0] < 0:
             cf2.R[:, :2] *= -1

@@ -194,6 +194,38 @@ def test_photo_segmentation_keeps_the_object_not_the_table_it_stands_on() -> Non
     assert abs(int(m.sum()) - 60 * 50) < 300  # the mug: the cut that holds while the seed box grows
 
 
+def test_photo_segmentation_keeps_the_clicked_cup_not_the_table_that_holds_over_the_larger_reaches() -> None:
+    """A cup on a table that the border band does not show: the seed boxes of the two smallest reaches keep the cup,
+    the four larger ones take the table too, and that table, holding over four reaches, was the most stable cut."""
+    from gta_core.features.geometry import DEFAULT_CONFIG
+    from gta_core.features.photo import PHOTO_CONFIG
+
+    rng = np.random.default_rng(0)
+    img = (np.array([40, 60, 110]) + rng.integers(0, 40, (240, 320, 3))).astype(np.uint8)  # a blue carpet ...
+    img[50:225, 25:295] = (200, 180, 150)  # ... a pale table with the carpet all around it ...
+    img[110:170, 150:175] = (150, 60, 160)  # ... and a purple cup on it, clicked three times
+    photo = Frame(img, Camera.nominal(320, 240), None, name="cup-on-table")
+    clicks = np.array([[162.0, 115.0], [162.0, 140.0], [162.0, 165.0]])
+    most_stable = segment_photo(photo, DEFAULT_CONFIG, {**PHOTO_CONFIG, "stable_iou": 1.01}, clicks)
+    assert most_stable[200, 50]  # no two cuts agree that well: the most stable one, the table
+    cup = segment_photo(photo, DEFAULT_CONFIG, PHOTO_CONFIG, clicks)
+    assert cup[140, 162] and not cup[200, 50] and abs(int(cup.sum()) - 60 * 25) < 60
+
+
+def test_first_stable_takes_the_first_cut_the_next_reach_keeps() -> None:
+    from gta_core.features.photo_segment import first_stable
+
+    def box(n: int) -> np.ndarray:
+        m = np.zeros((20, 20), dtype=bool)
+        m[:n, :n] = True
+        return m
+
+    cuts = [box(3), box(6), box(6), box(12), box(12), box(12)]
+    assert first_stable(cuts, 0.9) is cuts[1]
+    assert first_stable(cuts, 1.01) is cuts[4]  # none kept that well: the most stable (ties: the smaller reach)
+    assert first_stable(cuts[:2], 0.9) is cuts[0]  # two cuts that disagree, no neighbours to weigh: the first
+
+
 def test_a_photo_is_segmented_once_for_all_its_targets(monkeypatch: pytest.MonkeyPatch) -> None:
     from gta_core.features import photo as photo_mod
     from gta_core.features.geometry import DEFAULT_CONFIG

@@ -96,8 +96,8 @@ from gta_core.features.geometry_segment import (
 from gta_core.features.photo_segment import (
     clicks_held,
     component_under,
+    first_stable,
     grabcut_cuts,
-    most_stable,
     n_clicks,
     plain_border,
 )
@@ -129,8 +129,12 @@ PHOTO_CONFIG: dict[str, Any] = {
     "grabcut_border": 0.04,  # ... with this fraction of the shorter side along the border as background ...
     "grabcut_iterations": 4,
     "seed_radius": 0.02,  # with keypoints: object disks of this fraction of the shorter side at each ...
-    # ... and probable object within each of these fractions of it around the keypoints' box: the most stable cut
+    # ... and probable object within each of these fractions of it around the keypoints' box: the first cut that
+    # the next reach keeps (IoU at least stable_iou), else the most stable one. Development real pairs, photo rows
+    # (automatic choice; target pointed): the most stable cut 4.2 cm, 38% within 3 cm; 1.7 cm, 60%. First kept,
+    # at 0.7, 0.8, 0.9 or 0.95: 3.4 cm, 45%; 1.4 cm, 67%. Development seeds' photo rows: 61.1% -> 60.6%, 58.3% -> 59.7%
     "seed_reaches": (0.03, 0.06, 0.1, 0.15, 0.22, 0.3),
+    "stable_iou": 0.9,
     "snap_frac": 0.05,  # a keypoint this close (fraction of the shorter side) to a component is on it
     "plain_border": 6.0,  # Lab units: a border band this uniform is a plain background (colour model, no GrabCut)
     "choose_object": True,  # target: pick the object on the table whose colours match the photo's
@@ -232,7 +236,8 @@ def segment_photo(
     (large and central) is kept. With them, disks of ``seed_radius`` (fraction of the shorter side) at the
     keypoints are object, their surroundings (the keypoints' box grown by a seed reach) probable object, the
     rest probable background, and the parts under the keypoints are kept: the object under the clicks. GrabCut
-    runs at each of the ``seed_reaches`` and the most stable cut wins (:func:`~gta_core.features.photo_segment.most_stable`).
+    runs at each of the ``seed_reaches``; the first cut that the next reach keeps wins
+    (:func:`~gta_core.features.photo_segment.first_stable`), else the most stable one.
     When GrabCut finds nothing, the border-band colour model
     (:func:`~gta_core.features.geometry_segment.color_candidates`) decides instead. On a plain background that
     colour model decides first, unless the part it keeps leaves a keypoint out.
@@ -265,7 +270,7 @@ def _segment(
             return picked
         tried += [] if picked is None else [picked]
     reaches = tuple(cfg["seed_reaches"]) if n_clicks(keypoints) else (0.0,)  # no clicks: no box to grow
-    return most_stable(grabcut_cuts(photo, geometry_cfg, cfg, keypoints, cand, tried, reaches))
+    return first_stable(grabcut_cuts(photo, geometry_cfg, cfg, keypoints, cand, tried, reaches), cfg["stable_iou"])
 
 
 def _colour_hist(color: np.ndarray, mask: np.ndarray, bins: int) -> np.ndarray:

@@ -1,8 +1,8 @@
 """Photo references: GrabCut under the clicks, at several seed reaches, and the cut that holds.
 
 The pieces of :func:`gta_core.features.photo.segment_photo` (which documents the method): GrabCut's cuts, one
-per seed reach (:func:`grabcut_cuts`), the choice among cuts with growing seed reaches (:func:`most_stable`), the connected part
-under the clicks (:func:`component_under`), how many clicks a silhouette holds (:func:`clicks_held`), and whether
+per seed reach (:func:`grabcut_cuts`), the choice among cuts with growing seed reaches (:func:`first_stable`,
+:func:`most_stable`), the connected part under the clicks (:func:`component_under`), how many clicks a silhouette holds (:func:`clicks_held`), and whether
 the photo's border is plain (:func:`plain_border`). Every setting comes in ``cfg``,
 :data:`~gta_core.features.photo.PHOTO_CONFIG`.
 """
@@ -33,6 +33,17 @@ def most_stable(masks: list[np.ndarray]) -> np.ndarray:
         return masks[0]
     agree = [min(mask_iou(masks[i], masks[i - 1]), mask_iou(masks[i], masks[i + 1])) for i in range(1, len(masks) - 1)]
     return masks[1 + int(np.argmax(agree))]
+
+
+def first_stable(masks: list[np.ndarray], min_iou: float) -> np.ndarray:
+    """Of masks cut with growing seed reaches, the first that the next reach keeps (IoU at least ``min_iou``):
+    the object under the clicks holds from a small reach on, and what a larger reach adds (the table under a
+    cup, the box behind a bottle) can hold over the larger reaches too, where :func:`most_stable` would take
+    it. No such pair: :func:`most_stable`."""
+    for a, b in zip(masks, masks[1:], strict=False):
+        if mask_iou(a, b) >= min_iou:
+            return a
+    return most_stable(masks)
 
 
 def grabcut_cuts(
@@ -173,6 +184,7 @@ __all__ = [
     "component_under",
     "grabcut_cuts",
     "mask_iou",
+    "first_stable",
     "most_stable",
     "n_clicks",
     "plain_border",

@@ -358,3 +358,45 @@ def test_the_photo_object_holds_every_click(dev_photos: Path, photo: str) -> Non
     off = distance_transform_edt(~mask)[np.round(kps[:, 1]).astype(int), np.round(kps[:, 0]).astype(int)]
     assert np.all(off <= PHOTO_CONFIG["fill_px"]), off
     assert mask.mean() > 0.2  # the object, not a part or a seed disk around one click
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        "pan_b",  # a reach whose cut left the clicks out came first among the cuts that agree
+        "arc_cam0",  # clicks on a tote that fills the photo: every cut takes it for the border's background
+    ],
+)
+def test_a_photo_of_a_reserved_frame_holds_its_clicks(realdata: Path, name: str) -> None:
+    """Robustness only (reserved frames take no tuning): two clicks on the frame's largest parsed object, its photo
+    crop, and every click on the photo's object, so that the transfer refuses none of them."""
+    from scipy.ndimage import distance_transform_edt
+
+    from gta_core.features.geometry import DEFAULT_CONFIG
+    from gta_core.features.photo import PHOTO_CONFIG
+    from gta_core.parsing import parse_scene
+
+    frame = load_frame(realdata / name)
+    v, u = np.nonzero(parse_scene(frame).objects[0].mask)
+    order = np.argsort(u, kind="stable")
+    picks = {"a": order[len(order) // 2], "b": order[len(order) // 5]}
+    photo, kps = rp.photo_reference(frame, {k: (float(u[i]), float(v[i])) for k, i in picks.items()})
+    uv = np.array(list(kps.values()), dtype=float)
+    mask = segment_photo(photo, DEFAULT_CONFIG, PHOTO_CONFIG, uv)
+    off = distance_transform_edt(~mask)[np.round(uv[:, 1]).astype(int), np.round(uv[:, 0]).astype(int)]
+    assert np.all(off <= PHOTO_CONFIG["on_region_px"]), off
+
+
+def test_clicks_on_an_object_that_fills_the_photo_keep_it() -> None:
+    """GrabCut takes the photo's border band for background: an object that runs into it on every side is cut
+    away wherever the seed box reaches, and the colour under the clicks decides."""
+    from gta_core.features.geometry import DEFAULT_CONFIG
+    from gta_core.features.photo import PHOTO_CONFIG
+
+    rng = np.random.default_rng(1)
+    img = (np.array([200, 80, 50]) + rng.integers(0, 10, (240, 320, 3))).astype(np.uint8)  # a red tote ...
+    img[:30] = (90, 90, 100)  # ... below a grey shelf
+    photo = Frame(img, Camera.nominal(320, 240), None, name="tote")
+    clicks = np.array([[100.0, 120.0], [250.0, 200.0]])
+    mask = segment_photo(photo, DEFAULT_CONFIG, PHOTO_CONFIG, clicks)
+    assert mask[120, 100] and mask[200, 250] and not mask[10, 160]

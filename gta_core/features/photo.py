@@ -97,6 +97,7 @@ from gta_core.features.photo_segment import (
     clicks_held,
     component_under,
     first_stable,
+    flood_under,
     grabcut_cuts,
     n_clicks,
     plain_border,
@@ -135,6 +136,7 @@ PHOTO_CONFIG: dict[str, Any] = {
     # at 0.7, 0.8, 0.9 or 0.95: 3.4 cm, 45%; 1.4 cm, 67%. Development seeds' photo rows: 61.1% -> 60.6%, 58.3% -> 59.7%
     "seed_reaches": (0.03, 0.06, 0.1, 0.15, 0.22, 0.3),
     "stable_iou": 0.9,
+    "flood_delta": 12.0,  # Lab units: no cut holds a click: the pixels this close to a click's colour are object
     "snap_frac": 0.05,  # a keypoint this close (fraction of the shorter side) to a component is on it
     "plain_border": 6.0,  # Lab units: a border band this uniform is a plain background (colour model, no GrabCut)
     "choose_object": True,  # target: pick the object on the table whose colours match the photo's
@@ -236,8 +238,10 @@ def segment_photo(
     (large and central) is kept. With them, disks of ``seed_radius`` (fraction of the shorter side) at the
     keypoints are object, their surroundings (the keypoints' box grown by a seed reach) probable object, the
     rest probable background, and the parts under the keypoints are kept: the object under the clicks. GrabCut
-    runs at each of the ``seed_reaches``; the first cut that the next reach keeps wins
-    (:func:`~gta_core.features.photo_segment.first_stable`), else the most stable one.
+    runs at each of the ``seed_reaches``; of the cuts that hold the most clicks, the first that the next reach
+    keeps wins (:func:`~gta_core.features.photo_segment.first_stable`), else the most stable one. When no cut
+    holds a click (an object that fills the photo runs into the border band), the pixels of the clicks' colour
+    are the object (:func:`~gta_core.features.photo_segment.flood_under`).
     When GrabCut finds nothing, the border-band colour model
     (:func:`~gta_core.features.geometry_segment.color_candidates`) decides instead. On a plain background that
     colour model decides first, unless the part it keeps leaves a keypoint out.
@@ -270,7 +274,11 @@ def _segment(
             return picked
         tried += [] if picked is None else [picked]
     reaches = tuple(cfg["seed_reaches"]) if n_clicks(keypoints) else (0.0,)  # no clicks: no box to grow
-    return first_stable(grabcut_cuts(photo, geometry_cfg, cfg, keypoints, cand, tried, reaches), cfg["stable_iou"])
+    cuts = grabcut_cuts(photo, geometry_cfg, cfg, keypoints, cand, tried, reaches)
+    held = [clicks_held(c, keypoints, cfg) for c in cuts]
+    if n_clicks(keypoints) and max(held) == 0:  # every cut left the clicks out: their colour decides
+        return flood_under(photo, keypoints, cfg)
+    return first_stable([c for c, n in zip(cuts, held, strict=True) if n == max(held)], cfg["stable_iou"])
 
 
 def _colour_hist(color: np.ndarray, mask: np.ndarray, bins: int) -> np.ndarray:

@@ -106,11 +106,31 @@ def grabcut_cuts(
             cuts.append(max(rivals, key=lambda rival: rival[1])[0])  # ties: the earlier
         elif picked is not None:
             cuts.append(picked)
+        elif kp is not None:  # nothing under the clicks at this reach (segment_photo's fallback decides)
+            cuts.append(np.zeros((h, w), dtype=bool))
         else:
             min_px = max(int(geometry_cfg["min_pixels"]), int(0.002 * w * h))
             why = "no pixel unlike the background"
             cuts.append(fill_holes(_select_component(full, min_px, int(geometry_cfg["open_px"]), photo.name, why)))
     return cuts
+
+
+def flood_under(photo: Frame, keypoints: np.ndarray, cfg: dict[str, Any]) -> np.ndarray:
+    """(H, W) bool the pixels whose colour joins a click's (:func:`cv2.floodFill`, within ``flood_delta`` Lab
+    units of the click's own, on a smoothed copy), holes filled: the object under the clicks where every cut
+    left them out (an object that fills the photo and runs into its border, which GrabCut takes for
+    background). The whole photo when that leaves the clicks on a speck."""
+    lab = cv2.cvtColor(cv2.GaussianBlur(photo.color, (5, 5), 0), cv2.COLOR_RGB2LAB)
+    h, w = lab.shape[:2]
+    out = np.zeros((h, w), dtype=bool)
+    d = (float(cfg["flood_delta"]),) * 3
+    for u, v in np.clip(np.round(np.asarray(keypoints, float).reshape(-1, 2)).astype(int), 0, [w - 1, h - 1]):
+        ff = np.zeros((h + 2, w + 2), np.uint8)
+        flags = 8 | cv2.FLOODFILL_FIXED_RANGE | cv2.FLOODFILL_MASK_ONLY | (1 << 8)
+        cv2.floodFill(lab.copy(), ff, (int(u), int(v)), (0, 0, 0), d, d, flags)
+        out |= ff[1:-1, 1:-1] > 0
+    out = fill_holes(out)
+    return out if out.sum() >= 0.01 * h * w else np.ones((h, w), dtype=bool)
 
 
 def n_clicks(keypoints: np.ndarray | None) -> int:
@@ -185,6 +205,7 @@ __all__ = [
     "grabcut_cuts",
     "mask_iou",
     "first_stable",
+    "flood_under",
     "most_stable",
     "n_clicks",
     "plain_border",

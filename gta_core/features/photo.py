@@ -277,7 +277,14 @@ def _segment(
     cuts = grabcut_cuts(photo, geometry_cfg, cfg, keypoints, cand, tried, reaches)
     held = [clicks_held(c, keypoints, cfg) for c in cuts]
     if n_clicks(keypoints) and max(held) == 0:  # every cut left the clicks out: their colour decides
-        return flood_under(photo, keypoints, cfg)
+        flood = flood_under(photo, keypoints, cfg)
+        if flood is not None:
+            return flood
+        if not any(c.any() for c in cuts):  # nothing under the clicks at any reach, nor by their colour
+            raise BackboneError(
+                f"{photo.name}: geometry backbone found no object (no pixel unlike the background under the "
+                "clicks); the frame must show one object on the table"
+            )
     return first_stable([c for c, n in zip(cuts, held, strict=True) if n == max(held)], cfg["stable_iou"])
 
 

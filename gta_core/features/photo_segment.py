@@ -115,11 +115,12 @@ def grabcut_cuts(
     return cuts
 
 
-def flood_under(photo: Frame, keypoints: np.ndarray, cfg: dict[str, Any]) -> np.ndarray:
+def flood_under(photo: Frame, keypoints: np.ndarray, cfg: dict[str, Any]) -> np.ndarray | None:
     """(H, W) bool the pixels whose colour joins a click's (:func:`cv2.floodFill`, within ``flood_delta`` Lab
     units of the click's own, on a smoothed copy), holes filled: the object under the clicks where every cut
     left them out (an object that fills the photo and runs into its border, which GrabCut takes for
-    background). The whole photo when that leaves the clicks on a speck."""
+    background). None when that is a speck (under 1% of the photo) or the whole photo (over 95%: one colour,
+    nothing to tell an object from)."""
     lab = cv2.cvtColor(cv2.GaussianBlur(photo.color, (5, 5), 0), cv2.COLOR_RGB2LAB)
     h, w = lab.shape[:2]
     out = np.zeros((h, w), dtype=bool)
@@ -130,7 +131,7 @@ def flood_under(photo: Frame, keypoints: np.ndarray, cfg: dict[str, Any]) -> np.
         cv2.floodFill(lab.copy(), ff, (int(u), int(v)), (0, 0, 0), d, d, flags)
         out |= ff[1:-1, 1:-1] > 0
     out = fill_holes(out)
-    return out if out.sum() >= 0.01 * h * w else np.ones((h, w), dtype=bool)
+    return out if 0.01 * h * w <= out.sum() <= 0.95 * h * w else None
 
 
 def n_clicks(keypoints: np.ndarray | None) -> int:

@@ -632,6 +632,7 @@ class GeometryBackbone(BaseBackbone):
         P = tgt_geo.local[m]
         seg = tgt_geo.segment
         solid = seg.mask[m]  # the frame from the object's own pixels: see-through holes only take coordinates
+        flat = {**self.config, "round_body_frame": False}
         for _ in range(int(self.config["virtual_scale_iterations"]) + 1):
             cam = c_ref * ratio  # virtual camera in target canonical coordinates
             cam[:2] += tf.extent_centre
@@ -642,7 +643,6 @@ class GeometryBackbone(BaseBackbone):
             S[:, 2] = 0.0
             # Recompute the target's frame from its virtual shadow footprint so both frames are built alike.
             world = tf.to_world(S)
-            flat = {**self.config, "round_body_frame": False}
             cf2 = canonical_frame(world[solid], seg.normal, seg.offset, flat, heights=np.zeros(int(solid.sum())))
             # a scaled copy of the reference scene casts the reference's shadows, scaled alike
             ratio = cf2.length / max(rf.size, 1e-6)

@@ -8,7 +8,7 @@ both frames of a pair *in their image planes* instead:
    colour spread below ``plain_border``) the background colour model of the backbone's RGB-only path
    (:func:`~gta_core.features.geometry_segment.color_candidates`) decides; on a busy one GrabCut, with the border
    as background and the keypoints as object seeds, run with several sizes of the probable-object box around
-   them (the cut that holds best while the box grows is kept). The connected part under most keypoints is kept
+   them (of the cuts holding the most clicks, the first that the next larger box keeps). The connected part under most keypoints is kept
    (without keypoints, the best one: large and central), with its interior holes. The object holds every click: when the
    colour model's part leaves one out, GrabCut's parts under the clicks and the colour model's compete, and the
    silhouette that holds the most clicks wins.
@@ -48,8 +48,8 @@ on it; the target map also records ``paired_with`` (a hash of the photo).
 
 Measured on the 24 development real pairs with the default backbone: the ``photo`` row of docs/results/realpairs
 (``gta eval --pairs docs/realdata/dev_pairs.json --photo-references``); with each target object pointed at
-(``--point-targets``) the photo rows reach 1.7 cm and 60% of keypoints within 3 cm, so most of the remaining real
-error is the wrong target object, chosen by colour alone.
+(``--point-targets``) the photo rows reach 1.35 cm and 67% of keypoints within 3 cm, so most of the remaining
+real error is the wrong target object, chosen by colour alone.
 
 Where it fails:
 
@@ -62,8 +62,8 @@ Where it fails:
 - **symmetric silhouettes**: when both ends hold similar area and the skewness is small, the sign of ``e1`` is a
   guess (image right) and a flip moves every keypoint to its mirror image; round silhouettes (a bowl from above,
   a can) take ``e1`` = image right, so keypoints defined in the object's own frame do not transfer;
-- **segmentation**: GrabCut takes the table with the object when the table's cut holds too (a mug on a board
-  that fills the photo), or a clicked part alone (a can's lid) when that cut holds best, and a photo cropped
+- **segmentation**: GrabCut takes the table with the object when the object's own cut does not hold over two
+  reaches (a mug on a board that fills the photo), or a clicked part alone (a can's lid, from one click), and a photo cropped
   into the object (no background at the border) has nothing to model the background on;
 - **parts**: the transfer is by normalised silhouette position, helped by appearance: classes whose parts vary in
   proportion between instances transfer to the wrong part, and textureless objects get no help from SIFT.
@@ -275,17 +275,17 @@ def _segment(
         tried += [] if picked is None else [picked]
     reaches = tuple(cfg["seed_reaches"]) if n_clicks(keypoints) else (0.0,)  # no clicks: no box to grow
     cuts = grabcut_cuts(photo, geometry_cfg, cfg, keypoints, cand, tried, reaches)
-    held = [clicks_held(c, keypoints, cfg) for c in cuts]
-    if n_clicks(keypoints) and max(held) == 0:  # every cut left the clicks out: their colour decides
+    most = max(n for _, n in cuts)
+    if n_clicks(keypoints) and most == 0:  # every cut left the clicks out: their colour decides
         flood = flood_under(photo, keypoints, cfg)
         if flood is not None:
             return flood
-        if not any(c.any() for c in cuts):  # nothing under the clicks at any reach, nor by their colour
+        if not any(c.any() for c, _ in cuts):  # nothing under the clicks at any reach, nor by their colour
             raise BackboneError(
                 f"{photo.name}: geometry backbone found no object (no pixel unlike the background under the "
                 "clicks); the frame must show one object on the table"
             )
-    return first_stable([c for c, n in zip(cuts, held, strict=True) if n == max(held)], cfg["stable_iou"])
+    return first_stable([c for c, n in cuts if n == most], cfg["stable_iou"])
 
 
 def _colour_hist(color: np.ndarray, mask: np.ndarray, bins: int) -> np.ndarray:

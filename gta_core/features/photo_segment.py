@@ -2,8 +2,9 @@
 
 The pieces of :func:`gta_core.features.photo.segment_photo` (which documents the method): GrabCut's cuts, one
 per seed reach (:func:`grabcut_cuts`), the choice among cuts with growing seed reaches (:func:`first_stable`,
-:func:`most_stable`), the connected part under the clicks (:func:`component_under`), how many clicks a silhouette holds (:func:`clicks_held`), and whether
-the photo's border is plain (:func:`plain_border`). Every setting comes in ``cfg``,
+:func:`most_stable`), the colour under the clicks where no cut holds them (:func:`flood_under`), the connected
+part under the clicks (:func:`component_under`), how many clicks a silhouette holds (:func:`clicks_held`), and
+whether the photo's border is plain (:func:`plain_border`). Every setting comes in ``cfg``,
 :data:`~gta_core.features.photo.PHOTO_CONFIG`.
 """
 
@@ -54,10 +55,10 @@ def grabcut_cuts(
     cand: np.ndarray,
     tried: list[np.ndarray],
     seed_reaches: tuple[float, ...],
-) -> list[np.ndarray]:
-    """:func:`segment_photo`'s GrabCut, one silhouette per seed reach; ``cand``: the colour model's candidates,
-    ``tried``: the silhouettes already in competition for the clicks. What does not depend on the reach (the
-    small copies, the border band, the colour model's parts under the clicks) is prepared once."""
+) -> list[tuple[np.ndarray, int]]:
+    """:func:`segment_photo`'s GrabCut, one (silhouette, clicks it holds) per seed reach; ``cand``: the colour
+    model's candidates, ``tried``: the silhouettes already in competition for the clicks. What does not depend on
+    the reach (the small copies, the border band, the colour model's parts under the clicks) is prepared once."""
     h, w = photo.height, photo.width
     k = min(1.0, float(cfg["grabcut_side"]) / max(h, w))
     sw, sh = max(8, round(w * k)), max(8, round(h * k))
@@ -103,15 +104,16 @@ def grabcut_cuts(
             mine = [] if picked is None else [(picked, clicks_held(picked, keypoints, cfg))]
             rivals = before + mine + after
         if rivals:
-            cuts.append(max(rivals, key=lambda rival: rival[1])[0])  # ties: the earlier
-        elif picked is not None:
-            cuts.append(picked)
+            cuts.append(max(rivals, key=lambda rival: rival[1]))  # ties: the earlier
+        elif picked is not None:  # no clicks
+            cuts.append((picked, 0))
         elif kp is not None:  # nothing under the clicks at this reach (segment_photo's fallback decides)
-            cuts.append(np.zeros((h, w), dtype=bool))
+            cuts.append((np.zeros((h, w), dtype=bool), 0))
         else:
             min_px = max(int(geometry_cfg["min_pixels"]), int(0.002 * w * h))
             why = "no pixel unlike the background"
-            cuts.append(fill_holes(_select_component(full, min_px, int(geometry_cfg["open_px"]), photo.name, why)))
+            whole = _select_component(full, min_px, int(geometry_cfg["open_px"]), photo.name, why)
+            cuts.append((fill_holes(whole), 0))
     return cuts
 
 
@@ -128,7 +130,7 @@ def flood_under(photo: Frame, keypoints: np.ndarray, cfg: dict[str, Any]) -> np.
     for u, v in np.clip(np.round(np.asarray(keypoints, float).reshape(-1, 2)).astype(int), 0, [w - 1, h - 1]):
         ff = np.zeros((h + 2, w + 2), np.uint8)
         flags = 8 | cv2.FLOODFILL_FIXED_RANGE | cv2.FLOODFILL_MASK_ONLY | (1 << 8)
-        cv2.floodFill(lab.copy(), ff, (int(u), int(v)), (0, 0, 0), d, d, flags)
+        cv2.floodFill(lab, ff, (int(u), int(v)), (0, 0, 0), d, d, flags)  # MASK_ONLY: lab stays as it is
         out |= ff[1:-1, 1:-1] > 0
     out = fill_holes(out)
     return out if 0.01 * h * w <= out.sum() <= 0.95 * h * w else None
@@ -203,10 +205,10 @@ def component_under(
 __all__ = [
     "clicks_held",
     "component_under",
-    "grabcut_cuts",
-    "mask_iou",
     "first_stable",
     "flood_under",
+    "grabcut_cuts",
+    "mask_iou",
     "most_stable",
     "n_clicks",
     "plain_border",

@@ -61,3 +61,42 @@ def test_virtual_camera_stands_where_a_scaled_copy_of_the_reference_scene_puts_i
         gaps[iterations] = abs(ratios[-1] / ratios[-2] - 1)  # the shadows' ratio against the camera's
     assert gaps[0] > 0.1
     assert gaps[3] < 0.01
+
+
+def test_an_isotropic_reference_leaves_the_target_its_own_axes(monkeypatch) -> None:
+    """A bowl's round footprint takes world x as its axis, a convention. Its target's virtual shadows stretch away
+    from the virtual camera, and their major axis turned the target's axes (by 57 deg on a seed-3 bowl): every
+    planar coordinate turned with it, and the bowl's centre moved by centimetres. The virtual frame now keeps
+    the target's axes; the sample bowl's centre lands 1.2 cm from the truth, against 3.1 cm before."""
+    import json
+
+    import gta_core.features.geometry as geometry
+    from gta_core.correspondence import match
+
+    ref_dir, tgt_dir = SAMPLE_DATA / "bowl" / "reference_1", SAMPLE_DATA / "bowl" / "target_v1_c0"
+    if not ref_dir.is_dir():
+        pytest.skip("sample data not present")
+    ref, tgt = load_frame(ref_dir), load_frame(tgt_dir)
+    bb = GeometryBackbone()
+    ref_geo, tgt_geo = bb.analyze(ref), bb.analyze(tgt)
+    assert not ref.has_depth and ref_geo.frame.sign_source == "world-x"
+    assert ref_geo.frame.anisotropy < bb.config["isotropy_ratio"]
+    real = geometry.canonical_frame
+    frames: list = []
+
+    def recorded(*args, **kwargs):
+        frames.append(real(*args, **kwargs))
+        return frames[-1]
+
+    monkeypatch.setattr(geometry, "canonical_frame", recorded)
+    fr, ft = bb.extract_pair(ref, tgt)
+    monkeypatch.undo()
+    assert frames and all(f.sign_source == "given" for f in frames)
+    assert np.allclose(frames[-1].R[:, 0], tgt_geo.frame.R[:, 0], atol=1e-9)
+    clicks = {
+        k: np.asarray(v["pixel"], float)
+        for k, v in json.loads((ref_dir / "keypoints.json").read_text())["keypoints"].items()
+    }
+    truth = json.loads((tgt_dir / "gt.json").read_text())["keypoints"]["center"]["point"]
+    centre = match(fr, {"center": clicks["center"]}, ft, tgt)["center"].point
+    assert np.linalg.norm(np.asarray(centre) - truth) < 0.02

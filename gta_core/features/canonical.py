@@ -40,8 +40,8 @@ class CanonicalFrame:
         R: (3, 3) columns e1, e2, up in world coordinates.
         lo, hi: (2,) footprint extent along e1, e2 (metres, relative to ``origin``; lo = -hi).
         height_scale: metres that map to uh = 1.
-        sign_source: how e1 was chosen: "round-body", "thin-end", "low-end", "skew", or "world-x" (isotropic
-            footprints, or nothing to tell the ends apart).
+        sign_source: how e1 was chosen: "round-body", "thin-end", "low-end", "skew", "world-x" (isotropic
+            footprints, or nothing to tell the ends apart), or "given" (by the caller).
         skew: the footprint's skewness along e1 (after the sign choice: >= 0 when sign_source is "skew").
         anisotropy: major/minor eigenvalue ratio of the footprint.
         length: the footprint's extent along e1 (metres), whatever the normalisation (a round body's is its radius).
@@ -88,7 +88,12 @@ def plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def canonical_frame(
-    points: np.ndarray, normal: np.ndarray, offset: float, cfg: dict[str, Any], heights: np.ndarray | None = None
+    points: np.ndarray,
+    normal: np.ndarray,
+    offset: float,
+    cfg: dict[str, Any],
+    heights: np.ndarray | None = None,
+    axis: np.ndarray | None = None,
 ) -> CanonicalFrame:
     """The canonical frame of an object from its points (N, 3) world metres on or above a plane.
 
@@ -97,6 +102,8 @@ def canonical_frame(
         normal, offset: the support plane n . p + d = 0, n unit and toward the camera.
         cfg: the backbone config (footprint_cell, isotropy_ratio, extent_quantile, min_height_scale).
         heights: optional (N,) heights above the plane (defaults to n . p + d).
+        axis: optional (3,) world direction in the plane: ``e1`` is given, not chosen by the rules above
+            (``sign_source`` "given"); the origin and extents are measured along it.
     """
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(pts) < 3:
@@ -135,7 +142,11 @@ def canonical_frame(
     # coordinates (body radii from its axis, below) while another rule gives e1: the same mug seen with and
     # without its handle then puts the handle at the same radius.
     body = round_body_protrusion(img, xy, (r + 1) - ij0, cell, cfg)
-    if body is not None and body[0] is not None:
+    if axis is not None:
+        d2 = np.array([float(np.asarray(axis) @ t1), float(np.asarray(axis) @ t2)])
+        d2, sign_source = d2 / max(float(np.linalg.norm(d2)), 1e-12), "given"
+        skew = _skew((xy - mu) @ d2)
+    elif body is not None and body[0] is not None:
         d2, sign_source = body[0], "round-body"
         skew = _skew((xy - mu) @ d2)
     elif anis < cfg["isotropy_ratio"]:

@@ -628,22 +628,23 @@ class GeometryBackbone(BaseBackbone):
         c_ref = rf.to_local(reference.camera.position[None])[0]
         c_ref[:2] -= rf.extent_centre  # relative to the footprint extent's centre in both frames
         ratio = tf.size / max(rf.size, 1e-6)
-        m = tgt_geo.segment.region
-        P = tgt_geo.local[m]
         seg = tgt_geo.segment
+        m, P = seg.region, tgt_geo.local[seg.region]
         solid = seg.mask[m]  # the frame from the object's own pixels: see-through holes only take coordinates
         flat = {**self.config, "round_body_frame": False}
+        # An isotropic reference's axes are a convention (world x), not its shape; the virtual shadows stretch
+        # away from the virtual camera, and their major axis would turn the target's: keep the target's.
+        iso = rf.sign_source == "world-x" and rf.anisotropy < float(self.config["isotropy_ratio"])
         for _ in range(int(self.config["virtual_scale_iterations"]) + 1):
             cam = c_ref * ratio  # virtual camera in target canonical coordinates
             cam[:2] += tf.extent_centre
             H = cam[2]
-            h = np.minimum(P[:, 2], 0.9 * H)
-            t = H / (H - h)
-            S = cam + (P - cam) * t[:, None]
+            S = cam + (P - cam) * (H / (H - np.minimum(P[:, 2], 0.9 * H)))[:, None]
             S[:, 2] = 0.0
             # Recompute the target's frame from its virtual shadow footprint so both frames are built alike.
             world = tf.to_world(S)
-            cf2 = canonical_frame(world[solid], seg.normal, seg.offset, flat, heights=np.zeros(int(solid.sum())))
+            axis = tf.R[:, 0] if iso else None
+            cf2 = canonical_frame(world[solid], seg.normal, seg.offset, flat, np.zeros(int(solid.sum())), axis)
             # a scaled copy of the reference scene casts the reference's shadows, scaled alike
             ratio = cf2.length / max(rf.size, 1e-6)
         # Keep the original axes' orientation (a re-estimate may flip e1 on near-symmetric footprints).

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from gta_core.features.geometry import GeometryBackbone
+from gta_core.features.virtual_view import virtual_view
 from gta_core.scene import load_frame
 from tests.conftest import SAMPLE_DATA
 
@@ -23,9 +24,9 @@ def test_see_through_holes_take_coordinates_but_do_not_shape_the_virtual_frame()
     ref_geo, tgt_geo = bb.analyze(ref), bb.analyze(tgt)
     seg = tgt_geo.segment
     assert not ref.has_depth and seg.holes.sum() > 100
-    with_holes = bb._virtual_shadows(ref, ref_geo, tgt_geo)
+    with_holes = virtual_view(bb.config, ref, ref_geo, tgt_geo).target
     solid = dataclasses.replace(tgt_geo, segment=dataclasses.replace(seg, holes=np.zeros_like(seg.holes)))
-    without = bb._virtual_shadows(ref, ref_geo, solid)
+    without = virtual_view(bb.config, ref, ref_geo, solid).target
     assert np.isfinite(with_holes[seg.holes]).all()  # the holes still get coordinates
     assert np.allclose(with_holes[seg.mask], without[seg.mask], atol=1e-9)
 
@@ -35,27 +36,29 @@ def test_virtual_camera_stands_where_a_scaled_copy_of_the_reference_scene_puts_i
     camera placed at the ratio of the target's own footprint to that shadow footprint stands too close: the
     target's virtual shadows then come out 15% larger than that ratio says. Refined, the camera's ratio and the
     shadows' agree, as in a scaled copy of the reference scene."""
-    import gta_core.features.geometry as geometry
+    import gta_core.features.virtual_view as vv
 
     ref_dir, tgt_dir = SAMPLE_DATA / "mug" / "reference_1", SAMPLE_DATA / "mug" / "target_v0_c0"
     if not ref_dir.is_dir():
         pytest.skip("sample data not present")
     ref, tgt = load_frame(ref_dir), load_frame(tgt_dir)
     assert not ref.has_depth and tgt.has_depth
-    real = geometry.canonical_frame
+    real = vv.canonical_frame
     frames: list = []
 
-    def recorded(*args, **kwargs):
-        frames.append(real(*args, **kwargs))
-        return frames[-1]
+    def recorded(points, normal, offset, cfg, *args, **kwargs):
+        out = real(points, normal, offset, cfg, *args, **kwargs)
+        if not cfg["round_body_frame"]:  # the virtual footprint's frames, not the round-body check
+            frames.append(out)
+        return out
 
-    monkeypatch.setattr(geometry, "canonical_frame", recorded)
+    monkeypatch.setattr(vv, "canonical_frame", recorded)
     gaps = {}
     for iterations in (0, 3):
         bb = GeometryBackbone(virtual_scale_iterations=iterations)
         ref_geo, tgt_geo = bb.analyze(ref), bb.analyze(tgt)
         frames.clear()
-        bb._virtual_shadows(ref, ref_geo, tgt_geo)
+        virtual_view(bb.config, ref, ref_geo, tgt_geo)
         assert len(frames) == iterations + 1
         ratios = [tgt_geo.frame.size / ref_geo.frame.size] + [f.length / ref_geo.frame.size for f in frames]
         gaps[iterations] = abs(ratios[-1] / ratios[-2] - 1)  # the shadows' ratio against the camera's
@@ -70,7 +73,7 @@ def test_an_isotropic_reference_leaves_the_target_its_own_axes(monkeypatch) -> N
     the target's axes; the sample bowl's centre lands 1.2 cm from the truth, against 3.1 cm before."""
     import json
 
-    import gta_core.features.geometry as geometry
+    import gta_core.features.virtual_view as vv
     from gta_core.correspondence import match
 
     ref_dir, tgt_dir = SAMPLE_DATA / "bowl" / "reference_1", SAMPLE_DATA / "bowl" / "target_v1_c0"
@@ -81,14 +84,14 @@ def test_an_isotropic_reference_leaves_the_target_its_own_axes(monkeypatch) -> N
     ref_geo, tgt_geo = bb.analyze(ref), bb.analyze(tgt)
     assert not ref.has_depth and ref_geo.frame.sign_source == "world-x"
     assert ref_geo.frame.anisotropy < bb.config["isotropy_ratio"]
-    real = geometry.canonical_frame
+    real = vv.canonical_frame
     frames: list = []
 
     def recorded(*args, **kwargs):
         frames.append(real(*args, **kwargs))
         return frames[-1]
 
-    monkeypatch.setattr(geometry, "canonical_frame", recorded)
+    monkeypatch.setattr(vv, "canonical_frame", recorded)
     fr, ft = bb.extract_pair(ref, tgt)
     monkeypatch.undo()
     assert frames and all(f.sign_source == "given" for f in frames)
@@ -100,3 +103,37 @@ def test_an_isotropic_reference_leaves_the_target_its_own_axes(monkeypatch) -> N
     truth = json.loads((tgt_dir / "gt.json").read_text())["keypoints"]["center"]["point"]
     centre = match(fr, {"center": clicks["center"]}, ft, tgt)["center"].point
     assert np.linalg.norm(np.asarray(centre) - truth) < 0.02
+
+
+def test_a_flat_round_body_takes_body_radius_coordinates_in_both_shadow_footprints() -> None:
+    """A pan's extent-centred coordinates put its centre a fifth of the handle's length toward the handle on a
+    pan whose handle is longer for its size (seed 3: 7 of 54 pan pairs missed by 2-3 cm). A flat round body found
+    in both shadow footprints takes body-radius coordinates from the body's centre on both sides, where the
+    reference's centre click and the target's centre agree; a mug (a tall body, whose shadow is stretched by its
+    height) and a bowl (no protrusion) keep their own."""
+    import json
+
+    root = SAMPLE_DATA / "pan"
+    if not root.is_dir():
+        pytest.skip("sample data not present")
+    bb = GeometryBackbone()
+    ref = load_frame(root / "reference_1")
+    ref_geo = bb.analyze(ref)
+    assert not ref.has_depth and ref_geo.frame.sign_source == "round-body"
+    y0, _, x0, _ = ref_geo.box
+    u, v = np.round(json.loads((root / "reference_1" / "keypoints.json").read_text())["keypoints"]["center"]["pixel"])
+    for name in ("target_v0_c0", "target_v1_c0"):
+        tgt = load_frame(root / name)
+        tgt_geo = bb.analyze(tgt)
+        view = virtual_view(bb.config, ref, ref_geo, tgt_geo)
+        assert view.reference is not None
+        body = ref_geo.frame.normalise(np.append(view.reference[int(v) - y0, int(u) - x0, :2], 0.0)[None])[0, :2]
+        own = ref_geo.frame.normalise(np.append(ref_geo.local[int(v) - y0, int(u) - x0, :2], 0.0)[None])[0, :2]
+        assert abs(own[0] - body[0]) > 0.25  # extent-centred: the handle's length shifts the centre
+        gu, gv = np.round(json.loads((root / name / "gt.json").read_text())["keypoints"]["center"]["pixel"])
+        ty0, _, tx0, _ = tgt_geo.box
+        truth = tgt_geo.frame.normalise(np.append(view.target[int(gv) - ty0, int(gu) - tx0, :2], 0.0)[None])[0, :2]
+        assert np.linalg.norm(body - truth) < 0.06
+    for cls in ("mug", "bowl"):
+        r, t = load_frame(SAMPLE_DATA / cls / "reference_1"), load_frame(SAMPLE_DATA / cls / "target_v0_c0")
+        assert virtual_view(bb.config, r, bb.analyze(r), bb.analyze(t)).reference is None

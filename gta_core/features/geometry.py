@@ -57,7 +57,7 @@ rim of a mug seen from the side. :meth:`GeometryBackbone.extract_pair` removes m
 reference is RGB-only and the target has depth: it computes the target's planar coordinates from the
 shadows cast from a *virtual camera* placed relative to the target object as the reference camera was
 relative to the reference object (at the distance of a scaled copy of the reference scene), so both frames are
-described the same way.
+described the same way (:mod:`gta_core.features.virtual_view`).
 
 Measured (``gta synth`` seed 0, 3 variants x 3 configs x 6 references, different instances): see the
 project report; in short flat tools transfer at sub-centimetre medians at the tips and ends, and the
@@ -605,58 +605,23 @@ class GeometryBackbone(BaseBackbone):
         When the reference is RGB-only and the target has depth (and ``virtual_view`` is on), the target's
         planar coordinates are those of the shadows its points would cast, onto the table, from a virtual
         camera placed relative to the target object as the reference camera was relative to the reference
-        object, scaled by the two objects' size ratio. The reference's footprint is its shadow footprint, longer
-        than the object by the shadows of its tall parts, so the ratio is refined (``virtual_scale_iterations``):
-        the target's virtual shadow footprint over the reference's shadow footprint, recomputed with the camera
-        so placed, as in a scaled copy of the reference scene. The reference's planar coordinates are shadow
-        points too, so both are described alike. The target map's config records ``paired_with`` (a hash of the
-        reference image and camera) so a cache keyed on the config never mixes pairings.
+        object (:mod:`gta_core.features.virtual_view`); a flat round body's reference takes body-radius
+        coordinates there too. The target map's config records ``paired_with`` (a hash of the reference image
+        and camera) so a cache keyed on the config never mixes pairings.
         """
         ref_geo = self.analyze(reference)
         fr = self.describe(reference, ref_geo, fill_px=int(self.config["ref_fill_px"]))
         tgt_geo = self.analyze(target)
         if ref_geo.segment.has_depth or not tgt_geo.segment.has_depth or not self.config["virtual_view"]:
             return fr, self.describe(target, tgt_geo, on_object=True)
-        planar = self._virtual_shadows(reference, ref_geo, tgt_geo)
-        ft = self.describe(target, tgt_geo, planar_local=planar, on_object=True)
+        from gta_core.features.virtual_view import virtual_view
+
+        view = virtual_view(self.config, reference, ref_geo, tgt_geo)
+        if view.reference is not None:
+            fr = self.describe(reference, ref_geo, view.reference, fill_px=int(self.config["ref_fill_px"]))
+        ft = self.describe(target, tgt_geo, planar_local=view.target, on_object=True)
         ft.config["paired_with"] = _frame_digest(reference)
         return fr, ft
-
-    def _virtual_shadows(self, reference: Frame, ref_geo: ObjectGeometry, tgt_geo: ObjectGeometry) -> np.ndarray:
-        """(H, W, 3) target canonical coordinates of virtual-camera shadow points (NaN off the object)."""
-        rf, tf = ref_geo.frame, tgt_geo.frame
-        c_ref = rf.to_local(reference.camera.position[None])[0]
-        c_ref[:2] -= rf.extent_centre  # relative to the footprint extent's centre in both frames
-        ratio = tf.size / max(rf.size, 1e-6)
-        seg = tgt_geo.segment
-        m, P = seg.region, tgt_geo.local[seg.region]
-        solid = seg.mask[m]  # the frame from the object's own pixels: see-through holes only take coordinates
-        flat = {**self.config, "round_body_frame": False}
-        # An isotropic reference's axes are a convention (world x), not its shape; the virtual shadows stretch
-        # away from the virtual camera, and their major axis would turn the target's: keep the target's.
-        iso = rf.sign_source == "world-x" and rf.anisotropy < float(self.config["isotropy_ratio"])
-        for _ in range(int(self.config["virtual_scale_iterations"]) + 1):
-            cam = c_ref * ratio  # virtual camera in target canonical coordinates
-            cam[:2] += tf.extent_centre
-            H = cam[2]
-            S = cam + (P - cam) * (H / (H - np.minimum(P[:, 2], 0.9 * H)))[:, None]
-            S[:, 2] = 0.0
-            # Recompute the target's frame from its virtual shadow footprint so both frames are built alike.
-            world = tf.to_world(S)
-            axis = tf.R[:, 0] if iso else None
-            cf2 = canonical_frame(world[solid], seg.normal, seg.offset, flat, np.zeros(int(solid.sum())), axis)
-            # a scaled copy of the reference scene casts the reference's shadows, scaled alike
-            ratio = cf2.length / max(rf.size, 1e-6)
-        # Keep the original axes' orientation (a re-estimate may flip e1 on near-symmetric footprints).
-        if cf2.R[:, 0] @ tf.R[:, 0] < 0:
-            cf2.R[:, :2] *= -1
-        loc2 = cf2.to_local(world)
-        # express in the original target frame's normalisation: rescale by extents
-        u = cf2.normalise(loc2)
-        half = (tf.hi - tf.lo) / 2
-        out = np.full(tgt_geo.local.shape, np.nan)
-        out[m] = np.column_stack([u[:, 0] * half[0], u[:, 1] * half[1], np.zeros(len(u))])
-        return out
 
 
 def _relift_holes(frame: Frame, seg: Segment, box: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,119 @@
+"""The virtual view of the ``geometry`` backbone: an RGB-only reference matched to a target with depth.
+
+An RGB-only reference is described by its *shadow footprint*: its pixels lifted to where their rays meet the
+table (:mod:`gta_core.features.geometry`). A target with depth would be described by its own points, and the
+two would not line up: the shadows of tall parts reach centimetres past the object, away from the camera. So
+the target's planar coordinates become those of the shadows its points would cast, onto the table, from a
+*virtual camera* placed relative to the target object as the reference camera was relative to the reference
+object (:func:`virtual_view`):
+
+- the virtual camera stands at the reference camera's place in the reference's canonical frame, scaled by
+  the two objects' size ratio. The reference's footprint is longer than the object by its shadows, so the
+  ratio is refined (``virtual_scale_iterations``): the target's virtual shadow footprint over the reference's
+  shadow footprint, recomputed with the camera so placed, as in a scaled copy of the reference scene;
+- the target's frame is then rebuilt from its virtual shadow footprint, as the reference's was from its
+  shadows, keeping the sign of the target's own axis. An *isotropic* reference footprint (a bowl) took world
+  x as its axis, a convention rather than a shape, so the target keeps its own axes: the virtual shadows
+  stretch away from the virtual camera, and their major axis turned the target's frame (by 57 deg on a
+  development bowl);
+- a *flat round body with a protrusion* (a pan: lower than its radius) found in both shadow footprints gives
+  both sides body-radius coordinates from the body's centre, as depth frames have
+  (``round_body_frame``): extent-centred coordinates put a pan's centre a fifth of the handle's length
+  toward the handle on a pan whose handle is longer for its size (seed 3: 7 of 54 pan pairs missed by
+  2-3 cm). A tall body's shadow (a mug's) is stretched by its height and its circle is a poor fit there, so
+  it keeps the extent-centred coordinates (development seeds: 5 mug pairs lost with it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from gta_core.features.canonical import CanonicalFrame, canonical_frame
+from gta_core.scene import Frame
+
+if TYPE_CHECKING:
+    from gta_core.features.geometry import ObjectGeometry
+
+
+@dataclass
+class VirtualView:
+    """Planar coordinates of a virtual-view pair.
+
+    Attributes:
+        target: (H, W, 3) target canonical coordinates of its virtual shadow points (NaN off the object), in
+            the target frame's units (its normalisation gives the virtual frame's normalised coordinates).
+        reference: (H, W, 3) replacement planar coordinates of the reference (body-radius coordinates of a
+            flat round body), or None when the reference keeps its own.
+    """
+
+    target: np.ndarray
+    reference: np.ndarray | None = None
+
+
+def _is_round_body(f: CanonicalFrame) -> bool:
+    """Whether a frame built with ``round_body_frame`` found a round body with a protrusion (its origin moved
+    to the body's centre, both planar units its radius)."""
+    return f.sign_source == "round-body" and bool(np.any(f.extent_centre != 0)) and abs(f.hi[0] - f.hi[1]) < 1e-12
+
+
+def _in_units_of(frame: CanonicalFrame, by: CanonicalFrame, world: np.ndarray) -> np.ndarray:
+    """Normalised coordinates in ``by`` of world points, scaled so that ``frame``'s normalisation returns them."""
+    u = by.normalise(by.to_local(world))
+    half = (frame.hi - frame.lo) / 2
+    return np.column_stack([u[:, 0] * half[0], u[:, 1] * half[1], np.zeros(len(u))])
+
+
+def virtual_view(
+    config: dict[str, Any], reference: Frame, ref_geo: ObjectGeometry, tgt_geo: ObjectGeometry
+) -> VirtualView:
+    """The virtual view of an RGB-only reference and a target with depth (see the module docstring)."""
+    rf, tf = ref_geo.frame, tgt_geo.frame
+    c_ref = rf.to_local(reference.camera.position[None])[0]
+    c_ref[:2] -= rf.extent_centre  # relative to the footprint extent's centre in both frames
+    ratio = tf.size / max(rf.size, 1e-6)
+    seg = tgt_geo.segment
+    m, P = seg.region, tgt_geo.local[seg.region]
+    solid = seg.mask[m]  # the frame from the object's own pixels: see-through holes only take coordinates
+    flat = {**config, "round_body_frame": False}
+    iso = rf.sign_source == "world-x" and rf.anisotropy < float(config["isotropy_ratio"])
+    axis = tf.R[:, 0] if iso else None
+    zeros = np.zeros(int(solid.sum()))
+    for _ in range(int(config["virtual_scale_iterations"]) + 1):
+        cam = c_ref * ratio  # virtual camera in target canonical coordinates
+        cam[:2] += tf.extent_centre
+        H = cam[2]
+        S = cam + (P - cam) * (H / (H - np.minimum(P[:, 2], 0.9 * H)))[:, None]
+        S[:, 2] = 0.0
+        world = tf.to_world(S)
+        cf2 = canonical_frame(world[solid], seg.normal, seg.offset, flat, zeros, axis)
+        ratio = cf2.length / max(rf.size, 1e-6)  # a scaled copy of the reference scene casts shadows scaled alike
+    # Keep the original axes' orientation (a re-estimate may flip e1 on near-symmetric footprints).
+    if cf2.R[:, 0] @ tf.R[:, 0] < 0:
+        cf2.R[:, :2] *= -1
+    out = np.full(tgt_geo.local.shape, np.nan)
+    if bool(config.get("round_body_frame", False)) and not iso:
+        body = {**config, "round_body_frame": True}
+        rs = ref_geo.segment
+        rpts = rs.points[rs.region]
+        rf_body = canonical_frame(rpts, rs.normal, rs.offset, body, np.zeros(len(rpts)))
+        tf_body = canonical_frame(world[solid], seg.normal, seg.offset, body, zeros)
+        if (
+            _is_round_body(rf_body)
+            and _is_round_body(tf_body)
+            and rf_body.R[:, 0] @ rf.R[:, 0] > 0.99  # the same axis as the reference's own frame
+            and tf.height_scale < tf_body.hi[0]  # a flat body: lower than its (shadow) radius
+        ):
+            if tf_body.R[:, 0] @ tf.R[:, 0] < 0:
+                tf_body.R[:, :2] *= -1
+            ref_out = np.full(ref_geo.local.shape, np.nan)
+            ref_out[rs.region] = _in_units_of(rf, rf_body, rpts)
+            out[m] = _in_units_of(tf, tf_body, world)
+            return VirtualView(out, ref_out)
+    out[m] = _in_units_of(tf, cf2, world)
+    return VirtualView(out)
+
+
+__all__ = ["VirtualView", "virtual_view"]

@@ -77,16 +77,16 @@ import hashlib
 import weakref
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from gta_core.errors import BackboneError
 from gta_core.features.base import BaseBackbone, FeatureMap
-from gta_core.features.canonical import CanonicalFrame, canonical_frame
+from gta_core.features.canonical import canonical_frame
 from gta_core.features.geometry_segment import (
     Cells,
+    ObjectGeometry,
     Segment,
     crop,
     fill_cells,
@@ -314,24 +314,6 @@ def _opening_radial(frame: Frame, seg: Segment, box: tuple[int, int, int, int], 
     reg = seg.region[v, u] & ok
     out[v[reg], u[reg]] = np.linalg.norm(q[reg] - c, axis=1) / r
     return out
-
-
-@dataclass
-class ObjectGeometry:
-    """What the backbone learnt about a frame's object (diagnostics and pair handling).
-
-    Attributes:
-        segment: the segmentation (mask, world points, heights, support plane).
-        frame: the canonical frame.
-        local: (h, w, 3) metric canonical coordinates [s1, s2, h] of object pixels (NaN elsewhere).
-        box: (y0, y1, x0, x1) the window of the image, aligned to the stride, that holds the object; the
-            segment's arrays and ``local`` cover this window only.
-    """
-
-    segment: Segment
-    frame: CanonicalFrame
-    local: np.ndarray
-    box: tuple[int, int, int, int]
 
 
 class FrameMemo:

@@ -42,6 +42,7 @@ import cv2
 import numpy as np
 
 from gta_core.errors import BackboneError
+from gta_core.features.canonical import CanonicalFrame
 from gta_core.parsing import nearest_pixels
 from gta_core.scene import Frame
 
@@ -644,3 +645,21 @@ def fill_cells(desc: np.ndarray, valid: np.ndarray, radius: float) -> tuple[np.n
     row = np.full(valid.shape, -1, dtype=np.int64)
     row[valid] = np.arange(int(valid.sum()))
     return desc[row[iy, ix][grown]], grown
+
+
+@dataclass
+class ObjectGeometry:
+    """What the backbone learnt about a frame's object (diagnostics and pair handling).
+
+    Attributes:
+        segment: the segmentation (mask, world points, heights, support plane).
+        frame: the canonical frame.
+        local: (h, w, 3) metric canonical coordinates [s1, s2, h] of object pixels (NaN elsewhere).
+        box: (y0, y1, x0, x1) the window of the image, aligned to the stride, that holds the object; the
+            segment's arrays and ``local`` cover this window only.
+    """
+
+    segment: Segment
+    frame: CanonicalFrame
+    local: np.ndarray
+    box: tuple[int, int, int, int]

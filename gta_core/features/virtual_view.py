@@ -27,15 +27,13 @@ object (:func:`virtual_view`):
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from gta_core.features.canonical import CanonicalFrame, canonical_frame
+from gta_core.features.geometry_segment import ObjectGeometry
 from gta_core.scene import Frame
-
-if TYPE_CHECKING:
-    from gta_core.features.geometry import ObjectGeometry
 
 
 @dataclass

@@ -13,15 +13,20 @@ from gta_core.scene import load_frame
 from tests.conftest import SAMPLE_DATA
 
 
-def test_see_through_holes_take_coordinates_but_do_not_shape_the_virtual_frame() -> None:
-    """A whisk's cage: the table seen through it, lifted to the wires' height, cast its virtual shadows past
-    the tip and pulled the tip 0.2 of the half-length inward (seed 0: 7 of 9 failed pairs of the class)."""
-    ref_dir, tgt_dir = SAMPLE_DATA / "whisk" / "reference_1", SAMPLE_DATA / "whisk" / "target_v0_c0"
+def _analysed(cls: str, reference: str, target: str):
+    """(backbone, reference, target, their analyses) of a sample pair; skips where the sample data is absent."""
+    ref_dir, tgt_dir = SAMPLE_DATA / cls / reference, SAMPLE_DATA / cls / target
     if not ref_dir.is_dir():
         pytest.skip("sample data not present")
     ref, tgt = load_frame(ref_dir), load_frame(tgt_dir)
     bb = GeometryBackbone()
-    ref_geo, tgt_geo = bb.analyze(ref), bb.analyze(tgt)
+    return bb, ref, tgt, bb.analyze(ref), bb.analyze(tgt)
+
+
+def test_see_through_holes_take_coordinates_but_do_not_shape_the_virtual_frame() -> None:
+    """A whisk's cage: the table seen through it, lifted to the wires' height, cast its virtual shadows past
+    the tip and pulled the tip 0.2 of the half-length inward (seed 0: 7 of 9 failed pairs of the class)."""
+    bb, ref, tgt, ref_geo, tgt_geo = _analysed("whisk", "reference_1", "target_v0_c0")
     seg = tgt_geo.segment
     assert not ref.has_depth and seg.holes.sum() > 100
     with_holes = virtual_view(bb.config, ref, ref_geo, tgt_geo).target
@@ -76,12 +81,8 @@ def test_an_isotropic_reference_leaves_the_target_its_own_axes(monkeypatch) -> N
     import gta_core.features.virtual_view as vv
     from gta_core.correspondence import match
 
+    bb, ref, tgt, ref_geo, tgt_geo = _analysed("bowl", "reference_1", "target_v1_c0")
     ref_dir, tgt_dir = SAMPLE_DATA / "bowl" / "reference_1", SAMPLE_DATA / "bowl" / "target_v1_c0"
-    if not ref_dir.is_dir():
-        pytest.skip("sample data not present")
-    ref, tgt = load_frame(ref_dir), load_frame(tgt_dir)
-    bb = GeometryBackbone()
-    ref_geo, tgt_geo = bb.analyze(ref), bb.analyze(tgt)
     assert not ref.has_depth and ref_geo.frame.sign_source == "world-x"
     assert ref_geo.frame.anisotropy < bb.config["isotropy_ratio"]
     real = vv.canonical_frame

@@ -591,16 +591,14 @@ class GeometryBackbone(BaseBackbone):
         coordinates there too. The target map's config records ``paired_with`` (a hash of the reference image
         and camera) so a cache keyed on the config never mixes pairings.
         """
-        ref_geo = self.analyze(reference)
-        fr = self.describe(reference, ref_geo, fill_px=int(self.config["ref_fill_px"]))
-        tgt_geo = self.analyze(target)
+        ref_geo, tgt_geo = self.analyze(reference), self.analyze(target)
+        fill = int(self.config["ref_fill_px"])
         if ref_geo.segment.has_depth or not tgt_geo.segment.has_depth or not self.config["virtual_view"]:
-            return fr, self.describe(target, tgt_geo, on_object=True)
+            return self.describe(reference, ref_geo, fill_px=fill), self.describe(target, tgt_geo, on_object=True)
         from gta_core.features.virtual_view import virtual_view
 
         view = virtual_view(self.config, reference, ref_geo, tgt_geo)
-        if view.reference is not None:
-            fr = self.describe(reference, ref_geo, view.reference, fill_px=int(self.config["ref_fill_px"]))
+        fr = self.describe(reference, ref_geo, view.reference, fill_px=fill)
         ft = self.describe(target, tgt_geo, planar_local=view.target, on_object=True)
         ft.config["paired_with"] = _frame_digest(reference)
         return fr, ft

@@ -21,7 +21,7 @@ object (:func:`virtual_view`):
   (``round_body_frame``): extent-centred coordinates put a pan's centre a fifth of the handle's length
   toward the handle on a pan whose handle is longer for its size (seed 3: 7 of 54 pan pairs missed by
   2-3 cm). A tall body's shadow (a mug's) is stretched by its height and its circle is a poor fit there, so
-  it keeps the extent-centred coordinates (development seeds: 5 mug pairs lost with it).
+  it keeps the extent-centred coordinates (development seeds: 4 mug pairs lost with it).
 """
 
 from __future__ import annotations
@@ -49,12 +49,6 @@ class VirtualView:
 
     target: np.ndarray
     reference: np.ndarray | None = None
-
-
-def _is_round_body(f: CanonicalFrame) -> bool:
-    """Whether a frame built with ``round_body_frame`` found a round body with a protrusion (its origin moved
-    to the body's centre, both planar units its radius)."""
-    return f.sign_source == "round-body" and bool(np.any(f.extent_centre != 0)) and abs(f.hi[0] - f.hi[1]) < 1e-12
 
 
 def _in_units_of(frame: CanonicalFrame, by: CanonicalFrame, world: np.ndarray) -> np.ndarray:
@@ -92,20 +86,16 @@ def virtual_view(
     if cf2.R[:, 0] @ tf.R[:, 0] < 0:
         cf2.R[:, :2] *= -1
     out = np.full(tgt_geo.local.shape, np.nan)
-    if bool(config.get("round_body_frame", False)) and not iso:
+    # Both footprints found a round body with a protrusion (the rule that gave e1). With round_body_frame the
+    # same rules on the same points give the same axes, with the body's centre as origin and its radius as unit.
+    if config.get("round_body_frame", False) and rf.sign_source == cf2.sign_source == "round-body":
         body = {**config, "round_body_frame": True}
-        rs = ref_geo.segment
-        rpts = rs.points[rs.region]
-        rf_body = canonical_frame(rpts, rs.normal, rs.offset, body, np.zeros(len(rpts)))
         tf_body = canonical_frame(world[solid], seg.normal, seg.offset, body, zeros)
-        if (
-            _is_round_body(rf_body)
-            and _is_round_body(tf_body)
-            and rf_body.R[:, 0] @ rf.R[:, 0] > 0.99  # the same axis as the reference's own frame
-            and tf.height_scale < tf_body.hi[0]  # a flat body: lower than its (shadow) radius
-        ):
-            if tf_body.R[:, 0] @ tf.R[:, 0] < 0:
-                tf_body.R[:, :2] *= -1
+        if tf.height_scale < tf_body.hi[0]:  # a flat body: lower than its (shadow) radius
+            tf_body.R[:, :2] = cf2.R[:, :2]  # cf2's orientation, its sign kept to the target's
+            rs = ref_geo.segment
+            rpts = rs.points[rs.region]
+            rf_body = canonical_frame(rpts, rs.normal, rs.offset, body, np.zeros(len(rpts)))
             ref_out = np.full(ref_geo.local.shape, np.nan)
             ref_out[rs.region] = _in_units_of(rf, rf_body, rpts)
             out[m] = _in_units_of(tf, tf_body, world)

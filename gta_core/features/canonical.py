@@ -15,6 +15,9 @@ blob. The up axis is the table normal and ``e2 = up x e1``; ``e1`` is, in this o
    whose depth is missing looks thin); when the ends hold alike areas, to the end that stands *lower* (depth
    frames: a screw's tip against its head); failing that by the skewness, and failing that world +x.
 
+A round body's protrusion also has coordinates of its own (:func:`protrusion_coords`): how far a point lies
+on it, and its height below the protrusion's top, which the descriptor's ``part`` group uses.
+
 Coordinates are normalised by the footprint's extent (a round body's: by its radius) and the height by the
 object's height, so instances of different size align. Across the major axis the unit is at least
 ``minor_floor`` times the one along it, so a slender object's lateral position is not magnified by its small
@@ -29,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from gta_core.errors import BackboneError
+from gta_core.features.kernels import fourier_features
 
 
 @dataclass
@@ -47,6 +51,8 @@ class CanonicalFrame:
         length: the footprint's extent along e1 (metres), whatever the normalisation (a round body's is its radius).
         extent_centre: (2,) the footprint extent's centre in metric local coordinates (s1, s2): zero, except for
             a round body, whose origin is its circle's centre.
+        body_radius: the round body's radius (metres) when the coordinates are in body radii from its axis
+            (``round_body_frame``), else 0.
     """
 
     origin: np.ndarray
@@ -59,6 +65,7 @@ class CanonicalFrame:
     anisotropy: float
     length: float
     extent_centre: np.ndarray
+    body_radius: float = 0.0
 
     def to_local(self, points: np.ndarray) -> np.ndarray:
         """World points (N, 3) -> metric canonical coordinates (N, 3) [s1, s2, h]."""
@@ -164,14 +171,14 @@ def canonical_frame(
     centre2 = mu + ((lo[0] + hi[0]) / 2) * d2 + ((lo[1] + hi[1]) / 2) * p2
     half = (hi - lo) / 2
     length = float(hi[0] - lo[0])
-    extent_centre = np.zeros(2)
+    extent_centre, body_radius = np.zeros(2), 0.0
     if body is not None and cfg.get("round_body_frame", False):
         # a round body's coordinates are in body radii from its axis: where a handle starts does not move
         # with the handle's length (an extent-centred frame slides by half of it), and a bowl seen from the
         # side is centred on its rim's circle, not on the extent of what the camera sees
         off = centre2 - body[1]
         extent_centre = np.array([off @ d2, off @ p2])
-        centre2, half = body[1], np.full(2, body[2])
+        centre2, half, body_radius = body[1], np.full(2, body[2]), float(body[2])
     # A slender object's width is a small part of its length and differs between instances (a screw's hex head
     # against a flat one): normalised by it, a millimetre across is several kernel widths. The e2 extent is at
     # least minor_floor times the e1 extent (1 would measure across and along in one unit).
@@ -179,7 +186,17 @@ def canonical_frame(
     origin = centre2[0] * t1 + centre2[1] * t2 - offset * n
     hs = max(float(np.quantile(h, 0.98)) if len(h) else 0.0, float(cfg["min_height_scale"]))
     return CanonicalFrame(
-        origin, np.column_stack([e1, e2, n]), -half, half, hs, sign_source, skew, anis, length, extent_centre
+        origin,
+        np.column_stack([e1, e2, n]),
+        -half,
+        half,
+        hs,
+        sign_source,
+        skew,
+        anis,
+        length,
+        extent_centre,
+        body_radius,
     )
 
 
@@ -277,6 +294,51 @@ def round_body_protrusion(
         return None, centre, rad
     v = d[out].mean(axis=0)
     return v / np.linalg.norm(v), centre, rad
+
+
+def protrusion_top(local: np.ndarray, frame: CanonicalFrame, cfg: dict[str, Any]) -> float | None:
+    """The height (metres) of the top of a round body's protrusion (a mug's or pan's handle): the
+    ``part_top_quantile`` of the heights of the object's points (metric canonical, (N, 3) [s1, s2, h]) that
+    lie more than half of ``part_ramp`` body radii beyond the body's radius. None for a frame without
+    body-radius coordinates, or with fewer than ``part_min_points`` such points."""
+    rad = float(frame.body_radius)
+    if rad <= 0 or len(local) == 0:
+        return None
+    on = _membership(local, rad, cfg) > 0.5
+    if on.sum() < int(cfg["part_min_points"]):
+        return None
+    return float(np.quantile(local[on, 2], float(cfg["part_top_quantile"])))
+
+
+def protrusion_coords(
+    local: np.ndarray, frame: CanonicalFrame, top: float, cfg: dict[str, Any]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where points (N, 3) lie on a round body's protrusion, in the protrusion's own terms: (membership (N,) in
+    [0, 1], from 0 at the body's radius to 1 at ``part_ramp`` radii beyond it; height below the protrusion's
+    ``top`` (:func:`protrusion_top`) (N,), in object heights).
+
+    A handle keypoint near the handle's top keeps that place whatever the handle's style: on the development
+    seeds a square handle's top reaches 1.5 body radii out and an ear handle's stays within 1.1, while the
+    keypoint lies within 3 mm of the top of each.
+    """
+    m = _membership(local, float(frame.body_radius), cfg)
+    return m, (top - local[:, 2]) / max(frame.height_scale, 1e-6)
+
+
+def protrusion_features(local: np.ndarray, frame: CanonicalFrame, top: float | None, cfg: dict[str, Any]) -> np.ndarray:
+    """The geometry descriptor's ``part`` group (N, 2 ``n_frequencies``) of points (N, 3): membership of the
+    protrusion times random Fourier features of the height below its top (:func:`protrusion_coords`, kernel
+    width ``sigma_part``); zero off the protrusion, and for a frame without one (``top`` None)."""
+    nf, seed = int(cfg["n_frequencies"]), int(cfg["seed"])
+    if top is None:
+        return np.zeros((len(local), 2 * nf), dtype=np.float32)
+    m, dh = protrusion_coords(local, frame, top, cfg)
+    return m[:, None] * fourier_features(dh[:, None], np.full(1, float(cfg["sigma_part"])), nf, seed, 9)
+
+
+def _membership(local: np.ndarray, rad: float, cfg: dict[str, Any]) -> np.ndarray:
+    r = np.hypot(local[:, 0], local[:, 1]) / rad
+    return np.clip((r - 1.0) / float(cfg["part_ramp"]), 0.0, 1.0)
 
 
 def _circle(pts: np.ndarray) -> tuple[np.ndarray, float]:

@@ -42,9 +42,16 @@ different poses:
      centre, in opening radii, measured where the pixel's ray crosses the top's plane (the support plane for
      RGB-only frames); weight ``w_opening`` = 2 makes the centre of the opening the best match of a keypoint
      there whatever the opening's place on the object. A zero block for objects without one;
+   - ``part`` (pairs of depth frames that both show a round body's protrusion, a mug's or pan's handle): for
+     points on the protrusion, a kernel of their height below its top
+     (:func:`~gta_core.features.canonical.protrusion_coords`), weight ``w_part`` = 3; zero off it. A mug's handle
+     keypoint lies at the handle's top whatever its style, while the top of a square handle reaches 1.5 body
+     radii out and an ear handle's stays within 1.1, so position alone matched a point lower down the loop.
+     Both frames or neither: a group on one side alone would scale every cosine and so the soft-argmax's spread;
    - ``color`` (all frames): normalised Lab chroma (off by default: instances differ in colour).
 
-   Each group has unit norm before weighting, so every object cell of a depth frame has the same norm, and
+   Each group has unit norm before weighting, so every object cell of a depth frame has the same norm (but for
+   the ``part`` group, on a protrusion only), and
    a group absent from a frame (an RGB-only frame has no ``spatial`` or ``normal``) is a zero block: the
    cosine against it is the remaining groups' similarity times a constant, so the argmax is unchanged.
    Cells off the object are zero vectors with ``valid = False``: they never win a match.
@@ -83,7 +90,7 @@ import numpy as np
 
 from gta_core.errors import BackboneError
 from gta_core.features.base import BaseBackbone, FeatureMap
-from gta_core.features.canonical import canonical_frame
+from gta_core.features.canonical import canonical_frame, protrusion_features, protrusion_top
 from gta_core.features.geometry_segment import (
     Cells,
     ObjectGeometry,
@@ -181,6 +188,14 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "opening_margin": 2.5,  # ... and its centre lies this many of its radii inside the outline
     "opening_top_tol": 0.003,  # m: depth frames: the flat top is within max(this, 0.15 top height) of the top
     "opening_dark": 0.7,  # RGB-only: an opening's pixels are darker than this fraction of the object's lightness
+    # A round body's protrusion (canonical.protrusion_coords): in a pair of depth frames that both have one, its
+    # points are described by their height below its top (zero off it). Development seeds 0 and 3, mug pairs of
+    # 54: 0 (off) 29, 28; 1: 29 (seed 0); 2, 3 and 4: 32, 30; no other class moved.
+    "w_part": 3.0,
+    "sigma_part": 0.08,  # kernel width in object heights
+    "part_ramp": 0.1,  # body radii beyond the body's radius over which a point joins the protrusion
+    "part_min_points": 40,  # pixels on the protrusion for it to count
+    "part_top_quantile": 0.98,
     "ref_fill_px": 6,  # extract_pair: reference descriptors reach this many pixels off the object
     "match_on_object": True,  # extract_pair: a depth target's matches on its object's own pixels (pixel_mask)
     "virtual_view": True,  # extract_pair: virtual-camera shadows for RGB-only references
@@ -454,6 +469,7 @@ class GeometryBackbone(BaseBackbone):
         planar_local: np.ndarray | None = None,
         fill_px: int = 0,
         on_object: bool = False,
+        part: bool = True,
     ) -> FeatureMap:
         """The feature map of a frame analysed by :meth:`analyze`.
 
@@ -463,13 +479,15 @@ class GeometryBackbone(BaseBackbone):
             fill_px: extend descriptors this many pixels off the object (references).
             on_object: a depth target's map gets a ``pixel_mask`` of the object's own pixels (and its opening),
                 not the see-through holes, whose depth is the table behind the object.
+            part: describe a round body's protrusion by its own coordinates (``w_part``), when the frame has
+                one; a pair turns it on only when both frames have one (:meth:`extract_pair`).
         """
         if self._frame_memo is None or planar_local is not None:
-            return self._describe(frame, geo, planar_local, fill_px, on_object)
+            return self._describe(frame, geo, planar_local, fill_px, on_object, part)
         return self._frame_memo[1].get(
             frame,
-            (id(geo), int(fill_px), bool(on_object)),
-            lambda: self._describe(frame, geo, fill_px=fill_px, on_object=on_object),
+            (id(geo), int(fill_px), bool(on_object), bool(part)),
+            lambda: self._describe(frame, geo, fill_px=fill_px, on_object=on_object, part=part),
             owner=geo,
         )
 
@@ -480,11 +498,16 @@ class GeometryBackbone(BaseBackbone):
         planar_local: np.ndarray | None = None,
         fill_px: int = 0,
         on_object: bool = False,
+        part: bool = True,
     ) -> FeatureMap:
         """The feature map of an analysed frame (``planar_local``: replacement planar coordinates; ``on_object``: a
-        depth target, whose ``pixel_mask`` keeps its matches on the object's own pixels)."""
-        cells = self._cells(frame, geo, planar_local, fill_px, on_object)
-        return cell_map(frame, cells.desc, cells, self.name, self.config)
+        depth target, whose ``pixel_mask`` keeps its matches on the object's own pixels; ``part``: the
+        protrusion's coordinates)."""
+        cells = self._cells(frame, geo, planar_local, fill_px, on_object, part)
+        fmap = cell_map(frame, cells.desc, cells, self.name, self.config)
+        if float(self.config["w_part"]) > 0:
+            fmap.config["part"] = bool(part)
+        return fmap
 
     def _cells(
         self,
@@ -493,6 +516,7 @@ class GeometryBackbone(BaseBackbone):
         planar_local: np.ndarray | None,
         fill_px: int,
         on_object: bool,
+        part: bool = True,
     ) -> Cells:
         """The descriptor of every valid cell, in row-major order of the frame's grid (see :meth:`_describe`)."""
         cfg = self.config
@@ -548,6 +572,9 @@ class GeometryBackbone(BaseBackbone):
             ok = np.isfinite(rd[:, 0])
             ob = fourier_features(np.nan_to_num(rd), np.full(1, float(cfg["sigma_opening"])), nf, seed, 4)
             blocks.append(float(cfg["w_opening"]) * ob * ok[:, None])
+        if cfg["w_part"] > 0:
+            top = _part_top(geo, cfg) if part else None
+            blocks.append(float(cfg["w_part"]) * protrusion_features(x[:, 0:3], cf, top, cfg))
         if cfg["w_color"] > 0:
             ab = np.nan_to_num(x[:, c : c + 2])
             ab = ab / np.maximum(np.linalg.norm(ab, axis=1, keepdims=True), 8.0)
@@ -594,12 +621,18 @@ class GeometryBackbone(BaseBackbone):
         ref_geo, tgt_geo = self.analyze(reference), self.analyze(target)
         fill = int(self.config["ref_fill_px"])
         if ref_geo.segment.has_depth or not tgt_geo.segment.has_depth or not self.config["virtual_view"]:
-            return self.describe(reference, ref_geo, fill_px=fill), self.describe(target, tgt_geo, on_object=True)
+            # a protrusion's own coordinates only when both have one: a group on one side alone would change
+            # the scale of every cosine, and so the soft-argmax's spread
+            part = _part_top(ref_geo, self.config) is not None and _part_top(tgt_geo, self.config) is not None
+            return (
+                self.describe(reference, ref_geo, fill_px=fill, part=part),
+                self.describe(target, tgt_geo, on_object=True, part=part),
+            )
         from gta_core.features.virtual_view import virtual_view
 
         view = virtual_view(self.config, reference, ref_geo, tgt_geo)
         fr = self.describe(reference, ref_geo, view.reference, fill_px=fill)
-        ft = self.describe(target, tgt_geo, planar_local=view.target, on_object=True)
+        ft = self.describe(target, tgt_geo, planar_local=view.target, on_object=True, part=False)
         ft.config["paired_with"] = _frame_digest(reference)
         return fr, ft
 
@@ -629,6 +662,14 @@ def _relift_holes(frame: Frame, seg: Segment, box: tuple[int, int, int, int]) ->
     pts = np.concatenate([seg.points[mask], q])
     heights = np.concatenate([seg.height[mask], hh[ok]])
     return pts, heights
+
+
+def _part_top(geo: ObjectGeometry, cfg: dict[str, Any]) -> float | None:
+    """The top of a depth frame's round-body protrusion (:func:`~gta_core.features.canonical.protrusion_top`)."""
+    if not geo.segment.has_depth or cfg["w_part"] <= 0:
+        return None
+    loc = geo.local[geo.segment.region]
+    return protrusion_top(loc[np.isfinite(loc).all(axis=1)], geo.frame, cfg)
 
 
 def _frame_digest(frame: Frame) -> str:

@@ -207,8 +207,9 @@ class GeometrySiftBackbone(GeometryBackbone):
         planar_local: np.ndarray | None = None,
         fill_px: int = 0,
         on_object: bool = False,
+        part: bool = True,
     ) -> FeatureMap:
-        cells = self._cells(frame, geo, planar_local, fill_px, on_object)
+        cells = self._cells(frame, geo, planar_local, fill_px, on_object, part)
         g = cells.desc.astype(np.float64)
         g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
         a = describe_cells(frame, cells.valid, self._appearance_config()).astype(np.float64)
@@ -218,9 +219,12 @@ class GeometrySiftBackbone(GeometryBackbone):
         fused[:, : g.shape[1]] = float(self.config["w_geometry"]) * g
         fused[:, g.shape[1] :] = float(self.config["w_appearance"]) * a
         # the zero registered-position block is laid out here, so one frame's map needs no second copy
-        return cell_map(
+        fmap = cell_map(
             frame, fused, cells, self.name, self.config, extra=2 * int(self.config["registered_frequencies"])
         )
+        if float(self.config["w_part"]) > 0:
+            fmap.config["part"] = bool(part)
+        return fmap
 
 
 __all__ = ["DEFAULT_FUSION", "GeometrySiftBackbone"]

@@ -138,3 +138,56 @@ def test_a_flat_round_body_takes_body_radius_coordinates_in_both_shadow_footprin
     for cls in ("mug", "bowl"):
         r, t = load_frame(SAMPLE_DATA / cls / "reference_1"), load_frame(SAMPLE_DATA / cls / "target_v0_c0")
         assert virtual_view(bb.config, r, bb.analyze(r), bb.analyze(t)).reference is None
+
+
+def test_the_z_buffer_hides_points_behind_others_in_the_same_direction() -> None:
+    from gta_core.features.virtual_view import hidden_from
+
+    cam = np.array([0.0, 0.0, 0.5])
+    g = np.mgrid[-0.05:0.05:0.002, -0.05:0.05:0.002].reshape(2, -1).T
+    near = np.column_stack([g, np.zeros(len(g))])  # a wall 0.5 m below the camera ...
+    far = np.column_stack([g * 1.2, np.full(len(g), -0.1)])  # ... and one 0.1 m behind it, in the same directions
+    side = np.array([[0.3, 0.0, -0.1]])  # behind nothing
+    hid = hidden_from(cam, np.concatenate([near, far, side]), 0.01, 0.005)
+    assert not hid[: len(near)].any()
+    assert hid[len(near) : 2 * len(near)].mean() > 0.95
+    assert not hid[-1]
+    # nothing is hidden behind a smaller gap than the tolerance
+    assert not hidden_from(cam, np.concatenate([near, far]), 0.2, 0.005).any()
+
+
+@pytest.fixture(scope="module")
+def seed3_mugs(tmp_path_factory: pytest.TempPathFactory):
+    """Development seed 3's mugs (the frames of ``gta synth --seed 3``; targets of the first pose only)."""
+    from gta_core.synth.dataset import generate_dataset
+
+    out = tmp_path_factory.mktemp("mugs3")
+    generate_dataset(out, classes="mug", variants=3, configs=1, seed=3, progress=False, photos=False)
+    return out / "mug"
+
+
+def test_a_tall_round_body_matches_only_where_the_virtual_camera_sees(seed3_mugs) -> None:
+    """Seed 3's RGB-only ``reference_3``: the virtual ray through its handle's top goes on through the lower
+    wall of ``target_v2_c0``, which casts the same shadow, and the handle matched 7.0 cm below its top (7.6 cm
+    off). Only the target's points that the virtual camera sees take matches: 0.9 cm."""
+    import json
+
+    from gta_core.correspondence import match
+    from gta_core.evaluation.scoring import reference_keypoints
+    from gta_core.features.base import extract_pair_with_keypoints
+
+    ref, tgt = load_frame(seed3_mugs / "reference_3"), load_frame(seed3_mugs / "target_v2_c0")
+    assert not ref.has_depth
+    kps = reference_keypoints(seed3_mugs / "reference_3")
+    truth = json.loads((seed3_mugs / "target_v2_c0" / "gt.json").read_text())["keypoints"]["handle"]["point"]
+
+    def handle_error_cm(bb: GeometryBackbone) -> float:
+        fr, ft = extract_pair_with_keypoints(bb, ref, tgt, kps)
+        return float(np.linalg.norm(np.asarray(match(fr, kps, ft, tgt)["handle"].point) - truth) * 100)
+
+    assert handle_error_cm(GeometryBackbone(virtual_hidden_m=10.0)) > 5.0  # nothing is 10 m behind
+    assert handle_error_cm(GeometryBackbone()) < 1.5
+    # a bowl (no protrusion) keeps every point
+    bb = GeometryBackbone()
+    r, t = load_frame(SAMPLE_DATA / "bowl" / "reference_1"), load_frame(SAMPLE_DATA / "bowl" / "target_v0_c0")
+    assert virtual_view(bb.config, r, bb.analyze(r), bb.analyze(t)).hidden is None

@@ -202,6 +202,13 @@ DEFAULT_CONFIG: dict[str, Any] = {
     # ... its distance refined this many times (extract_pair). Development seeds 0 and 3, main pairs of 432: 0: 404,
     # 388; 3 (within 1% of convergence on the frames checked): 405, 389 (mug +1 each).
     "virtual_scale_iterations": 3,
+    # A tall round body's target points this far (m) behind another as the virtual camera sees them (a z-buffer
+    # in bins virtual_hidden_bin_m wide at the object) take no match (virtual_view). Development seeds 0 and 3,
+    # mug pairs of 54 (with the part group): off 32, 30; 0.01 m in bins of 5, 7.5 and 10 mm: 32, 33 each. Bins
+    # of 5 mm let a virtual ray past a handle's 1 cm tube between its points (seed 3 reference_3 ->
+    # target_v2_c0 from exact clicks: 6.3 cm off, against 0.9 cm with 7.5 mm).
+    "virtual_hidden_m": 0.01,
+    "virtual_hidden_bin_m": 0.0075,
 }
 
 
@@ -633,6 +640,9 @@ class GeometryBackbone(BaseBackbone):
         view = virtual_view(self.config, reference, ref_geo, tgt_geo)
         fr = self.describe(reference, ref_geo, view.reference, fill_px=fill)
         ft = self.describe(target, tgt_geo, planar_local=view.target, on_object=True, part=False)
+        if view.hidden is not None and ft.pixel_mask is not None:  # matches only where the virtual camera sees
+            y0, y1, x0, x1 = tgt_geo.box
+            ft.pixel_mask[y0:y1, x0:x1] &= ~view.hidden
         ft.config["paired_with"] = _frame_digest(reference)
         return fr, ft
 

@@ -21,7 +21,14 @@ object (:func:`virtual_view`):
   (``round_body_frame``): extent-centred coordinates put a pan's centre a fifth of the handle's length
   toward the handle on a pan whose handle is longer for its size (seed 3: 7 of 54 pan pairs missed by
   2-3 cm). A tall body's shadow (a mug's) is stretched by its height and its circle is a poor fit there, so
-  it keeps the extent-centred coordinates (development seeds: 4 mug pairs lost with it).
+  it keeps the extent-centred coordinates (development seeds: 4 mug pairs lost with it);
+- a *tall round body with a protrusion* (a mug: taller than its radius, its handle found in the target's
+  depth) matches only on the target's points that the virtual camera would see (:func:`hidden_from`): a
+  virtual ray through the handle's top, or the near rim, goes on through the body's lower wall or far rim,
+  which cast the same shadow, and the match slid there (seed 3 ``reference_3`` -> ``target_v2_c0``, exact
+  clicks: the handle matched 7.0 cm below its top, 7.6 cm off; 0.9 cm with the z-buffer). Bowls keep every
+  point: a target bowl deeper for its size than the reference hides its inner bottom from the virtual camera
+  (seed 3: 3 bowl pairs lost without the gate).
 """
 
 from __future__ import annotations
@@ -45,10 +52,13 @@ class VirtualView:
             the target frame's units (its normalisation gives the virtual frame's normalised coordinates).
         reference: (H, W, 3) replacement planar coordinates of the reference (body-radius coordinates of a
             flat round body), or None when the reference keeps its own.
+        hidden: (H, W) bool, the target's pixels whose points the virtual camera would not see (a tall round
+            body's), or None.
     """
 
     target: np.ndarray
     reference: np.ndarray | None = None
+    hidden: np.ndarray | None = None
 
 
 def _in_units_of(frame: CanonicalFrame, by: CanonicalFrame, world: np.ndarray) -> np.ndarray:
@@ -82,6 +92,10 @@ def virtual_view(
         world = tf.to_world(S)
         cf2 = canonical_frame(world[solid], seg.normal, seg.offset, flat, zeros, axis)
         ratio = cf2.length / max(rf.size, 1e-6)  # a scaled copy of the reference scene casts shadows scaled alike
+    hidden = None
+    if tf.sign_source == "round-body" and tf.height_scale > tf.body_radius > 0:
+        hidden = np.zeros(m.shape, dtype=bool)
+        hidden[m] = hidden_from(cam, P, float(config["virtual_hidden_m"]), float(config["virtual_hidden_bin_m"]))
     # Keep the original axes' orientation (a re-estimate may flip e1 on near-symmetric footprints).
     if cf2.R[:, 0] @ tf.R[:, 0] < 0:
         cf2.R[:, :2] *= -1
@@ -99,9 +113,35 @@ def virtual_view(
             ref_out = np.full(ref_geo.local.shape, np.nan)
             ref_out[rs.region] = _in_units_of(rf, rf_body, rpts)
             out[m] = _in_units_of(tf, tf_body, world)
-            return VirtualView(out, ref_out)
+            return VirtualView(out, ref_out, hidden)
     out[m] = _in_units_of(tf, cf2, world)
-    return VirtualView(out)
+    return VirtualView(out, None, hidden)
 
 
-__all__ = ["VirtualView", "virtual_view"]
+def hidden_from(camera: np.ndarray, points: np.ndarray, behind: float, bin_size: float) -> np.ndarray:
+    """(N,) bool: which of the points (N, 3) lie more than ``behind`` metres further from ``camera`` than the
+    nearest of them in the same viewing direction (a z-buffer of the points, in direction bins ``bin_size``
+    metres wide at the points' median distance). Points not finite are not hidden."""
+    d = points - camera
+    t = np.linalg.norm(d, axis=1)
+    ok = np.isfinite(t) & (t > 1e-6)
+    out = np.zeros(len(points), dtype=bool)
+    if ok.sum() < 2:
+        return out
+    z = d[ok].mean(axis=0)
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0]) if abs(z[2]) < 0.999 else np.array([1.0, 0.0, 0.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    dd = d[ok]
+    uv = np.column_stack([dd @ x, dd @ y]) / np.maximum(dd @ z, 1e-6)[:, None]
+    ij = np.floor(uv / (bin_size / float(np.median(t[ok])))).astype(np.int64)
+    ij -= ij.min(axis=0)
+    key = ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1]
+    near = np.full(int(key.max()) + 1, np.inf)
+    np.minimum.at(near, key, t[ok])
+    out[ok] = t[ok] > near[key] + behind
+    return out
+
+
+__all__ = ["VirtualView", "hidden_from", "virtual_view"]

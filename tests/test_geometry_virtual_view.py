@@ -191,3 +191,13 @@ def test_a_tall_round_body_matches_only_where_the_virtual_camera_sees(seed3_mugs
     bb = GeometryBackbone()
     r, t = load_frame(SAMPLE_DATA / "bowl" / "reference_1"), load_frame(SAMPLE_DATA / "bowl" / "target_v0_c0")
     assert virtual_view(bb.config, r, bb.analyze(r), bb.analyze(t)).hidden is None
+
+
+def test_the_z_buffer_works_looking_straight_down() -> None:
+    from gta_core.features.virtual_view import hidden_from
+
+    g = np.mgrid[-0.05:0.05:0.002, -0.05:0.05:0.002].reshape(2, -1).T
+    top = np.column_stack([g, np.full(len(g), 0.05)])
+    floor = np.column_stack([g, np.zeros(len(g))])
+    hid = hidden_from(np.array([0.0, 0.0, 0.6]), np.concatenate([top, floor]), 0.01, 0.005)
+    assert not hid[: len(g)].any() and hid[len(g) :].mean() > 0.95

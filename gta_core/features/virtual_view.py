@@ -130,7 +130,7 @@ def hidden_from(camera: np.ndarray, points: np.ndarray, behind: float, bin_size:
         return out
     z = d[ok].mean(axis=0)
     z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0]) if abs(z[2]) < 0.999 else np.array([1.0, 0.0, 0.0])
+    x = np.cross(z, [0.0, 0.0, 1.0]) if abs(z[2]) < 0.999 else np.array([1.0, 0.0, 0.0]) - z[0] * z
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     dd = d[ok]

@@ -74,7 +74,7 @@ def _handle_error_cm(bb: GeometryBackbone, mugs: pathlib.Path, reference: str, t
 def test_a_square_handles_top_finds_an_ear_handles_top(seed0_mugs: pathlib.Path) -> None:
     """Seed 0's ``reference_1`` has a square handle, whose top (where the handle keypoint lies) reaches 1.5 body
     radii out; ``target_v2_c0``'s ear handle keeps its top within 1.1. By position alone the keypoint matched a
-    point 1.4 cm lower down the target's handle loop and 1.6 cm further out (2.1 cm off); by the height below the
+    point 1.5 cm lower down the target's handle loop and 1.7 cm further out (2.3 cm off); by the height below the
     handle's top, 0.6 cm."""
     on = _handle_error_cm(GeometryBackbone(), seed0_mugs, "reference_1", "target_v2_c0")
     off = _handle_error_cm(GeometryBackbone(w_part=0.0), seed0_mugs, "reference_1", "target_v2_c0")

@@ -582,3 +582,17 @@ def test_the_object_step_of_gta_ground_can_be_scored(tiny, tmp_path, fake_backbo
     assert "--objects applies to --data" in capsys.readouterr().err
     assert main(["eval", "--publish", "--objects"]) == 2
     assert "drop --objects" in capsys.readouterr().err
+
+
+def test_a_backbone_whose_settings_changed_is_scored_again(tiny, tmp_path, fake_backbones, monkeypatch):
+    """Finished pairs resume only under the backbone's own settings, defaults included: a rerun into the same
+    folder after the backbone's defaults changed scores every pair again instead of reporting the old rows."""
+    out = tmp_path / "out"
+    r1 = ev.run_eval(tiny, out, backbones=["color-test"], progress=False, log=lambda s: None)
+    notes: list[str] = []
+    monkeypatch.setattr(ColorBackbone, "__init__", lambda self, **kw: BaseBackbone.__init__(self, level=0.3, **kw))
+    r2 = ev.run_eval(tiny, out, backbones=["color-test"], progress=False, log=notes.append)
+    assert r2.resumed == 0 and len(r2.rows) == len(r1.rows)
+    assert any("color-test: its settings are not those of the earlier run" in n for n in notes)
+    r3 = ev.run_eval(tiny, out, backbones=["color-test"], progress=False, log=notes.append)
+    assert r3.resumed == r3.pairs  # the same settings again: everything resumes

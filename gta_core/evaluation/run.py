@@ -7,6 +7,7 @@ interrupted run resumes, and writes the rows sorted (no randomness), the summary
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import time
@@ -32,6 +33,8 @@ from gta_core.features.base import Backbone, BaseBackbone, FeatureMap, extract_p
 from gta_core.io import write_json
 from gta_core.scene import Frame, load_frame
 
+#: The partial results' record of each backbone's settings (:func:`_settings_digest`).
+SETTINGS_KEY = "backbone_settings"
 #: Version of the partial-results format; a different version starts afresh.
 STATE_VERSION = 1
 
@@ -229,17 +232,38 @@ def _run_target(pairs: list[Pair]) -> list[tuple[str, list[dict[str, Any]]]]:
     return out
 
 
-def _load_state(path: Path, config: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
+def _load_state(path: Path, config: dict[str, Any]) -> tuple[dict[str, list[dict[str, Any]]], list[str]]:
+    """The finished pairs of an earlier run under the same configuration, and the backbones whose finished
+    pairs were dropped because the backbone's own settings have changed since (:data:`SETTINGS_KEY`)."""
     if not path.is_file():
-        return {}
+        return {}, []
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return {}
-    if not isinstance(doc, dict) or doc.get("version") != STATE_VERSION or doc.get("config") != config:
-        return {}
+        return {}, []
+    if not isinstance(doc, dict) or doc.get("version") != STATE_VERSION or not isinstance(doc.get("config"), dict):
+        return {}, []
+    earlier = dict(doc["config"])
+    settings = earlier.pop(SETTINGS_KEY, {})
     pairs = doc.get("pairs")
-    return pairs if isinstance(pairs, dict) else {}
+    if earlier != {k: v for k, v in config.items() if k != SETTINGS_KEY} or not isinstance(pairs, dict):
+        return {}, []
+    settings = settings if isinstance(settings, dict) else {}
+    now = config.get(SETTINGS_KEY, {})
+
+    def backbone(key: str) -> str:  # keys are experiment|backbone|reference|target
+        parts = key.split("|")
+        return parts[1] if len(parts) > 1 else ""
+
+    kept = {k: v for k, v in pairs.items() if settings.get(backbone(k)) == now.get(backbone(k), "")}
+    stale = sorted({backbone(k) for k in pairs if k not in kept} & set(now))
+    return kept, stale
+
+
+def _settings_digest(bb: Backbone) -> str:
+    """A digest of a backbone's full configuration (its defaults included)."""
+    text = json.dumps(getattr(bb, "config", {}), sort_keys=True, default=str)
+    return hashlib.sha1(f"{type(bb).__module__}.{type(bb).__qualname__}|{text}".encode()).hexdigest()[:16]
 
 
 def _save_state(path: Path, config: dict[str, Any], done: dict[str, list[dict[str, Any]]]) -> None:
@@ -308,7 +332,16 @@ def run_eval(
     from gta_core.correspondence.estimators import check_estimator
 
     check_estimator(cfg.estimator)
-    done = {} if fresh else _load_state(state_path, cfg_json)
+    built: dict[str, Backbone | BackboneError] = {}
+    for name in backbones:
+        try:
+            built[name] = get_backbone(name, **options)
+        except BackboneError as e:  # reported below, in its turn
+            built[name] = e
+    cfg_json[SETTINGS_KEY] = {n: _settings_digest(b) for n, b in built.items() if not isinstance(b, BackboneError)}
+    done, stale = ({}, []) if fresh else _load_state(state_path, cfg_json)
+    for name in stale:
+        log(f"note: {name}: its settings are not those of the earlier run in {outdir}; its pairs are scored again")
     result = EvalResult([], [], pairs=len(pairs))
     tqdm = _tqdm(progress)
 
@@ -319,7 +352,9 @@ def run_eval(
             log(f"note: {name}: {len(pairs) - len(todo)} of {len(pairs)} pairs already done; resuming")
         t0 = time.perf_counter()
         try:
-            bb = get_backbone(name, **options)
+            bb = built.pop(name)  # not held past its turn (a neural backbone loads its model when first used)
+            if isinstance(bb, BackboneError):
+                raise bb
             _check_backbone(bb)
             if todo:
                 _run_backbone(bb, name, todo, root, cache, cfg, cfg_json, state_path, done, workers, tqdm, options)

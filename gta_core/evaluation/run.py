@@ -352,7 +352,9 @@ def run_eval(
             log(f"note: {name}: {len(pairs) - len(todo)} of {len(pairs)} pairs already done; resuming")
         t0 = time.perf_counter()
         try:
-            bb = built.pop(name)  # not held past its turn (a neural backbone loads its model when first used)
+            # not held past its turn (a neural backbone loads its model when first used); a name listed twice
+            # is built again
+            bb = built.pop(name, None) or get_backbone(name, **options)
             if isinstance(bb, BackboneError):
                 raise bb
             _check_backbone(bb)

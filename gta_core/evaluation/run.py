@@ -7,7 +7,6 @@ interrupted run resumes, and writes the rows sorted (no randomness), the summary
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import time
@@ -30,10 +29,12 @@ from gta_core.evaluation.scoring import (
     truth_controllers,
 )
 from gta_core.features.base import Backbone, BaseBackbone, FeatureMap, extract_pair_with_keypoints
+from gta_core.features.cache import backbone_key
 from gta_core.io import write_json
 from gta_core.scene import Frame, load_frame
 
-#: The partial results' record of each backbone's settings (:func:`_settings_digest`).
+#: The partial results' record of each backbone's settings (:func:`gta_core.features.cache.backbone_key`: its
+#: name and full configuration, defaults included).
 SETTINGS_KEY = "backbone_settings"
 #: Version of the partial-results format; a different version starts afresh.
 STATE_VERSION = 1
@@ -260,12 +261,6 @@ def _load_state(path: Path, config: dict[str, Any]) -> tuple[dict[str, list[dict
     return kept, stale
 
 
-def _settings_digest(bb: Backbone) -> str:
-    """A digest of a backbone's full configuration (its defaults included)."""
-    text = json.dumps(getattr(bb, "config", {}), sort_keys=True, default=str)
-    return hashlib.sha1(f"{type(bb).__module__}.{type(bb).__qualname__}|{text}".encode()).hexdigest()[:16]
-
-
 def _save_state(path: Path, config: dict[str, Any], done: dict[str, list[dict[str, Any]]]) -> None:
     write_json(path, {"version": STATE_VERSION, "config": config, "pairs": done})
 
@@ -338,7 +333,7 @@ def run_eval(
             built[name] = get_backbone(name, **options)
         except BackboneError as e:  # reported below, in its turn
             built[name] = e
-    cfg_json[SETTINGS_KEY] = {n: _settings_digest(b) for n, b in built.items() if not isinstance(b, BackboneError)}
+    cfg_json[SETTINGS_KEY] = {n: backbone_key(b) for n, b in built.items() if not isinstance(b, BackboneError)}
     done, stale = ({}, []) if fresh else _load_state(state_path, cfg_json)
     for name in stale:
         log(f"note: {name}: its settings are not those of the earlier run in {outdir}; its pairs are scored again")

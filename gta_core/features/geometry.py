@@ -465,7 +465,10 @@ class GeometryBackbone(BaseBackbone):
         if not seg.has_depth:
             loc[:, 2] = 0.0
         local[region] = loc
-        return ObjectGeometry(seg, cf, local, box)
+        part_top = None  # a round body's protrusion, for the descriptor's part group
+        if seg.has_depth and float(cfg["w_part"]) > 0:
+            part_top = protrusion_top(loc[np.isfinite(loc).all(axis=1)], cf, cfg)
+        return ObjectGeometry(seg, cf, local, box, part_top)
 
     # ------------------------------------------------------------------ descriptor
 
@@ -490,13 +493,17 @@ class GeometryBackbone(BaseBackbone):
                 one; a pair turns it on only when both frames have one (:meth:`extract_pair`).
         """
         if self._frame_memo is None or planar_local is not None:
-            return self._describe(frame, geo, planar_local, fill_px, on_object, part)
-        return self._frame_memo[1].get(
-            frame,
-            (id(geo), int(fill_px), bool(on_object), bool(part)),
-            lambda: self._describe(frame, geo, fill_px=fill_px, on_object=on_object, part=part),
-            owner=geo,
-        )
+            fmap = self._describe(frame, geo, planar_local, fill_px, on_object, part)
+        else:
+            fmap = self._frame_memo[1].get(
+                frame,
+                (id(geo), int(fill_px), bool(on_object), bool(part)),
+                lambda: self._describe(frame, geo, fill_px=fill_px, on_object=on_object, part=part),
+                owner=geo,
+            )
+        if float(self.config["w_part"]) > 0:
+            fmap.config["part"] = bool(part)
+        return fmap
 
     def _describe(
         self,
@@ -511,10 +518,7 @@ class GeometryBackbone(BaseBackbone):
         depth target, whose ``pixel_mask`` keeps its matches on the object's own pixels; ``part``: the
         protrusion's coordinates)."""
         cells = self._cells(frame, geo, planar_local, fill_px, on_object, part)
-        fmap = cell_map(frame, cells.desc, cells, self.name, self.config)
-        if float(self.config["w_part"]) > 0:
-            fmap.config["part"] = bool(part)
-        return fmap
+        return cell_map(frame, cells.desc, cells, self.name, self.config)
 
     def _cells(
         self,
@@ -580,7 +584,7 @@ class GeometryBackbone(BaseBackbone):
             ob = fourier_features(np.nan_to_num(rd), np.full(1, float(cfg["sigma_opening"])), nf, seed, 4)
             blocks.append(float(cfg["w_opening"]) * ob * ok[:, None])
         if cfg["w_part"] > 0:
-            top = _part_top(geo, cfg) if part else None
+            top = geo.part_top if part else None
             blocks.append(float(cfg["w_part"]) * protrusion_features(x[:, 0:3], cf, top, cfg))
         if cfg["w_color"] > 0:
             ab = np.nan_to_num(x[:, c : c + 2])
@@ -630,7 +634,7 @@ class GeometryBackbone(BaseBackbone):
         if ref_geo.segment.has_depth or not tgt_geo.segment.has_depth or not self.config["virtual_view"]:
             # a protrusion's own coordinates only when both have one: a group on one side alone would change
             # the scale of every cosine, and so the soft-argmax's spread
-            part = _part_top(ref_geo, self.config) is not None and _part_top(tgt_geo, self.config) is not None
+            part = ref_geo.part_top is not None and tgt_geo.part_top is not None
             return (
                 self.describe(reference, ref_geo, fill_px=fill, part=part),
                 self.describe(target, tgt_geo, on_object=True, part=part),
@@ -672,14 +676,6 @@ def _relift_holes(frame: Frame, seg: Segment, box: tuple[int, int, int, int]) ->
     pts = np.concatenate([seg.points[mask], q])
     heights = np.concatenate([seg.height[mask], hh[ok]])
     return pts, heights
-
-
-def _part_top(geo: ObjectGeometry, cfg: dict[str, Any]) -> float | None:
-    """The top of a depth frame's round-body protrusion (:func:`~gta_core.features.canonical.protrusion_top`)."""
-    if not geo.segment.has_depth or cfg["w_part"] <= 0:
-        return None
-    loc = geo.local[geo.segment.region]
-    return protrusion_top(loc[np.isfinite(loc).all(axis=1)], geo.frame, cfg)
 
 
 def _frame_digest(frame: Frame) -> str:

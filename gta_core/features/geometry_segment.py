@@ -657,9 +657,12 @@ class ObjectGeometry:
         local: (h, w, 3) metric canonical coordinates [s1, s2, h] of object pixels (NaN elsewhere).
         box: (y0, y1, x0, x1) the window of the image, aligned to the stride, that holds the object; the
             segment's arrays and ``local`` cover this window only.
+        part_top: the height (m) of the top of a round body's protrusion in a depth frame
+            (:func:`~gta_core.features.canonical.protrusion_top`), or None.
     """
 
     segment: Segment
     frame: CanonicalFrame
     local: np.ndarray
     box: tuple[int, int, int, int]
+    part_top: float | None = None

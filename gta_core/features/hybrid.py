@@ -219,12 +219,9 @@ class GeometrySiftBackbone(GeometryBackbone):
         fused[:, : g.shape[1]] = float(self.config["w_geometry"]) * g
         fused[:, g.shape[1] :] = float(self.config["w_appearance"]) * a
         # the zero registered-position block is laid out here, so one frame's map needs no second copy
-        fmap = cell_map(
+        return cell_map(
             frame, fused, cells, self.name, self.config, extra=2 * int(self.config["registered_frequencies"])
         )
-        if float(self.config["w_part"]) > 0:
-            fmap.config["part"] = bool(part)
-        return fmap
 
 
 __all__ = ["DEFAULT_FUSION", "GeometrySiftBackbone"]

@@ -1,4 +1,5 @@
-"""Frames made by the tests: a generated target scene with two objects side by side (no real data needed)."""
+"""Frames made by the tests: a generated target scene with two objects side by side, and a development seed's
+generated mugs (no real data needed)."""
 
 from __future__ import annotations
 
@@ -29,3 +30,28 @@ def two_object_scene(out: Path, cls: str = "mug", seeds: tuple[int, int] = (3, 1
     save_frame(r.frame, out)
     masks = np.stack([r.instance == i + 1 for i in range(len(objs))])
     return out, masks
+
+
+def development_mugs(out: Path, seed: int) -> Path:
+    """Development seed ``seed``'s mugs under ``out`` (the frames ``gta synth --seed SEED`` makes; targets of the
+    first pose only, no photos): the mug class folder."""
+    from gta_core.synth.dataset import generate_dataset
+
+    generate_dataset(out, classes="mug", variants=3, configs=1, seed=seed, progress=False, photos=False)
+    return out / "mug"
+
+
+def handle_error_cm(backbone, mugs: Path, reference: str, target: str) -> float:
+    """How far (cm) ``backbone`` puts a mug's handle keypoint from its truth, from exact reference clicks."""
+    import json
+
+    from gta_core.correspondence import match
+    from gta_core.evaluation.scoring import reference_keypoints
+    from gta_core.features.base import extract_pair_with_keypoints
+    from gta_core.scene import load_frame
+
+    ref, tgt = load_frame(mugs / reference), load_frame(mugs / target)
+    kps = reference_keypoints(mugs / reference)
+    fr, ft = extract_pair_with_keypoints(backbone, ref, tgt, kps)
+    truth = json.loads((mugs / target / "gt.json").read_text())["keypoints"]["handle"]["point"]
+    return float(np.linalg.norm(np.asarray(match(fr, kps, ft, tgt)["handle"].point) - truth) * 100)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import pathlib
 
 import numpy as np
@@ -15,6 +14,7 @@ from gta_core.features.canonical import canonical_frame, protrusion_coords, prot
 from gta_core.features.geometry import DEFAULT_CONFIG, GeometryBackbone
 from gta_core.scene import load_frame
 from tests.conftest import SAMPLE_DATA
+from tests.scene_files import development_mugs, handle_error_cm
 
 
 def _mug_points(top: float) -> np.ndarray:
@@ -55,20 +55,7 @@ def test_a_body_without_radius_coordinates_has_no_protrusion() -> None:
 
 @pytest.fixture(scope="module")
 def seed0_mugs(tmp_path_factory: pytest.TempPathFactory) -> pathlib.Path:
-    """Development seed 0's mugs (the frames of ``gta synth --seed 0``; targets of the first pose only)."""
-    from gta_core.synth.dataset import generate_dataset
-
-    out = tmp_path_factory.mktemp("mugs")
-    generate_dataset(out, classes="mug", variants=3, configs=1, seed=0, progress=False, photos=False)
-    return out / "mug"
-
-
-def _handle_error_cm(bb: GeometryBackbone, mugs: pathlib.Path, reference: str, target: str) -> float:
-    ref, tgt = load_frame(mugs / reference), load_frame(mugs / target)
-    kps = reference_keypoints(mugs / reference)
-    fr, ft = extract_pair_with_keypoints(bb, ref, tgt, kps)
-    truth = json.loads((mugs / target / "gt.json").read_text())["keypoints"]["handle"]["point"]
-    return float(np.linalg.norm(np.asarray(match(fr, kps, ft, tgt)["handle"].point) - truth) * 100)
+    return development_mugs(tmp_path_factory.mktemp("mugs"), seed=0)
 
 
 def test_a_square_handles_top_finds_an_ear_handles_top(seed0_mugs: pathlib.Path) -> None:
@@ -76,8 +63,8 @@ def test_a_square_handles_top_finds_an_ear_handles_top(seed0_mugs: pathlib.Path)
     radii out; ``target_v2_c0``'s ear handle keeps its top within 1.1. By position alone the keypoint matched a
     point 1.5 cm lower down the target's handle loop and 1.7 cm further out (2.3 cm off); by the height below the
     handle's top, 0.6 cm."""
-    on = _handle_error_cm(GeometryBackbone(), seed0_mugs, "reference_1", "target_v2_c0")
-    off = _handle_error_cm(GeometryBackbone(w_part=0.0), seed0_mugs, "reference_1", "target_v2_c0")
+    on = handle_error_cm(GeometryBackbone(), seed0_mugs, "reference_1", "target_v2_c0")
+    off = handle_error_cm(GeometryBackbone(w_part=0.0), seed0_mugs, "reference_1", "target_v2_c0")
     assert off > 1.8
     assert on < 1.0
 

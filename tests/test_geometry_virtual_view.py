@@ -11,6 +11,7 @@ from gta_core.features.geometry import GeometryBackbone
 from gta_core.features.virtual_view import virtual_view
 from gta_core.scene import load_frame
 from tests.conftest import SAMPLE_DATA
+from tests.scene_files import development_mugs, handle_error_cm
 
 
 def _analysed(cls: str, reference: str, target: str):
@@ -158,35 +159,20 @@ def test_the_z_buffer_hides_points_behind_others_in_the_same_direction() -> None
 
 @pytest.fixture(scope="module")
 def seed3_mugs(tmp_path_factory: pytest.TempPathFactory):
-    """Development seed 3's mugs (the frames of ``gta synth --seed 3``; targets of the first pose only)."""
-    from gta_core.synth.dataset import generate_dataset
-
-    out = tmp_path_factory.mktemp("mugs3")
-    generate_dataset(out, classes="mug", variants=3, configs=1, seed=3, progress=False, photos=False)
-    return out / "mug"
+    return development_mugs(tmp_path_factory.mktemp("mugs3"), seed=3)
 
 
 def test_a_tall_round_body_matches_only_where_the_virtual_camera_sees(seed3_mugs) -> None:
     """Seed 3's RGB-only ``reference_3``: the virtual ray through its handle's top goes on through the lower
     wall of ``target_v2_c0``, which casts the same shadow, and the handle matched 7.0 cm below its top (7.6 cm
     off). Only the target's points that the virtual camera sees take matches: 0.9 cm."""
-    import json
+    assert not load_frame(seed3_mugs / "reference_3").has_depth
 
-    from gta_core.correspondence import match
-    from gta_core.evaluation.scoring import reference_keypoints
-    from gta_core.features.base import extract_pair_with_keypoints
+    def error(bb: GeometryBackbone) -> float:
+        return handle_error_cm(bb, seed3_mugs, "reference_3", "target_v2_c0")
 
-    ref, tgt = load_frame(seed3_mugs / "reference_3"), load_frame(seed3_mugs / "target_v2_c0")
-    assert not ref.has_depth
-    kps = reference_keypoints(seed3_mugs / "reference_3")
-    truth = json.loads((seed3_mugs / "target_v2_c0" / "gt.json").read_text())["keypoints"]["handle"]["point"]
-
-    def handle_error_cm(bb: GeometryBackbone) -> float:
-        fr, ft = extract_pair_with_keypoints(bb, ref, tgt, kps)
-        return float(np.linalg.norm(np.asarray(match(fr, kps, ft, tgt)["handle"].point) - truth) * 100)
-
-    assert handle_error_cm(GeometryBackbone(virtual_hidden_m=10.0)) > 5.0  # nothing is 10 m behind
-    assert handle_error_cm(GeometryBackbone()) < 1.5
+    assert error(GeometryBackbone(virtual_hidden_m=10.0)) > 5.0  # nothing is 10 m behind
+    assert error(GeometryBackbone()) < 1.5
     # a bowl (no protrusion) keeps every point
     bb = GeometryBackbone()
     r, t = load_frame(SAMPLE_DATA / "bowl" / "reference_1"), load_frame(SAMPLE_DATA / "bowl" / "target_v0_c0")

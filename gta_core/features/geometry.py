@@ -64,11 +64,8 @@ rim of a mug seen from the side. :meth:`GeometryBackbone.extract_pair` removes m
 reference is RGB-only and the target has depth: it computes the target's planar coordinates from the
 shadows cast from a *virtual camera* placed relative to the target object as the reference camera was
 relative to the reference object (at the distance of a scaled copy of the reference scene), so both frames are
-described the same way (:mod:`gta_core.features.virtual_view`).
-
-Measured (``gta synth`` seed 0, 3 variants x 3 configs x 6 references, different instances): see the
-project report; in short flat tools transfer at sub-centimetre medians at the tips and ends, and the
-failures are the ones below.
+described the same way (:mod:`gta_core.features.virtual_view`). A mug's reference then takes its handle's azimuth,
+from a body of revolution fitted to its picture, as its axis (:mod:`gta_core.features.round_body`).
 
 Where it fails: keypoints in the air or hidden from the reference camera (the mug's opening ``center``, its inner
 ``bottom`` seen from the side), keypoints on rotationally symmetric objects that are defined in the object's own frame
@@ -103,6 +100,7 @@ from gta_core.features.geometry_segment import (
 )
 from gta_core.features.kernels import fourier_features, position_blocks
 from gta_core.features.photo import photo_dispatch, photo_features
+from gta_core.features.round_body import ROUND_BODY_CONFIG
 from gta_core.scene import Frame
 
 #: Every setting that changes the output (it all goes into FeatureMap.config, so caches key on it).
@@ -209,6 +207,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     # target_v2_c0 from exact clicks: 6.3 cm off, against 0.9 cm with 7.5 mm).
     "virtual_hidden_m": 0.01,
     "virtual_hidden_bin_m": 0.0075,
+    **ROUND_BODY_CONFIG,  # a posed RGB-only mug's handle axis (round_body.py)
 }
 
 
@@ -417,11 +416,13 @@ class GeometryBackbone(BaseBackbone):
         for m in self._frame_memo or ():
             m.clear()
 
+    def _memo(self, frame: Frame, key: tuple[Any, ...], make: Callable[[], Any]) -> Any:
+        """``make()``, kept per frame object under ``key`` while :meth:`memoize_frames` is on."""
+        return make() if self._frame_memo is None else self._frame_memo[0].get(frame, key, make)
+
     def analyze(self, frame: Frame) -> ObjectGeometry:
         """Segment the frame's object and compute its canonical frame and coordinates (memoised, 8 frames)."""
-        if self._frame_memo is not None:
-            return self._frame_memo[0].get(frame, (), lambda: self._analyze_cached(frame))
-        return self._analyze_cached(frame)
+        return self._memo(frame, (), lambda: self._analyze_cached(frame))
 
     def _analyze_cached(self, frame: Frame) -> ObjectGeometry:
         key = _frame_digest(frame)
@@ -639,8 +640,13 @@ class GeometryBackbone(BaseBackbone):
                 self.describe(reference, ref_geo, fill_px=fill, part=part),
                 self.describe(target, tgt_geo, on_object=True, part=part),
             )
-        from gta_core.features.virtual_view import virtual_view
+        from gta_core.features.virtual_view import tall_round_body, virtual_view
 
+        if self.config["handle_axis"] and tall_round_body(tgt_geo.frame):  # e1 toward a mug's handle (round_body)
+            from gta_core.features.round_body import handle_axis
+
+            axis = self._memo(reference, ("handle",), lambda: handle_axis(reference, ref_geo, self.config))
+            ref_geo = axis or ref_geo
         view = virtual_view(self.config, reference, ref_geo, tgt_geo)
         fr = self.describe(reference, ref_geo, view.reference, fill_px=fill)
         ft = self.describe(target, tgt_geo, planar_local=view.target, on_object=True, part=False)

@@ -23,12 +23,16 @@ object (:func:`virtual_view`):
   2-3 cm). A tall body's shadow (a mug's) is stretched by its height and its circle is a poor fit there, so
   it keeps the extent-centred coordinates (development seeds: 4 mug pairs lost with it);
 - a *tall round body with a protrusion* (a mug: taller than its radius, its handle found in the target's
-  depth) matches only on the target's points that the virtual camera would see (:func:`hidden_from`): a
-  virtual ray through the handle's top, or the near rim, goes on through the body's lower wall or far rim,
-  which cast the same shadow, and the match slid there (seed 3 ``reference_3`` -> ``target_v2_c0``, exact
-  clicks: the handle matched 7.0 cm below its top, 7.6 cm off; 0.9 cm with the z-buffer). Bowls keep every
-  point: a target bowl deeper for its size than the reference hides its inner bottom from the virtual camera
-  (seed 3: 3 bowl pairs lost without the gate).
+  depth) keeps its own axis, toward its handle, when the reference's axis points at an end too (its thin end,
+  its protrusion, or its handle's azimuth from :mod:`gta_core.features.round_body`): rebuilt from the virtual
+  shadows by the reference's rules, the axis followed the shadows' thin end, 40 degrees off the handle for
+  seed 0 ``reference_5``'s virtual view of ``target_v2_c1``, and every virtual shadow with it. It also
+  matches only on the target's points that the virtual camera would see (:func:`hidden_from`): a virtual
+  ray through the handle's top, or the near rim, goes on through the body's lower wall or far rim, which
+  cast the same shadow, and the match slid there (seed 3 ``reference_3`` -> ``target_v2_c0``, exact clicks:
+  the handle matched 7.0 cm below its top, 7.6 cm off; 0.9 cm with the z-buffer). Bowls keep every point: a
+  target bowl deeper for its size than the reference hides its inner bottom from the virtual camera (seed 3:
+  3 bowl pairs lost without the gate).
 """
 
 from __future__ import annotations
@@ -81,7 +85,10 @@ def virtual_view(
     solid = seg.mask[m]  # the frame from the object's own pixels: see-through holes only take coordinates
     flat = {**config, "round_body_frame": False}
     iso = rf.sign_source == "world-x" and rf.anisotropy < float(config["isotropy_ratio"])
-    axis = tf.R[:, 0] if iso else None
+    # the target's own axis: an isotropic reference's (a convention), or a tall round body's (its handle) when the
+    # reference's axis points at an end too
+    to_handle = config["handle_axis"] and tall_round_body(tf) and rf.sign_source in ("given", "thin-end", "round-body")
+    axis = tf.R[:, 0] if iso or to_handle else None
     zeros = np.zeros(int(solid.sum()))
     for _ in range(int(config["virtual_scale_iterations"]) + 1):
         cam = c_ref * ratio  # virtual camera in target canonical coordinates
@@ -93,7 +100,7 @@ def virtual_view(
         cf2 = canonical_frame(world[solid], seg.normal, seg.offset, flat, zeros, axis)
         ratio = cf2.length / max(rf.size, 1e-6)  # a scaled copy of the reference scene casts shadows scaled alike
     hidden = None
-    if tf.sign_source == "round-body" and tf.height_scale > tf.body_radius > 0:
+    if tall_round_body(tf):
         hidden = np.zeros(m.shape, dtype=bool)
         hidden[m] = hidden_from(cam, P, float(config["virtual_hidden_m"]), float(config["virtual_hidden_bin_m"]))
     # Keep the original axes' orientation (a re-estimate may flip e1 on near-symmetric footprints).
@@ -116,6 +123,11 @@ def virtual_view(
             return VirtualView(out, ref_out, hidden)
     out[m] = _in_units_of(tf, cf2, world)
     return VirtualView(out, None, hidden)
+
+
+def tall_round_body(frame: CanonicalFrame) -> bool:
+    """A depth frame's round body with a protrusion, taller than its radius (a mug with its handle in view)."""
+    return frame.sign_source == "round-body" and frame.height_scale > frame.body_radius > 0
 
 
 def hidden_from(camera: np.ndarray, points: np.ndarray, behind: float, bin_size: float) -> np.ndarray:
@@ -144,4 +156,4 @@ def hidden_from(camera: np.ndarray, points: np.ndarray, behind: float, bin_size:
     return out
 
 
-__all__ = ["VirtualView", "hidden_from", "virtual_view"]
+__all__ = ["VirtualView", "hidden_from", "tall_round_body", "virtual_view"]

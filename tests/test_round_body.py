@@ -1,0 +1,78 @@
+"""A posed RGB-only picture's round body (gta_core.features.round_body): the fitted body and its handle's azimuth."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import numpy as np
+import pytest
+
+from gta_core.features.geometry import GeometryBackbone
+from gta_core.features.round_body import Body, body_hits, fit_body, handle_axis, handle_azimuth
+from gta_core.scene import Camera, load_frame
+from tests.conftest import SAMPLE_DATA
+from tests.scene_files import development_mugs
+
+
+@pytest.fixture(scope="module")
+def seed0_mugs(tmp_path_factory: pytest.TempPathFactory) -> pathlib.Path:
+    return development_mugs(tmp_path_factory.mktemp("round_body_mugs"), seed=0)
+
+
+def test_a_ray_meets_the_body_where_its_wall_and_top_are() -> None:
+    cam = Camera.from_json(
+        {
+            "width": 64,
+            "height": 48,
+            "K": [[60.0, 0, 32], [0, 60.0, 24], [0, 0, 1]],
+            "depth_scale": 0.001,
+            "T_world_camera": [[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 1.0], [0, 0, 0, 1]],  # 1 m above, down
+        }
+    )
+    body = Body(np.array([0.0, 0.0]), 0.1, 0.2, 0.1)
+    o, d = cam.ray(np.array([[32.0, 24.0], [32.0 + 60 * 0.1 / 0.8 - 0.5, 24.0], [32.0 + 60 * 0.1 / 0.8 + 0.5, 24.0]]))
+    # straight down the axis; just inside the top's rim (0.8 m away); just outside it
+    assert body_hits(o, d, body).tolist() == [True, True, False]
+    cone = Body(np.array([0.0, 0.0]), 0.1, 0.2, 0.05)  # narrower at the top: the same ray near the rim misses
+    assert not body_hits(o, d[1:2], cone)[0]
+
+
+def test_a_mugs_picture_gives_its_body_and_its_handles_azimuth(seed0_mugs: pathlib.Path) -> None:
+    """Seed 0's RGB-only mug references (seen from 69 to 79 degrees up): the fitted body stands within 0.2 cm
+    of the mug's axis, its height within 2-5% of the rim's, and the handle's azimuth within 3 degrees (the
+    shadow footprint's axis was 2 to 10 degrees off it)."""
+    bb = GeometryBackbone()
+    for name in ("reference_3", "reference_4", "reference_5"):
+        frame = load_frame(seed0_mugs / name)
+        assert not frame.has_depth
+        gt = json.loads((seed0_mugs / name / "gt.json").read_text())["keypoints"]
+        geo = bb.analyze(frame)
+        origin = (geo.box[0], geo.box[2])
+        body = fit_body(frame, geo.segment.region, origin, bb.config)
+        foot, handle = np.asarray(gt["bottom"]["point"]), np.asarray(gt["handle"]["point"])
+        assert np.linalg.norm(body.centre - foot[:2]) < 0.002, name
+        assert abs(body.height / gt["rim"]["point"][2] - 1) < 0.08, name
+        phi = handle_azimuth(frame, geo.segment.region, origin, body, 0.55, 40)
+        truth = np.arctan2(*(handle - foot)[1::-1])
+        assert phi is not None and abs(np.degrees(np.angle(np.exp(1j * (phi - truth))))) < 3, name
+        axis = handle_axis(frame, geo, bb.config)
+        assert axis is not None and axis.frame.sign_source == "given", name
+        assert np.allclose(axis.frame.R[:2, 0], [np.cos(phi), np.sin(phi)], atol=1e-6)
+        assert axis.segment is geo.segment and np.all(np.isfinite(axis.local[geo.segment.region]))
+
+
+def test_depth_frames_and_slender_tools_keep_their_own_axis() -> None:
+    """A depth frame has its own axis; a spatula's picture is no round body: the best body inside its
+    silhouette covers half of it (51%)."""
+    bb = GeometryBackbone()
+    for cls, name in (("mug", "target_v0_c0"), ("spatula", "reference_1")):
+        path = SAMPLE_DATA / cls / name
+        if not path.is_dir():
+            pytest.skip("sample data not present")
+        frame = load_frame(path)
+        assert (cls == "mug") == frame.has_depth
+        geo = bb.analyze(frame)
+        assert handle_axis(frame, geo, bb.config) is None, name
+        if not frame.has_depth:  # the same picture passes when half a silhouette may be a handle
+            assert handle_axis(frame, geo, {**bb.config, "body_min_explained": 0.4}) is not None

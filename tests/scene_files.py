@@ -41,8 +41,8 @@ def development_mugs(out: Path, seed: int) -> Path:
     return out / "mug"
 
 
-def handle_error_cm(backbone, mugs: Path, reference: str, target: str) -> float:
-    """How far (cm) ``backbone`` puts a mug's handle keypoint from its truth, from exact reference clicks."""
+def keypoint_error_cm(backbone, mugs: Path, reference: str, target: str, keypoint: str = "handle") -> float:
+    """How far (cm) ``backbone`` puts a mug's ``keypoint`` from its truth, from exact reference clicks."""
     import json
 
     from gta_core.correspondence import match
@@ -53,5 +53,5 @@ def handle_error_cm(backbone, mugs: Path, reference: str, target: str) -> float:
     ref, tgt = load_frame(mugs / reference), load_frame(mugs / target)
     kps = reference_keypoints(mugs / reference)
     fr, ft = extract_pair_with_keypoints(backbone, ref, tgt, kps)
-    truth = json.loads((mugs / target / "gt.json").read_text())["keypoints"]["handle"]["point"]
-    return float(np.linalg.norm(np.asarray(match(fr, kps, ft, tgt)["handle"].point) - truth) * 100)
+    truth = json.loads((mugs / target / "gt.json").read_text())["keypoints"][keypoint]["point"]
+    return float(np.linalg.norm(np.asarray(match(fr, kps, ft, tgt)[keypoint].point) - truth) * 100)

@@ -14,7 +14,7 @@ from gta_core.features.canonical import canonical_frame, protrusion_coords, prot
 from gta_core.features.geometry import DEFAULT_CONFIG, GeometryBackbone
 from gta_core.scene import load_frame
 from tests.conftest import SAMPLE_DATA
-from tests.scene_files import development_mugs, handle_error_cm
+from tests.scene_files import development_mugs, keypoint_error_cm
 
 
 def _mug_points(top: float) -> np.ndarray:
@@ -63,8 +63,8 @@ def test_a_square_handles_top_finds_an_ear_handles_top(seed0_mugs: pathlib.Path)
     radii out; ``target_v2_c0``'s ear handle keeps its top within 1.1. By position alone the keypoint matched a
     point 1.5 cm lower down the target's handle loop and 1.7 cm further out (2.3 cm off); by the height below the
     handle's top, 0.6 cm."""
-    on = handle_error_cm(GeometryBackbone(), seed0_mugs, "reference_1", "target_v2_c0")
-    off = handle_error_cm(GeometryBackbone(w_part=0.0), seed0_mugs, "reference_1", "target_v2_c0")
+    on = keypoint_error_cm(GeometryBackbone(), seed0_mugs, "reference_1", "target_v2_c0")
+    off = keypoint_error_cm(GeometryBackbone(w_part=0.0), seed0_mugs, "reference_1", "target_v2_c0")
     assert off > 1.8
     assert on < 1.0
 

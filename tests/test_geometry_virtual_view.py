@@ -11,7 +11,7 @@ from gta_core.features.geometry import GeometryBackbone
 from gta_core.features.virtual_view import virtual_view
 from gta_core.scene import load_frame
 from tests.conftest import SAMPLE_DATA
-from tests.scene_files import development_mugs, handle_error_cm
+from tests.scene_files import development_mugs, keypoint_error_cm
 
 
 def _analysed(cls: str, reference: str, target: str):
@@ -165,13 +165,15 @@ def seed3_mugs(tmp_path_factory: pytest.TempPathFactory):
 def test_a_tall_round_body_matches_only_where_the_virtual_camera_sees(seed3_mugs) -> None:
     """Seed 3's RGB-only ``reference_3``: the virtual ray through its handle's top goes on through the lower
     wall of ``target_v2_c0``, which casts the same shadow, and the handle matched 7.0 cm below its top (7.6 cm
-    off). Only the target's points that the virtual camera sees take matches: 0.9 cm."""
+    off). Only the target's points that the virtual camera sees take matches: 0.9 cm. (Both without the handle's
+    axis of gta_core.features.round_body; with it, 4.4 and 0.7 cm.)"""
     assert not load_frame(seed3_mugs / "reference_3").has_depth
 
     def error(bb: GeometryBackbone) -> float:
-        return handle_error_cm(bb, seed3_mugs, "reference_3", "target_v2_c0")
+        return keypoint_error_cm(bb, seed3_mugs, "reference_3", "target_v2_c0")
 
-    assert error(GeometryBackbone(virtual_hidden_m=10.0)) > 5.0  # nothing is 10 m behind
+    assert error(GeometryBackbone(virtual_hidden_m=10.0, handle_axis=False)) > 5.0  # nothing is 10 m behind
+    assert error(GeometryBackbone(handle_axis=False)) < 1.5
     assert error(GeometryBackbone()) < 1.5
     # a bowl (no protrusion) keeps every point
     bb = GeometryBackbone()

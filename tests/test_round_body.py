@@ -12,7 +12,7 @@ from gta_core.features.geometry import GeometryBackbone
 from gta_core.features.round_body import Body, body_hits, fit_body, handle_axis, handle_azimuth
 from gta_core.scene import Camera, load_frame
 from tests.conftest import SAMPLE_DATA
-from tests.scene_files import development_mugs
+from tests.scene_files import development_mugs, keypoint_error_cm
 
 
 @pytest.fixture(scope="module")
@@ -76,3 +76,21 @@ def test_depth_frames_and_slender_tools_keep_their_own_axis() -> None:
         assert handle_axis(frame, geo, bb.config) is None, name
         if not frame.has_depth:  # the same picture passes when half a silhouette may be a handle
             assert handle_axis(frame, geo, {**bb.config, "body_min_explained": 0.4}) is not None
+
+
+def test_the_handle_axis_lines_up_a_mugs_virtual_view(seed0_mugs: pathlib.Path) -> None:
+    """Seed 0's RGB-only ``reference_4`` against ``target_v2_c0``, a mug whose depth shows its handle, from exact
+    clicks: the shadow axis and the virtual shadows' own axis put the handle 5.4 cm off and the rim 1.4 cm;
+    with the handle's azimuth and the target's own axis, 0.3 and 0.35 cm. ``reference_3``: the handle from
+    1.9 to 0.25 cm. (``reference_5``'s handle goes the other way, from 0.4 to 4.2 cm, while its rim comes
+    from 4.7 to 2.2 cm.)"""
+    on, off = GeometryBackbone(), GeometryBackbone(handle_axis=False)
+    err = {
+        (ref, kp, flag): keypoint_error_cm(bb, seed0_mugs, ref, "target_v2_c0", kp)
+        for ref in ("reference_3", "reference_4")
+        for kp in ("handle", "rim")
+        for flag, bb in (("on", on), ("off", off))
+    }
+    assert err["reference_4", "handle", "off"] > 4.0 and err["reference_4", "rim", "off"] > 1.2
+    assert err["reference_4", "handle", "on"] < 0.6 and err["reference_4", "rim", "on"] < 0.6
+    assert err["reference_3", "handle", "off"] > 1.5 and err["reference_3", "handle", "on"] < 0.5

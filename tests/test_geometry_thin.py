@@ -38,7 +38,8 @@ def test_rgb_only_thin_grey_wire_is_found_by_contrast():
 
 def test_depth_holes_are_lifted_onto_the_object_for_the_frame():
     """Pixels seen through a cage (a hole of the silhouette) count at the cage's height, not the table's."""
-    from gta_core.features.geometry import GeometryBackbone, _relift_holes
+    from gta_core.features.geometry import GeometryBackbone
+    from gta_core.features.geometry_segment import relift_holes
 
     h, w, H = 480, 640, 0.45
     color = np.full((h, w, 3), 235, np.uint8)
@@ -50,7 +51,7 @@ def test_depth_holes_are_lifted_onto_the_object_for_the_frame():
     geo = GeometryBackbone().analyze(frame)
     seg = geo.segment
     assert seg.holes.any()
-    pts, heights = _relift_holes(frame, seg, geo.box)
+    pts, heights = relift_holes(frame, seg, geo.box)
     n_mask = int(seg.mask.sum())
     assert len(pts) == n_mask + int(seg.holes.sum())
     assert np.allclose(heights[n_mask:], 0.03, atol=2e-3)

@@ -57,9 +57,17 @@ def test_a_mugs_picture_gives_its_body_and_its_handles_azimuth(seed0_mugs: pathl
         truth = np.arctan2(*(handle - foot)[1::-1])
         assert phi is not None and abs(np.degrees(np.angle(np.exp(1j * (phi - truth))))) < 3, name
         axis = handle_axis(frame, geo, bb.config)
-        assert axis is not None and axis.frame.sign_source == "given", name
-        assert np.allclose(axis.frame.R[:2, 0], [np.cos(phi), np.sin(phi)], atol=1e-6)
-        assert axis.segment is geo.segment and np.all(np.isfinite(axis.local[geo.segment.region]))
+        assert axis is not None and axis.geometry.frame.sign_source == "given", name
+        assert np.allclose(axis.geometry.frame.R[:2, 0], [np.cos(phi), np.sin(phi)], atol=1e-6)
+        region = geo.segment.region
+        assert axis.geometry.segment is geo.segment and np.all(np.isfinite(axis.geometry.local[region]))
+        # the handle map: the handle's keypoint off the body (but reference_3's, whose handle stands in front of
+        # the body, inside its outline), the rim on it, nothing off the silhouette
+        (hu, hv), (ru, rv) = (np.round(gt[k]["pixel"]).astype(int) for k in ("handle", "rim"))
+        y0, x0 = origin
+        assert axis.handle[hv - y0, hu - x0] == (0.0 if name == "reference_3" else 1.0), name
+        assert axis.handle[rv - y0, ru - x0] == 0.0, name
+        assert np.isnan(axis.handle[~region]).all() and 0.05 < np.nanmean(axis.handle) < 0.25, name
 
 
 def test_depth_frames_and_slender_tools_keep_their_own_axis() -> None:
@@ -81,9 +89,9 @@ def test_depth_frames_and_slender_tools_keep_their_own_axis() -> None:
 def test_the_handle_axis_lines_up_a_mugs_virtual_view(seed0_mugs: pathlib.Path) -> None:
     """Seed 0's RGB-only ``reference_4`` against ``target_v2_c0``, a mug whose depth shows its handle, from exact
     clicks: the shadow axis and the virtual shadows' own axis put the handle 5.4 cm off and the rim 1.4 cm;
-    with the handle's azimuth and the target's own axis, 0.3 and 0.35 cm. ``reference_3``: the handle from
-    1.9 to 0.25 cm. (``reference_5``'s handle goes the other way, from 0.4 to 4.2 cm, while its rim comes
-    from 4.7 to 2.2 cm.)"""
+    with the handle's azimuth, the target's own axis and the ``protrusion`` group, 0.3 and 0.35 cm.
+    ``reference_3``: the handle from 1.9 to 0.3 cm. (``reference_5``'s handle goes the other way, from 0.4 to
+    4.1 cm, while its rim comes from 4.7 to 2.2 cm.)"""
     on, off = GeometryBackbone(), GeometryBackbone(handle_axis=False)
     err = {
         (ref, kp, flag): keypoint_error_cm(bb, seed0_mugs, ref, "target_v2_c0", kp)
@@ -94,3 +102,26 @@ def test_the_handle_axis_lines_up_a_mugs_virtual_view(seed0_mugs: pathlib.Path) 
     assert err["reference_4", "handle", "off"] > 4.0 and err["reference_4", "rim", "off"] > 1.2
     assert err["reference_4", "handle", "on"] < 0.6 and err["reference_4", "rim", "on"] < 0.6
     assert err["reference_3", "handle", "off"] > 1.5 and err["reference_3", "handle", "on"] < 0.5
+
+
+def test_the_protrusion_group_marks_the_handle_on_both_sides(seed0_mugs: pathlib.Path) -> None:
+    """The descriptor's last column: ``w_protrusion`` on the reference's handle and on the target's, zero on
+    their bodies, and zero for a pair without a round body's handle axis (a depth reference)."""
+    bb = GeometryBackbone()
+    w = bb.config["w_protrusion"]
+    ref, tgt = load_frame(seed0_mugs / "reference_4"), load_frame(seed0_mugs / "target_v2_c0")
+    fr, ft = bb.extract_pair(ref, tgt)
+    for fmap, frame, truth in (
+        (fr, ref, json.loads((seed0_mugs / "reference_4" / "gt.json").read_text())["keypoints"]),
+        (ft, tgt, json.loads((seed0_mugs / "target_v2_c0" / "gt.json").read_text())["keypoints"]),
+    ):
+        col = fmap.grid[-1]
+        assert set(np.unique(np.round(col[fmap.valid] / w, 6))) - {0.0} and col.max() <= w + 1e-6, frame.name
+        for name, want in (("handle", w), ("rim", 0.0)):
+            u, v = truth[name]["pixel"]
+            cx, cy = (np.array([u, v]) - fmap.offset) / fmap.scale
+            assert abs(col[int(round(cy)), int(round(cx))] - want) < 0.35 * w, (frame.name, name)
+    depth_ref = load_frame(seed0_mugs / "reference_0")
+    assert depth_ref.has_depth
+    fr0, ft0 = bb.extract_pair(depth_ref, tgt)
+    assert not fr0.grid[-1].any() and not ft0.grid[-1].any()

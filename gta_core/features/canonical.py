@@ -336,6 +336,14 @@ def protrusion_features(local: np.ndarray, frame: CanonicalFrame, top: float | N
     return m[:, None] * fourier_features(dh[:, None], np.full(1, float(cfg["sigma_part"])), nf, seed, 9)
 
 
+def protrusion_membership(local: np.ndarray, frame: CanonicalFrame, cfg: dict[str, Any]) -> np.ndarray:
+    """(N,) in [0, 1]: how far points (N, 3, metric canonical) lie on a round body's protrusion (0 at the body's
+    radius, 1 from ``part_ramp`` radii beyond it); zero for a frame without body-radius coordinates."""
+    if frame.body_radius <= 0:
+        return np.zeros(len(local))
+    return _membership(local, float(frame.body_radius), cfg)
+
+
 def _membership(local: np.ndarray, rad: float, cfg: dict[str, Any]) -> np.ndarray:
     r = np.hypot(local[:, 0], local[:, 1]) / rad
     return np.clip((r - 1.0) / float(cfg["part_ramp"]), 0.0, 1.0)

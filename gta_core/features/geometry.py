@@ -48,6 +48,10 @@ different poses:
      keypoint lies at the handle's top whatever its style, while the top of a square handle reaches 1.5 body
      radii out and an ear handle's stays within 1.1, so position alone matched a point lower down the loop.
      Both frames or neither: a group on one side alone would scale every cosine and so the soft-argmax's spread;
+   - ``protrusion`` (a posed RGB-only mug's pair, :mod:`gta_core.features.round_body`): 1 on the reference's
+     handle (its pixels off the body fitted to its picture) and the target's protrusion membership in depth,
+     weight ``w_protrusion`` = 0.5; zero elsewhere. Its shadows alone put the handle's top and the rim beside
+     it in one place;
    - ``color`` (all frames): normalised Lab chroma (off by default: instances differ in colour).
 
    Each group has unit norm before weighting, so every object cell of a depth frame has the same norm (but for
@@ -87,7 +91,7 @@ import numpy as np
 
 from gta_core.errors import BackboneError
 from gta_core.features.base import BaseBackbone, FeatureMap
-from gta_core.features.canonical import canonical_frame, protrusion_features, protrusion_top
+from gta_core.features.canonical import canonical_frame, protrusion_features, protrusion_membership, protrusion_top
 from gta_core.features.geometry_segment import (
     Cells,
     ObjectGeometry,
@@ -95,6 +99,7 @@ from gta_core.features.geometry_segment import (
     crop,
     fill_cells,
     pack_cells,
+    relift_holes,
     segment_color,
     segment_depth,
 )
@@ -455,7 +460,7 @@ class GeometryBackbone(BaseBackbone):
         # hold what is seen *through* the object (the table behind a whisk's cage), which can lie far beyond
         # the object's outline when the camera looks across it.
         if seg.has_depth and cfg["frame_without_holes"] and seg.holes.any():
-            fp, fh = _relift_holes(frame, seg, box)
+            fp, fh = relift_holes(frame, seg, box)
             cf = canonical_frame(fp, seg.normal, seg.offset, cfg, heights=fh)
         else:
             # RGB-only: a shadow footprint; body-radius coordinates need the body's own outline (depth frames)
@@ -481,6 +486,7 @@ class GeometryBackbone(BaseBackbone):
         fill_px: int = 0,
         on_object: bool = False,
         part: bool = True,
+        protrusion: np.ndarray | None = None,
     ) -> FeatureMap:
         """The feature map of a frame analysed by :meth:`analyze`.
 
@@ -492,9 +498,11 @@ class GeometryBackbone(BaseBackbone):
                 not the see-through holes, whose depth is the table behind the object.
             part: describe a round body's protrusion by its own coordinates (``w_part``), when the frame has
                 one; a pair turns it on only when both frames have one (:meth:`extract_pair`).
+            protrusion: (h, w) membership of a round body's protrusion over ``geo``'s window (NaN off the
+                object) for the ``protrusion`` group (``w_protrusion``), else zero there.
         """
-        if self._frame_memo is None or planar_local is not None:
-            fmap = self._describe(frame, geo, planar_local, fill_px, on_object, part)
+        if self._frame_memo is None or planar_local is not None or protrusion is not None:
+            fmap = self._describe(frame, geo, planar_local, fill_px, on_object, part, protrusion)
         else:
             fmap = self._frame_memo[1].get(
                 frame,
@@ -514,11 +522,12 @@ class GeometryBackbone(BaseBackbone):
         fill_px: int = 0,
         on_object: bool = False,
         part: bool = True,
+        protrusion: np.ndarray | None = None,
     ) -> FeatureMap:
         """The feature map of an analysed frame (``planar_local``: replacement planar coordinates; ``on_object``: a
         depth target, whose ``pixel_mask`` keeps its matches on the object's own pixels; ``part``: the
-        protrusion's coordinates)."""
-        cells = self._cells(frame, geo, planar_local, fill_px, on_object, part)
+        protrusion's coordinates; ``protrusion``: its membership)."""
+        cells = self._cells(frame, geo, planar_local, fill_px, on_object, part, protrusion)
         return cell_map(frame, cells.desc, cells, self.name, self.config)
 
     def _cells(
@@ -529,6 +538,7 @@ class GeometryBackbone(BaseBackbone):
         fill_px: int,
         on_object: bool,
         part: bool = True,
+        protrusion: np.ndarray | None = None,
     ) -> Cells:
         """The descriptor of every valid cell, in row-major order of the frame's grid (see :meth:`_describe`)."""
         cfg = self.config
@@ -553,6 +563,9 @@ class GeometryBackbone(BaseBackbone):
 
             lab = cv2.cvtColor(frame.color, cv2.COLOR_RGB2LAB).astype(np.float64)
             channels.append(np.where(seg.mask[..., None], lab[..., 1:] - 128.0, np.nan))
+        use_protrusion = float(cfg["w_protrusion"]) > 0 and protrusion is not None
+        if use_protrusion:
+            channels.append(protrusion[..., None])
         stacked = np.concatenate(channels, axis=-1)
         stacked[~region] = np.nan
         # A cell is on the object when any of its pixels is; each channel is the mean over those pixels.
@@ -591,6 +604,10 @@ class GeometryBackbone(BaseBackbone):
             ab = np.nan_to_num(x[:, c : c + 2])
             ab = ab / np.maximum(np.linalg.norm(ab, axis=1, keepdims=True), 8.0)
             blocks.append(float(cfg["w_color"]) * ab)
+        if cfg["w_protrusion"] > 0:  # the last channel
+            blocks.append(
+                float(cfg["w_protrusion"]) * (np.nan_to_num(x[:, -1:]) if use_protrusion else np.zeros((len(x), 1)))
+            )
         desc = np.concatenate(blocks, axis=1).astype(np.float32)
         if not np.isfinite(desc).all():  # pragma: no cover - guarded above; never hand NaNs on
             raise BackboneError(f"{frame.name}: geometry descriptor contains NaN")
@@ -642,46 +659,25 @@ class GeometryBackbone(BaseBackbone):
             )
         from gta_core.features.virtual_view import tall_round_body, virtual_view
 
+        ref_prot = tgt_prot = None
         if self.config["handle_axis"] and tall_round_body(tgt_geo.frame):  # e1 toward a mug's handle (round_body)
             from gta_core.features.round_body import handle_axis
 
             axis = self._memo(reference, ("handle",), lambda: handle_axis(reference, ref_geo, self.config))
-            ref_geo = axis or ref_geo
+            if axis is not None:
+                ref_geo, ref_prot = axis.geometry, axis.handle
+                tl = tgt_geo.local
+                tgt_prot = np.full(tl.shape[:2], np.nan)
+                ok = np.isfinite(tl).all(axis=-1)
+                tgt_prot[ok] = protrusion_membership(tl[ok], tgt_geo.frame, self.config)
         view = virtual_view(self.config, reference, ref_geo, tgt_geo)
-        fr = self.describe(reference, ref_geo, view.reference, fill_px=fill)
-        ft = self.describe(target, tgt_geo, planar_local=view.target, on_object=True, part=False)
+        fr = self.describe(reference, ref_geo, view.reference, fill_px=fill, protrusion=ref_prot)
+        ft = self.describe(target, tgt_geo, planar_local=view.target, on_object=True, part=False, protrusion=tgt_prot)
         if view.hidden is not None and ft.pixel_mask is not None:  # matches only where the virtual camera sees
             y0, y1, x0, x1 = tgt_geo.box
             ft.pixel_mask[y0:y1, x0:x1] &= ~view.hidden
         ft.config["paired_with"] = _frame_digest(reference)
         return fr, ft
-
-
-def _relift_holes(frame: Frame, seg: Segment, box: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Object points (N, 3) and heights (N,) of a depth frame with its interior holes moved onto the object.
-
-    A hole pixel's depth is what the camera sees *through* the object (the table behind a whisk's cage), far
-    beyond the object's outline when the camera looks across it. Each hole pixel is placed instead where its
-    ray reaches the height of the nearest object pixel, so the footprint covers the object's own outline.
-    """
-    from scipy.ndimage import distance_transform_edt
-
-    mask, holes = seg.mask, seg.holes
-    _, (iy, ix) = distance_transform_edt(~mask, return_indices=True)
-    v, u = np.nonzero(holes)
-    hh = seg.height[iy[v, u], ix[v, u]]
-    y0, _, x0, _ = box
-    o, dirs = frame.camera.ray(np.stack([u + x0, v + y0], axis=1).astype(np.float64))
-    o = np.asarray(o, dtype=np.float64).reshape(3)
-    n = seg.normal
-    denom = dirs @ n
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (hh - seg.offset - o @ n) / denom
-    ok = np.isfinite(t) & (t > 0) & np.isfinite(hh)
-    q = o + t[ok, None] * dirs[ok]
-    pts = np.concatenate([seg.points[mask], q])
-    heights = np.concatenate([seg.height[mask], hh[ok]])
-    return pts, heights
 
 
 def _frame_digest(frame: Frame) -> str:

@@ -666,3 +666,30 @@ class ObjectGeometry:
     local: np.ndarray
     box: tuple[int, int, int, int]
     part_top: float | None = None
+
+
+def relift_holes(frame: Frame, seg: Segment, box: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Object points (N, 3) and heights (N,) of a depth frame with its interior holes moved onto the object.
+
+    A hole pixel's depth is what the camera sees *through* the object (the table behind a whisk's cage), far
+    beyond the object's outline when the camera looks across it. Each hole pixel is placed instead where its
+    ray reaches the height of the nearest object pixel, so the footprint covers the object's own outline.
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    mask, holes = seg.mask, seg.holes
+    _, (iy, ix) = distance_transform_edt(~mask, return_indices=True)
+    v, u = np.nonzero(holes)
+    hh = seg.height[iy[v, u], ix[v, u]]
+    y0, _, x0, _ = box
+    o, dirs = frame.camera.ray(np.stack([u + x0, v + y0], axis=1).astype(np.float64))
+    o = np.asarray(o, dtype=np.float64).reshape(3)
+    n = seg.normal
+    denom = dirs @ n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (hh - seg.offset - o @ n) / denom
+    ok = np.isfinite(t) & (t > 0) & np.isfinite(hh)
+    q = o + t[ok, None] * dirs[ok]
+    pts = np.concatenate([seg.points[mask], q])
+    heights = np.concatenate([seg.height[mask], hh[ok]])
+    return pts, heights

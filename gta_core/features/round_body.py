@@ -25,7 +25,9 @@ camera says more about a body standing on the table:
 projection lies on the silhouette (``body_min_inside``), it explains most of the silhouette
 (``body_min_explained``: a spatula's or a screw's body covers 19-51% of it, a mug's 78-94% on the development
 seeds) and the azimuth agrees with the shadow axis within ``handle_agree_deg`` (two estimates that disagree
-say the fit went wrong). Seen from above, a pan or a bowl passes too: its height is what a view from above
+say the fit went wrong). It also gives the handle's pixels, the silhouette's off the body, which the geometry
+descriptor's ``protrusion`` group marks as the target's protrusion is marked in its depth: by their shadows
+alone, the handle's top and the rim beside it lie in one place. Seen from above, a pan or a bowl passes too: its height is what a view from above
 shows least. So the geometry backbone asks for the axis only when the target's own depth shows a tall round
 body with its handle (:func:`~gta_core.features.virtual_view.tall_round_body`).
 
@@ -62,6 +64,11 @@ ROUND_BODY_CONFIG: dict[str, Any] = {
     "body_min_explained": 0.6,
     "handle_height": 0.55,
     "handle_agree_deg": 20.0,
+    # ... and its handle's pixels (off the fitted body) and the target's protrusion (its membership in depth,
+    # canonical.protrusion_membership) share a descriptor column of this weight (geometry's ``protrusion``
+    # group). Development seeds 0 and 3, RGB-only mug pairs of 27: 0: 17, 12; 0.5: 17, 14; 1: 17, 15;
+    # 1.5: 16, 8; 3: 16, 4 (a handle keypoint then matches anywhere on the handle).
+    "w_protrusion": 0.5,
 }
 
 
@@ -275,7 +282,23 @@ def handle_azimuth(
     return best
 
 
-def handle_axis(frame: Frame, geo: ObjectGeometry, cfg: dict[str, Any]) -> ObjectGeometry | None:
+@dataclass
+class HandleAxis:
+    """A posed RGB-only frame's round body (:func:`handle_axis`).
+
+    Attributes:
+        geometry: the frame's analysis with ``e1`` toward the handle.
+        body: the fitted body.
+        handle: (h, w) float over the analysis's window: 1 on the silhouette's pixels off the body (the
+            handle), 0 on the body's, NaN off the silhouette.
+    """
+
+    geometry: ObjectGeometry
+    body: Body
+    handle: np.ndarray
+
+
+def handle_axis(frame: Frame, geo: ObjectGeometry, cfg: dict[str, Any]) -> HandleAxis | None:
     """A posed RGB-only frame's analysis with ``e1`` toward its handle (:func:`handle_azimuth` of a tall body
     that :func:`fit_body` fits, when it agrees with the shadow axis), or None (see the module docstring)."""
     seg = geo.segment
@@ -305,7 +328,8 @@ def handle_axis(frame: Frame, geo: ObjectGeometry, cfg: dict[str, Any]) -> Objec
     loc = cf.to_local(pts)
     loc[:, 2] = 0.0
     local[region] = loc
-    return ObjectGeometry(seg, cf, local, geo.box, None)
+    handle = np.where(region, (region & ~hit).astype(np.float64), np.nan)
+    return HandleAxis(ObjectGeometry(seg, cf, local, geo.box, None), body, handle)
 
 
-__all__ = ["ROUND_BODY_CONFIG", "Body", "body_hits", "fit_body", "handle_axis", "handle_azimuth"]
+__all__ = ["ROUND_BODY_CONFIG", "Body", "HandleAxis", "body_hits", "fit_body", "handle_axis", "handle_azimuth"]

@@ -125,3 +125,17 @@ def test_the_protrusion_group_marks_the_handle_on_both_sides(seed0_mugs: pathlib
     assert depth_ref.has_depth
     fr0, ft0 = bb.extract_pair(depth_ref, tgt)
     assert not fr0.grid[-1].any() and not ft0.grid[-1].any()
+
+
+def test_the_fused_backbone_describes_a_mugs_pair_with_the_handle_axis(seed0_mugs: pathlib.Path) -> None:
+    """geometry-sift (the weights-free default of real frames) builds on the same descriptor, the protrusion
+    group included: seed 0 ``reference_4``'s handle on ``target_v2_c0`` from 5.3 cm off to 0.3 cm."""
+    from gta_core.features.hybrid import GeometrySiftBackbone
+
+    bb = GeometrySiftBackbone()
+    ref, tgt = load_frame(seed0_mugs / "reference_4"), load_frame(seed0_mugs / "target_v2_c0")
+    fr, ft = bb.extract_pair(ref, tgt)
+    assert fr.grid.shape[0] == ft.grid.shape[0]
+    assert fr.valid.sum() > 100 and ft.valid.sum() > 100
+    assert keypoint_error_cm(bb, seed0_mugs, "reference_4", "target_v2_c0") < 1.0
+    assert keypoint_error_cm(GeometrySiftBackbone(handle_axis=False), seed0_mugs, "reference_4", "target_v2_c0") > 4

@@ -55,7 +55,7 @@ different poses:
    - ``color`` (all frames): normalised Lab chroma (off by default: instances differ in colour).
 
    Each group has unit norm before weighting, so every object cell of a depth frame has the same norm (but for
-   the ``part`` group, on a protrusion only), and
+   the ``part`` and ``protrusion`` groups, on a protrusion only), and
    a group absent from a frame (an RGB-only frame has no ``spatial`` or ``normal``) is a zero block: the
    cosine against it is the remaining groups' similarity times a constant, so the argmax is unchanged.
    Cells off the object are zero vectors with ``valid = False``: they never win a match.

@@ -208,8 +208,9 @@ class GeometrySiftBackbone(GeometryBackbone):
         fill_px: int = 0,
         on_object: bool = False,
         part: bool = True,
+        protrusion: np.ndarray | None = None,
     ) -> FeatureMap:
-        cells = self._cells(frame, geo, planar_local, fill_px, on_object, part)
+        cells = self._cells(frame, geo, planar_local, fill_px, on_object, part, protrusion)
         g = cells.desc.astype(np.float64)
         g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
         a = describe_cells(frame, cells.valid, self._appearance_config()).astype(np.float64)

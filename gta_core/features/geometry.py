@@ -91,7 +91,7 @@ import numpy as np
 
 from gta_core.errors import BackboneError
 from gta_core.features.base import BaseBackbone, FeatureMap
-from gta_core.features.canonical import canonical_frame, protrusion_features, protrusion_membership, protrusion_top
+from gta_core.features.canonical import canonical_frame, protrusion_features, protrusion_top
 from gta_core.features.geometry_segment import (
     Cells,
     ObjectGeometry,
@@ -524,9 +524,7 @@ class GeometryBackbone(BaseBackbone):
         part: bool = True,
         protrusion: np.ndarray | None = None,
     ) -> FeatureMap:
-        """The feature map of an analysed frame (``planar_local``: replacement planar coordinates; ``on_object``: a
-        depth target, whose ``pixel_mask`` keeps its matches on the object's own pixels; ``part``: the
-        protrusion's coordinates; ``protrusion``: its membership)."""
+        """The feature map of an analysed frame; the arguments are :meth:`describe`'s."""
         cells = self._cells(frame, geo, planar_local, fill_px, on_object, part, protrusion)
         return cell_map(frame, cells.desc, cells, self.name, self.config)
 
@@ -643,10 +641,9 @@ class GeometryBackbone(BaseBackbone):
         When the reference is RGB-only and the target has depth (and ``virtual_view`` is on), the target's
         planar coordinates are those of the shadows its points would cast, onto the table, from a virtual
         camera placed relative to the target object as the reference camera was relative to the reference
-        object (:mod:`gta_core.features.virtual_view`); a flat round body's reference takes body-radius
-        coordinates there too. The target map's config records ``paired_with`` (a hash of the reference image
-        and camera) so a cache keyed on the config never mixes pairings.
-        """
+        object (:mod:`gta_core.features.virtual_view`; a flat round body takes body-radius coordinates, a mug's
+        reference its handle's axis: :func:`~gta_core.features.round_body.handle_pair`). The target map's config
+        records ``paired_with`` (a hash of the reference's image and camera): caches never mix pairings."""
         ref_geo, tgt_geo = self.analyze(reference), self.analyze(target)
         fill = int(self.config["ref_fill_px"])
         if ref_geo.segment.has_depth or not tgt_geo.segment.has_depth or not self.config["virtual_view"]:
@@ -657,19 +654,10 @@ class GeometryBackbone(BaseBackbone):
                 self.describe(reference, ref_geo, fill_px=fill, part=part),
                 self.describe(target, tgt_geo, on_object=True, part=part),
             )
-        from gta_core.features.virtual_view import tall_round_body, virtual_view
+        from gta_core.features.round_body import handle_pair
+        from gta_core.features.virtual_view import virtual_view
 
-        ref_prot = tgt_prot = None
-        if self.config["handle_axis"] and tall_round_body(tgt_geo.frame):  # e1 toward a mug's handle (round_body)
-            from gta_core.features.round_body import handle_axis
-
-            axis = self._memo(reference, ("handle",), lambda: handle_axis(reference, ref_geo, self.config))
-            if axis is not None:
-                ref_geo, ref_prot = axis.geometry, axis.handle
-                tl = tgt_geo.local
-                tgt_prot = np.full(tl.shape[:2], np.nan)
-                ok = np.isfinite(tl).all(axis=-1)
-                tgt_prot[ok] = protrusion_membership(tl[ok], tgt_geo.frame, self.config)
+        ref_geo, ref_prot, tgt_prot = handle_pair(reference, ref_geo, tgt_geo, self.config, self._memo)
         view = virtual_view(self.config, reference, ref_geo, tgt_geo)
         fr = self.describe(reference, ref_geo, view.reference, fill_px=fill, protrusion=ref_prot)
         ft = self.describe(target, tgt_geo, planar_local=view.target, on_object=True, part=False, protrusion=tgt_prot)

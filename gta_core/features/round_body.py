@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from gta_core.features.canonical import canonical_frame
+from gta_core.features.canonical import canonical_frame, protrusion_membership
 from gta_core.features.geometry_segment import ObjectGeometry
 from gta_core.scene import Frame
 
@@ -332,4 +332,34 @@ def handle_axis(frame: Frame, geo: ObjectGeometry, cfg: dict[str, Any]) -> Handl
     return HandleAxis(ObjectGeometry(seg, cf, local, geo.box, None), body, handle)
 
 
-__all__ = ["ROUND_BODY_CONFIG", "Body", "HandleAxis", "body_hits", "fit_body", "handle_axis", "handle_azimuth"]
+def handle_pair(
+    reference: Frame, ref_geo: ObjectGeometry, tgt_geo: ObjectGeometry, cfg: dict[str, Any], memo: Any
+) -> tuple[ObjectGeometry, np.ndarray | None, np.ndarray | None]:
+    """A virtual-view pair's reference analysis and protrusion maps (reference, target): the reference's
+    :func:`handle_axis` (``memo(frame, key, make)`` keeps it per frame) and the target's protrusion membership,
+    when ``handle_axis`` is on and the target is a tall round body in its depth; else the reference's own
+    analysis and no maps."""
+    from gta_core.features.virtual_view import tall_round_body
+
+    if not cfg["handle_axis"] or not tall_round_body(tgt_geo.frame):
+        return ref_geo, None, None
+    axis = memo(reference, ("handle",), lambda: handle_axis(reference, ref_geo, cfg))
+    if axis is None:
+        return ref_geo, None, None
+    local = tgt_geo.local
+    target = np.full(local.shape[:2], np.nan)
+    ok = np.isfinite(local).all(axis=-1)
+    target[ok] = protrusion_membership(local[ok], tgt_geo.frame, cfg)
+    return axis.geometry, axis.handle, target
+
+
+__all__ = [
+    "ROUND_BODY_CONFIG",
+    "Body",
+    "HandleAxis",
+    "body_hits",
+    "fit_body",
+    "handle_axis",
+    "handle_azimuth",
+    "handle_pair",
+]

@@ -53,13 +53,16 @@ def test_a_mugs_picture_gives_its_body_and_its_handles_azimuth(seed0_mugs: pathl
         foot, handle = np.asarray(gt["bottom"]["point"]), np.asarray(gt["handle"]["point"])
         assert np.linalg.norm(body.centre - foot[:2]) < 0.002, name
         assert abs(body.height / gt["rim"]["point"][2] - 1) < 0.08, name
-        phi = handle_azimuth(frame, geo.segment.region, origin, body, 0.55, 40)
+        region = geo.segment.region
+        gv, gu = np.nonzero(np.ones_like(region))
+        o, d = frame.camera.ray(np.stack([gu + origin[1], gv + origin[0]], axis=1).astype(np.float64))
+        off_body = region & ~body_hits(o, d, body).reshape(region.shape)
+        phi = handle_azimuth(o, d[off_body.ravel()], body, 0.55, 40)
         truth = np.arctan2(*(handle - foot)[1::-1])
         assert phi is not None and abs(np.degrees(np.angle(np.exp(1j * (phi - truth))))) < 3, name
         axis = handle_axis(frame, geo, bb.config)
         assert axis is not None and axis.geometry.frame.sign_source == "given", name
         assert np.allclose(axis.geometry.frame.R[:2, 0], [np.cos(phi), np.sin(phi)], atol=1e-6)
-        region = geo.segment.region
         assert axis.geometry.segment is geo.segment and np.all(np.isfinite(axis.geometry.local[region]))
         # the handle map: the handle's keypoint off the body (but reference_3's, whose handle stands in front of
         # the body, inside its outline), the rim on it, nothing off the silhouette

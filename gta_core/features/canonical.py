@@ -336,6 +336,11 @@ def protrusion_features(local: np.ndarray, frame: CanonicalFrame, top: float | N
     return m[:, None] * fourier_features(dh[:, None], np.full(1, float(cfg["sigma_part"])), nf, seed, 9)
 
 
+def tall_round_body(frame: CanonicalFrame) -> bool:
+    """A depth frame's round body with a protrusion, taller than its radius (a mug with its handle in view)."""
+    return frame.sign_source == "round-body" and frame.height_scale > frame.body_radius > 0
+
+
 def protrusion_membership(local: np.ndarray, frame: CanonicalFrame, cfg: dict[str, Any]) -> np.ndarray:
     """(N,) in [0, 1]: how far points (N, 3, metric canonical) lie on a round body's protrusion (0 at the body's
     radius, 1 from ``part_ramp`` radii beyond it); zero for a frame without body-radius coordinates."""

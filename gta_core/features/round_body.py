@@ -16,10 +16,11 @@ camera says more about a body standing on the table:
    silhouette alone trades the body's height against its centre and taper; the rim and the floor pin them.
    A coarse grid of cylinders (centres on the shadow footprint, radii from the silhouette's widest inscribed
    disc) gives ``body_starts`` starts, each refined by Nelder-Mead; the lowest cost wins.
-2. **The handle's azimuth** (:func:`handle_azimuth`): the silhouette's pixels off the body are the handle;
-   the mean direction, about the axis, of where their rays cross ``handle_height`` of the body's height.
-   Seen from above that direction is what a picture shows best (development seeds 0 and 3, references 3-5:
-   within 6 degrees of the truth for 5 of 6 mugs, 33 for a barrel whose rim the fit put on a stripe).
+2. **The handle's azimuth** (:func:`handle_azimuth`): the silhouette's pixels off the body are the handle, a
+   loop in a vertical plane through the axis. The azimuth is the plane where most of their rays cross it
+   beside the body, searched around the mean direction of where they cross ``handle_height`` of the body's
+   height (development seeds 0 and 3, references 3-5: within 3.1 degrees of the truth for all six mugs; the
+   mean direction alone, 3.7-7.1 degrees, and 33 for a barrel).
 
 :func:`handle_axis` gives the reference's frame that axis when the body is tall (``body_min_aspect``), its
 projection lies on the silhouette (``body_min_inside``), it explains most of the silhouette
@@ -27,9 +28,10 @@ projection lies on the silhouette (``body_min_inside``), it explains most of the
 seeds) and the azimuth agrees with the shadow axis within ``handle_agree_deg`` (two estimates that disagree
 say the fit went wrong). It also gives the handle's pixels, the silhouette's off the body, which the geometry
 descriptor's ``protrusion`` group marks as the target's protrusion is marked in its depth: by their shadows
-alone, the handle's top and the rim beside it lie in one place. Seen from above, a pan or a bowl passes too: its height is what a view from above
-shows least. So the geometry backbone asks for the axis only when the target's own depth shows a tall round
-body with its handle (:func:`~gta_core.features.virtual_view.tall_round_body`).
+alone, the handle's top and the rim beside it lie in one place. Seen from above, a pan or a bowl passes too:
+its height is what a view from above shows least. So the geometry backbone asks for the axis only when the
+target's own depth shows a tall round body with its handle (:func:`handle_pair`,
+:func:`~gta_core.features.canonical.tall_round_body`).
 
 Where it fails: a handle in front of the body is inside the body's outline and is not found; a barrel's or
 a patterned body's rim can be fitted to a stripe; a bare silhouette without a rim (a closed can) leaves the
@@ -43,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from gta_core.features.canonical import canonical_frame, protrusion_membership
+from gta_core.features.canonical import canonical_frame, protrusion_membership, tall_round_body
 from gta_core.features.geometry_segment import ObjectGeometry
 from gta_core.scene import Frame
 
@@ -116,6 +118,15 @@ def body_hits(o: np.ndarray, d: np.ndarray, body: Body) -> np.ndarray:
         return ok & (t2 > 0) & (np.maximum(z1, z2) >= 0) & (np.minimum(z1, z2) <= body.height)
 
 
+def _window_rays(
+    frame: Frame, shape: tuple[int, int], origin_px: tuple[int, int], step: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """The camera's origin (3,) and the rays (N, 3) through every ``step``-th pixel of a window of ``shape``
+    whose top-left pixel is ``origin_px`` = (row, column), in row-major order."""
+    gv, gu = np.mgrid[0 : shape[0] : step, 0 : shape[1] : step]
+    return frame.camera.ray(np.stack([gu.ravel() + origin_px[1], gv.ravel() + origin_px[0]], axis=1).astype(np.float64))
+
+
 def _coarse_starts(
     o: np.ndarray, d: np.ndarray, inside: np.ndarray, r0: float, cost_out: float, n_best: int
 ) -> list[Body]:
@@ -178,15 +189,12 @@ def fit_body(frame: Frame, mask: np.ndarray, origin_px: tuple[int, int], cfg: di
     oc, dc = cam.ray(np.array([[iu + x0, iv + y0]], dtype=np.float64))
     r0 = float(dist[iv, iu]) * (-oc[2] / min(float(dc[0, 2]), -1e-9)) / cam.fx  # widest inscribed disc, on the table
 
-    def rays(step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        gv, gu = np.mgrid[0 : mask.shape[0] : step, 0 : mask.shape[1] : step]
-        o, d = cam.ray(np.stack([gu.ravel() + x0, gv.ravel() + y0], axis=1).astype(np.float64))
-        return o, d, mask[gv, gu].ravel()
-
     cost_out = float(cfg["body_outside_cost"])
-    o, d4, in4 = rays(4)
+    o, d4 = _window_rays(frame, mask.shape, origin_px, 4)
+    in4 = mask[::4, ::4].ravel()
     starts = _coarse_starts(o, d4, in4, r0, cost_out, int(cfg["body_starts"]))
-    _, d2, in2 = rays(2)
+    _, d2 = _window_rays(frame, mask.shape, origin_px, 2)
+    in2 = mask[::2, ::2].ravel()
     edge_dist = _edge_distance(frame, mask, origin_px)
     ring = np.linspace(0, 2 * np.pi, 96, endpoint=False)
 
@@ -238,11 +246,9 @@ def fit_body(frame: Frame, mask: np.ndarray, origin_px: tuple[int, int], cfg: di
     return None if best is None else best[1]
 
 
-def handle_azimuth(
-    frame: Frame, mask: np.ndarray, origin_px: tuple[int, int], body: Body, height_fraction: float, min_pixels: int
-) -> float | None:
-    """The handle's azimuth (radians, world frame, about the body's axis), from the silhouette's pixels off
-    the body; None for fewer than ``min_pixels`` of them.
+def handle_azimuth(o: np.ndarray, d: np.ndarray, body: Body, height_fraction: float, min_pixels: int) -> float | None:
+    """The handle's azimuth (radians, world frame, about the body's axis), from the rays (camera origin (3,),
+    unit directions (N, 3)) of its pixels, the silhouette's off the body; None for fewer than ``min_pixels``.
 
     A first guess is the mean direction of where their rays cross ``height_fraction`` of the body's height
     (biased away from the camera: the rays of the handle's upper part cross that height beyond it). The
@@ -250,10 +256,6 @@ def handle_azimuth(
     degrees of the guess (1-degree steps), where the most of those rays cross it beside the body: between
     0.9 and 2.2 of the body's radius out, between 0.1 and 0.95 of its height; the guess's nearest on a tie.
     """
-    y0, x0 = origin_px
-    v, u = np.nonzero(mask)
-    o, d = frame.camera.ray(np.stack([u + x0, v + y0], axis=1).astype(np.float64))
-    d = d[~body_hits(o, d, body)]
     if len(d) < min_pixels:
         return None
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -309,14 +311,14 @@ def handle_axis(frame: Frame, geo: ObjectGeometry, cfg: dict[str, Any]) -> Handl
     body = fit_body(frame, region, origin, cfg)
     if body is None or body.height < float(cfg["body_min_aspect"]) * body.radius:
         return None
-    gv, gu = np.mgrid[0 : region.shape[0], 0 : region.shape[1]]
-    o, d = frame.camera.ray(np.stack([gu.ravel() + origin[1], gv.ravel() + origin[0]], axis=1).astype(np.float64))
+    o, d = _window_rays(frame, region.shape, origin)
     hit = body_hits(o, d, body).reshape(region.shape)
     if not hit.any() or float(region[hit].mean()) < float(cfg["body_min_inside"]):
         return None
     if float(hit[region].mean()) < float(cfg["body_min_explained"]):  # a slender tool: no round body
         return None
-    phi = handle_azimuth(frame, region, origin, body, float(cfg["handle_height"]), int(cfg["part_min_points"]))
+    off = region & ~hit
+    phi = handle_azimuth(o, d[off.ravel()], body, float(cfg["handle_height"]), int(cfg["part_min_points"]))
     e0 = geo.frame.R[:, 0]
     if phi is None or np.cos(phi - np.arctan2(e0[1], e0[0])) < np.cos(np.radians(float(cfg["handle_agree_deg"]))):
         return None
@@ -328,7 +330,7 @@ def handle_axis(frame: Frame, geo: ObjectGeometry, cfg: dict[str, Any]) -> Handl
     loc = cf.to_local(pts)
     loc[:, 2] = 0.0
     local[region] = loc
-    handle = np.where(region, (region & ~hit).astype(np.float64), np.nan)
+    handle = np.where(region, off.astype(np.float64), np.nan)
     return HandleAxis(ObjectGeometry(seg, cf, local, geo.box, None), body, handle)
 
 
@@ -339,8 +341,6 @@ def handle_pair(
     :func:`handle_axis` (``memo(frame, key, make)`` keeps it per frame) and the target's protrusion membership,
     when ``handle_axis`` is on and the target is a tall round body in its depth; else the reference's own
     analysis and no maps."""
-    from gta_core.features.virtual_view import tall_round_body
-
     if not cfg["handle_axis"] or not tall_round_body(tgt_geo.frame):
         return ref_geo, None, None
     axis = memo(reference, ("handle",), lambda: handle_axis(reference, ref_geo, cfg))

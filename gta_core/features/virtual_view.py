@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from gta_core.features.canonical import CanonicalFrame, canonical_frame
+from gta_core.features.canonical import CanonicalFrame, canonical_frame, tall_round_body
 from gta_core.features.geometry_segment import ObjectGeometry
 from gta_core.scene import Frame
 
@@ -125,11 +125,6 @@ def virtual_view(
     return VirtualView(out, None, hidden)
 
 
-def tall_round_body(frame: CanonicalFrame) -> bool:
-    """A depth frame's round body with a protrusion, taller than its radius (a mug with its handle in view)."""
-    return frame.sign_source == "round-body" and frame.height_scale > frame.body_radius > 0
-
-
 def hidden_from(camera: np.ndarray, points: np.ndarray, behind: float, bin_size: float) -> np.ndarray:
     """(N,) bool: which of the points (N, 3) lie more than ``behind`` metres further from ``camera`` than the
     nearest of them in the same viewing direction (a z-buffer of the points, in direction bins ``bin_size``
@@ -156,4 +151,4 @@ def hidden_from(camera: np.ndarray, points: np.ndarray, behind: float, bin_size:
     return out
 
 
-__all__ = ["VirtualView", "hidden_from", "tall_round_body", "virtual_view"]
+__all__ = ["VirtualView", "hidden_from", "virtual_view"]
